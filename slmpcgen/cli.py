@@ -1,0 +1,136 @@
+"""The ``slmpcgen`` command line: a thin layer over the same functions a user can import.
+
+Errors the user caused (a bad model file, a bad reference) print one line and exit with 2.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable, Iterable, Iterator
+from typing import TypeVar
+
+import click
+import numpy as np
+
+from .errors import SlmpcgenError
+from .layout import make_layout
+from .numeric import NumericModel
+from .reference import ReferenceController
+from .simulate import (SimulationResult, initial_conditions, load_reference, simulate,
+                       write_trajectory)
+from .spec import ModelSpec, load_spec
+from .symbolic import build_symbolic
+
+T = TypeVar("T")
+EXIT_USAGE = 2
+
+
+def _run(action: Callable[[], T]) -> T:
+    try:
+        return action()
+    except SlmpcgenError as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(EXIT_USAGE)
+
+
+@click.group()
+@click.version_option(package_name="slmpcgen")
+def main() -> None:
+    """slmpcgen: successive-linearization MPC from a YAML model file to embedded C."""
+
+
+@main.command()
+@click.argument("model", type=click.Path(dir_okay=False))
+def check(model: str) -> None:
+    """Validate MODEL.yaml and print a summary of the model and its QP."""
+
+    def work() -> tuple[ModelSpec, str]:
+        spec = load_spec(model)
+        return spec, summary(spec)
+
+    _, text = _run(work)
+    click.echo(text)
+
+
+def summary(spec: ModelSpec) -> str:
+    """What ``check`` prints: dimensions of the model and of the condensed QP."""
+    layout = make_layout(spec, build_symbolic(spec))
+    mass = spec.mass_matrix
+    lines = [
+        f"model {spec.name}: {spec.file} (ok)",
+        f"  states      {spec.nx:4d}  {', '.join(spec.states)}",
+        f"  inputs      {spec.nu:4d}  {', '.join(spec.inputs)}",
+        f"  outputs     {spec.ny:4d}  {', '.join(spec.output_names)}",
+        f"  constraints {len(spec.constraints):4d}  "
+        f"{', '.join(c.name for c in spec.constraints) or '-'}",
+        f"  mass matrix {'-' if mass is None else f'{len(mass.states)}x{len(mass.states)}'}",
+        f"  horizon     {spec.mpc.horizon:4d}  steps of {spec.mpc.sample_time:g} s",
+        f"  QP          {layout.n_var} variables, {layout.n_con} constraint rows "
+        f"({layout.n_g_rows} state/output, {layout.n_u_rows} input)",
+    ]
+    return "\n".join(lines)
+
+
+@main.command(name="simulate")
+@click.argument("model", type=click.Path(dir_okay=False))
+@click.option("--reference", "reference_csv", required=True, type=click.Path(dir_okay=False),
+              help="CSV with a 't' column and one column per output.")
+@click.option("--duration", type=float, default=None, help="Seconds to simulate "
+              "(default: the whole reference).")
+@click.option("--csv", "csv_out", type=click.Path(dir_okay=False), default=None,
+              help="Write the trajectory to this CSV file.")
+def simulate_command(model: str, reference_csv: str, duration: float | None,
+                     csv_out: str | None) -> None:
+    """Closed loop of MODEL.yaml with the numpy reference controller."""
+
+    def work() -> tuple[ModelSpec, SimulationResult]:
+        spec = load_spec(model)
+        numeric = NumericModel(build_symbolic(spec))
+        reference = load_reference(reference_csv, spec, duration)
+        x0, u0 = initial_conditions(spec)
+        controller = ReferenceController(spec, model=numeric)
+        show = len(reference.t) > 200 and sys.stderr.isatty()
+        return spec, simulate(spec, numeric, controller, reference, x0, u0,
+                              progress=_progress if show else None)
+
+    spec, result = _run(work)
+    if csv_out is not None:
+        try:
+            write_trajectory(csv_out, spec, result)
+        except OSError as exc:
+            click.echo(f"error: {csv_out}: cannot write ({exc.strerror})", err=True)
+            sys.exit(EXIT_USAGE)
+    click.echo(metrics_table(spec, result))
+
+
+def _progress(steps: Iterable[int]) -> Iterator[int]:
+    with click.progressbar(steps, label="simulating", file=sys.stderr) as bar:
+        yield from bar
+
+
+def metrics_table(spec: ModelSpec, result: SimulationResult) -> str:
+    """The table ``simulate`` prints."""
+    m = result.metrics
+    duration = result.t[-1] if len(result.t) else 0.0
+    lines = [f"closed loop: {spec.name}, {len(result.t)} steps ({duration:g} s), "
+             "reference controller (numpy + osqp)", "",
+             f"{'output':<12}{'RMSE':>14}{'max |error|':>14}{'RMSE [deg]':>12}"]
+    for name, rmse, worst in zip(m.output_names, m.rmse, m.max_abs_error):
+        lines.append(f"{name:<12}{rmse:>14.6g}{worst:>14.6g}{np.degrees(rmse):>12.4f}")
+    lines += ["", f"{'constraint':<12}{'min':>12}{'max':>12}{'max violation':>16}"]
+    for c, v in zip(spec.constraints, m.max_violation):
+        lo = "-inf" if c.bound.lower is None else f"{c.bound.lower:g}"
+        hi = "inf" if c.bound.upper is None else f"{c.bound.upper:g}"
+        lines.append(f"{c.name:<12}{lo:>12}{hi:>12}{v:>16.3g}")
+    for name, b, v in zip(m.input_names, spec.input_bounds, m.max_input_violation):
+        lo = "-inf" if b.lower is None else f"{b.lower:g}"
+        hi = "inf" if b.upper is None else f"{b.upper:g}"
+        lines.append(f"{name + ' (in)':<12}{lo:>12}{hi:>12}{v:>16.3g}")
+    lines += ["", "solver status: " + ", ".join(f"{s} {n}" for s, n in m.status_counts),
+              f"step time [us]: median {m.step_seconds_median * 1e6:.0f}, "
+              f"p90 {m.step_seconds_p90 * 1e6:.0f}, max {m.step_seconds_max * 1e6:.0f}"]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,225 @@
+"""A restricted expression language for model files, parsed without ever evaluating anything.
+
+``sympy.sympify`` and ``parse_expr`` call ``eval`` on their input; a model file is data, so we
+parse with :func:`ast.parse` (which only builds a syntax tree) and accept a whitelist of node
+types, then build our own small immutable tree. The symbolic stage turns that tree into sympy.
+
+Grammar: numbers, declared names, ``+ - * / **``, unary ``+``/``-``, parentheses, ``pi`` and the
+functions in :data:`FUNCTIONS`. Everything else (attributes, subscripts, strings, lambdas,
+comparisons, keyword arguments, other calls, ...) is rejected with a message saying what was seen.
+"""
+
+from __future__ import annotations
+
+import ast
+import math
+from dataclasses import dataclass
+from typing import Literal, Union
+
+from .errors import ExpressionError
+
+#: Accepted functions and their number of arguments.
+FUNCTIONS: dict[str, int] = {
+    "sin": 1, "cos": 1, "tan": 1, "asin": 1, "acos": 1, "atan": 1, "atan2": 2,
+    "sinh": 1, "cosh": 1, "tanh": 1, "exp": 1, "log": 1, "sqrt": 1,
+}
+#: Names with a fixed meaning inside expressions.
+CONSTANTS: frozenset[str] = frozenset({"pi"})
+
+#: Bounds that keep parsing and the symbolic stage fast whatever the input.
+MAX_EXPRESSION_CHARS = 20_000
+MAX_NODES = 5_000
+MAX_DEPTH = 60
+#: An integer power larger than this is almost surely a typo and makes sympy expand huge terms.
+MAX_INTEGER_EXPONENT = 64
+#: Integer literals must be exactly representable as doubles.
+MAX_INTEGER_LITERAL = 2**53
+
+BinaryOp = Literal["+", "-", "*", "/", "**"]
+
+
+@dataclass(frozen=True)
+class Num:
+    """A finite numeric literal; ``exact`` integers stay integers for exact printing."""
+
+    value: float | int
+
+
+@dataclass(frozen=True)
+class Name:
+    """A reference to a declared name or ``pi``."""
+
+    id: str
+
+
+@dataclass(frozen=True)
+class Neg:
+    """Unary minus."""
+
+    operand: Expr
+
+
+@dataclass(frozen=True)
+class BinOp:
+    """A binary arithmetic operation."""
+
+    op: BinaryOp
+    left: Expr
+    right: Expr
+
+
+@dataclass(frozen=True)
+class Call:
+    """A call of one of :data:`FUNCTIONS`."""
+
+    func: str
+    args: tuple[Expr, ...]
+
+
+Expr = Union[Num, Name, Neg, BinOp, Call]
+
+_BINOPS: dict[type, BinaryOp] = {
+    ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/", ast.Pow: "**",
+}
+_DESCRIBE: dict[type, str] = {
+    ast.Attribute: "attribute access", ast.Subscript: "subscript", ast.Lambda: "lambda",
+    ast.Compare: "comparison", ast.BoolOp: "boolean operator", ast.IfExp: "conditional",
+    ast.List: "list", ast.Tuple: "tuple", ast.Dict: "dict", ast.Set: "set",
+    ast.ListComp: "comprehension", ast.SetComp: "comprehension", ast.DictComp: "comprehension",
+    ast.GeneratorExp: "comprehension", ast.Starred: "starred argument",
+    ast.JoinedStr: "string literal", ast.NamedExpr: "assignment expression",
+    ast.Await: "await", ast.Yield: "yield", ast.YieldFrom: "yield", ast.Slice: "slice",
+}
+
+
+def parse(text: object) -> Expr:
+    """Parse one expression of the model language.
+
+    Parameters
+    ----------
+    text
+        The expression as read from YAML: a string, or an int/float (a bare number).
+
+    Raises
+    ------
+    ExpressionError
+        If the text is not an expression of the accepted grammar.
+    """
+    if isinstance(text, bool) or text is None:
+        raise ExpressionError(f"expected an expression, got {_yaml_kind(text)}")
+    if isinstance(text, (int, float)):
+        return _number(text)
+    if not isinstance(text, str):
+        raise ExpressionError(f"expected an expression, got {_yaml_kind(text)}")
+    if len(text) > MAX_EXPRESSION_CHARS:
+        raise ExpressionError(f"expression is longer than {MAX_EXPRESSION_CHARS} characters")
+    if not text.isascii():
+        bad = next(c for c in text if not c.isascii())
+        raise ExpressionError(f"non-ASCII character {bad!r} (U+{ord(bad):04X}) in expression")
+    if not text.strip():
+        raise ExpressionError("empty expression")
+    try:
+        tree = ast.parse(text.strip(), mode="eval")
+    except SyntaxError as exc:
+        raise ExpressionError(f"syntax error in expression {text!r}: {exc.msg}") from None
+    except (RecursionError, MemoryError, ValueError):
+        raise ExpressionError("expression is nested too deeply") from None
+    count = sum(1 for _ in ast.walk(tree))
+    if count > MAX_NODES:
+        raise ExpressionError(f"expression has more than {MAX_NODES} terms")
+    return _convert(tree.body, 0)
+
+
+def _yaml_kind(value: object) -> str:
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return "a boolean"
+    if isinstance(value, (list, tuple)):
+        return "a list"
+    if isinstance(value, dict):
+        return "a mapping"
+    return type(value).__name__
+
+
+def _number(value: int | float) -> Num:
+    if isinstance(value, int):
+        if abs(value) > MAX_INTEGER_LITERAL:
+            raise ExpressionError(f"integer literal {value} is not exactly representable")
+        return Num(value)
+    if not math.isfinite(value):
+        raise ExpressionError(f"non-finite number {value!r}")
+    return Num(float(value))
+
+
+def _convert(node: ast.AST, depth: int) -> Expr:
+    if depth > MAX_DEPTH:
+        raise ExpressionError(f"expression is nested more than {MAX_DEPTH} levels deep")
+    if isinstance(node, ast.Constant):
+        value = node.value
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            kind = "string literal" if isinstance(value, (str, bytes)) else repr(value)
+            raise ExpressionError(f"{kind} is not allowed in an expression")
+        return _number(value)
+    if isinstance(node, ast.Name):
+        return Name(node.id)
+    if isinstance(node, ast.UnaryOp):
+        operand = _convert(node.operand, depth + 1)
+        if isinstance(node.op, ast.USub):
+            return Neg(operand)
+        if isinstance(node.op, ast.UAdd):
+            return operand
+        raise ExpressionError(f"operator {type(node.op).__name__} is not allowed")
+    if isinstance(node, ast.BinOp):
+        op = _BINOPS.get(type(node.op))
+        if op is None:
+            raise ExpressionError(
+                f"operator {type(node.op).__name__} is not allowed (use + - * / **)")
+        left = _convert(node.left, depth + 1)
+        right = _convert(node.right, depth + 1)
+        if op == "**":
+            _check_exponent(right)
+        return BinOp(op, left, right)
+    if isinstance(node, ast.Call):
+        return _call(node, depth)
+    kind = _DESCRIBE.get(type(node), type(node).__name__)
+    raise ExpressionError(f"{kind} is not allowed in an expression")
+
+
+def _call(node: ast.Call, depth: int) -> Call:
+    if not isinstance(node.func, ast.Name):
+        raise ExpressionError("only calls of the listed functions by name are allowed")
+    func = node.func.id
+    if func not in FUNCTIONS:
+        allowed = ", ".join(sorted(FUNCTIONS))
+        raise ExpressionError(f"unknown function {func!r} (allowed: {allowed})")
+    if node.keywords:
+        raise ExpressionError(f"keyword arguments are not allowed in a call of {func}")
+    if len(node.args) != FUNCTIONS[func]:
+        raise ExpressionError(
+            f"{func} takes {FUNCTIONS[func]} argument(s), got {len(node.args)}")
+    return Call(func, tuple(_convert(a, depth + 1) for a in node.args))
+
+
+def _check_exponent(exponent: Expr) -> None:
+    value: float | int | None = None
+    if isinstance(exponent, Num):
+        value = exponent.value
+    elif isinstance(exponent, Neg) and isinstance(exponent.operand, Num):
+        value = -exponent.operand.value
+    if value is not None and abs(value) > MAX_INTEGER_EXPONENT:
+        raise ExpressionError(
+            f"exponent {value} is larger than {MAX_INTEGER_EXPONENT} in magnitude")
+
+
+def names(expr: Expr) -> frozenset[str]:
+    """Every name an expression refers to (``pi`` included)."""
+    if isinstance(expr, Name):
+        return frozenset({expr.id})
+    if isinstance(expr, Num):
+        return frozenset()
+    if isinstance(expr, Neg):
+        return names(expr.operand)
+    if isinstance(expr, BinOp):
+        return names(expr.left) | names(expr.right)
+    return frozenset().union(*(names(a) for a in expr.args))

@@ -1,0 +1,110 @@
+"""The condensed QP's layout: sizes, row order, bounds, weights and structural sparsity.
+
+Decision variables are the input increments ``du = [du_0; ...; du_{N-1}]`` (``N`` = horizon,
+``u_i = u_{k-1} + du_0 + ... + du_i``). Constraint rows come in two time-major groups:
+
+1. ``g`` rows: for predicted step ``i = 1..N`` and each spec constraint ``c``, row
+   ``(i-1)*n_g + c`` bounds ``g_c(x_{k+i}, u_{k+min(i, N-1)})`` (the input is held after the
+   horizon, so a constraint or output that depends on ``u`` is defined at ``i = N`` too);
+2. input rows: for step ``i = 0..N-1`` and each bounded input ``b``, row
+   ``N*n_g + i*n_b + b`` bounds ``u_{k+i}[b]``.
+
+The structural pattern is what the generated solver is built from: it must contain every entry
+that can ever be non-zero, whatever the linearization point (a pattern read off one numerical
+linearization loses entries).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .spec import ModelSpec
+from .symbolic import SymbolicModel
+
+Array = NDArray[np.float64]
+Mask = NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class QpLayout:
+    """Everything about the QP that does not change from step to step."""
+
+    horizon: int
+    nx: int
+    nu: int
+    ny: int
+    ng: int
+    sample_time: float
+    output_weights: tuple[float, ...]
+    input_rate_weights: tuple[float, ...]
+    g_lower: tuple[float, ...]  # -inf where unbounded
+    g_upper: tuple[float, ...]
+    u_lower: tuple[float, ...]
+    u_upper: tuple[float, ...]
+    bounded_inputs: tuple[int, ...]
+    g_uses_input: tuple[bool, ...]
+    y_uses_input: bool
+
+    @property
+    def n_var(self) -> int:
+        return self.horizon * self.nu
+
+    @property
+    def n_g_rows(self) -> int:
+        return self.horizon * self.ng
+
+    @property
+    def n_u_rows(self) -> int:
+        return self.horizon * len(self.bounded_inputs)
+
+    @property
+    def n_con(self) -> int:
+        return self.n_g_rows + self.n_u_rows
+
+    def held_step(self, i: int) -> int:
+        """Index of the input acting at predicted step ``i`` (1..N) through ``D``."""
+        return min(i, self.horizon - 1)
+
+    def p_pattern(self) -> Mask:
+        """Upper triangle of the (dense) condensed Hessian."""
+        return np.triu(np.ones((self.n_var, self.n_var), dtype=bool))
+
+    def a_pattern(self) -> Mask:
+        """Structural non-zeros of the constraint matrix (block lower triangular)."""
+        n, nu = self.horizon, self.nu
+        mask = np.zeros((self.n_con, self.n_var), dtype=bool)
+        for i in range(1, n + 1):
+            for c in range(self.ng):
+                last = self.held_step(i) if self.g_uses_input[c] else i - 1
+                mask[(i - 1) * self.ng + c, : (last + 1) * nu] = True
+        nb = len(self.bounded_inputs)
+        for i in range(n):
+            for b, inp in enumerate(self.bounded_inputs):
+                row = self.n_g_rows + i * nb + b
+                mask[row, inp : (i + 1) * nu : nu] = True
+        return mask
+
+
+def make_layout(spec: ModelSpec, model: SymbolicModel) -> QpLayout:
+    """QP layout of a spec (the symbolic model tells which functions depend on inputs)."""
+    inf = float("inf")
+
+    def side(value: float | None, default: float) -> float:
+        return default if value is None else value
+
+    g_uses = tuple(any(e != 0 for e in model.g_u.row(c)) for c in range(model.g.rows))
+    return QpLayout(
+        horizon=spec.mpc.horizon, nx=spec.nx, nu=spec.nu, ny=spec.ny, ng=len(spec.constraints),
+        sample_time=spec.mpc.sample_time,
+        output_weights=spec.mpc.output_weights, input_rate_weights=spec.mpc.input_rate_weights,
+        g_lower=tuple(side(c.bound.lower, -inf) for c in spec.constraints),
+        g_upper=tuple(side(c.bound.upper, inf) for c in spec.constraints),
+        u_lower=tuple(side(b.lower, -inf) for b in spec.input_bounds),
+        u_upper=tuple(side(b.upper, inf) for b in spec.input_bounds),
+        bounded_inputs=spec.bounded_inputs,
+        g_uses_input=g_uses,
+        y_uses_input=any(e != 0 for e in model.y_u),
+    )

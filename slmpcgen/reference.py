@@ -1,0 +1,267 @@
+"""The numpy/scipy reference SLMPC: the oracle every generated-C stage is compared against.
+
+One control step, as in the paper (Section II) with the errata applied:
+
+1. :func:`linearize` at ``x_op = x_k`` (measured) and ``u_op = u_{k-1}`` (applied last):
+   ``d/dt x ~ A_c x + B_c u + K_c`` with ``K_c = F(x_op, u_op) - A_c x_op - B_c u_op``, and the
+   same affine form for the outputs and the constraint functions;
+2. :func:`discretize` exactly with the augmented exponential
+   ``expm([[A_c, B_c, K_c], [0, 0, 0]] T_s) = [[A_d, B_d, K_d], [0, I, 0]]`` (errata 3: works for
+   singular ``A_c``);
+3. :func:`predict` states, outputs and constraint functions at ``k+1..k+N`` as affine functions of
+   the input increments (errata 2);
+4. :func:`condense` into ``min 1/2 du'P du + q'du  s.t.  l <= A du <= u`` with the cost
+   ``1/2 (e'Qe + du'R du)`` and the row layout of :mod:`slmpcgen.layout`;
+5. solve with OSQP (warm-started) and apply ``u_k = u_{k-1} + du_0``.
+
+Every intermediate is returned in a :class:`StepResult`.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import osqp
+import scipy.linalg
+import scipy.sparse as sparse
+
+from .layout import Array, Mask, QpLayout, make_layout
+from .numeric import NumericModel
+from .spec import ModelSpec, SolverSettings
+from .symbolic import build_symbolic
+
+#: OSQP's infinity (double build): bounds beyond it are treated as absent.
+OSQP_INFTY = 1.0e30
+#: OSQP statuses after which the returned iterate is used.
+USABLE = frozenset({"solved", "solved inaccurate", "maximum iterations reached"})
+
+
+@dataclass(frozen=True)
+class Linearization:
+    """Affine models at one operating point: dynamics, outputs and constraint functions."""
+
+    x_op: Array
+    u_op: Array
+    xdot: Array  # F(x_op, u_op)
+    A_c: Array
+    B_c: Array
+    K_c: Array
+    C_c: Array
+    D_c: Array
+    y_c: Array  # y ~ C_c x + D_c u + y_c
+    G_c: Array
+    H_c: Array
+    g_c: Array  # g ~ G_c x + H_c u + g_c
+
+
+@dataclass(frozen=True)
+class Discretization:
+    """``x_{i+1} = A_d x_i + B_d u_i + K_d`` under zero-order hold."""
+
+    A_d: Array
+    B_d: Array
+    K_d: Array
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """Predicted states, outputs and constraint functions at ``k+1..k+N`` (stacked, time-major)
+    as ``free + S @ du``."""
+
+    Sx: Array
+    x_free: Array
+    Sy: Array
+    y_free: Array
+    Sg: Array
+    g_free: Array
+
+
+@dataclass(frozen=True)
+class CondensedQP:
+    """``min 1/2 du'P du + q'du  s.t.  l <= A du <= u`` (dense; ``+-inf`` where unbounded)."""
+
+    P: Array
+    q: Array
+    A: Array
+    l: Array
+    u: Array
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """Everything one reference control step computed."""
+
+    linearization: Linearization
+    discretization: Discretization
+    prediction: Prediction
+    qp: CondensedQP
+    du: Array  # the solution used (zeros when the solver returned nothing usable)
+    status: str
+    iterations: int
+    u: Array  # the input to apply, clipped to the input bounds
+    solve_seconds: float = field(compare=False)
+
+
+def linearize(model: NumericModel, x: Array, u_op: Array) -> Linearization:
+    """Linearize dynamics, outputs and constraint functions at ``(x, u_op)`` (errata 4)."""
+    dyn = model.linearize_dynamics(x, u_op)
+    out = model.linearize_outputs(x, u_op)
+    con = model.linearize_constraints(x, u_op)
+    return Linearization(
+        x_op=x.copy(), u_op=u_op.copy(), xdot=dyn.value,
+        A_c=dyn.jac_x, B_c=dyn.jac_u, K_c=dyn.value - dyn.jac_x @ x - dyn.jac_u @ u_op,
+        C_c=out.jac_x, D_c=out.jac_u, y_c=out.value - out.jac_x @ x - out.jac_u @ u_op,
+        G_c=con.jac_x, H_c=con.jac_u, g_c=con.value - con.jac_x @ x - con.jac_u @ u_op)
+
+
+def discretize(lin: Linearization, sample_time: float) -> Discretization:
+    """Exact zero-order-hold discretization by the augmented matrix exponential (errata 3)."""
+    nx, nu = lin.B_c.shape
+    aug = np.zeros((nx + nu + 1, nx + nu + 1))
+    aug[:nx, :nx] = lin.A_c
+    aug[:nx, nx:nx + nu] = lin.B_c
+    aug[:nx, nx + nu] = lin.K_c
+    e = scipy.linalg.expm(aug * sample_time)
+    return Discretization(A_d=e[:nx, :nx], B_d=e[:nx, nx:nx + nu], K_d=e[:nx, nx + nu])
+
+
+def predict(layout: QpLayout, lin: Linearization, disc: Discretization, x0: Array,
+            u_prev: Array) -> Prediction:
+    """Prediction matrices in input increments by the step-response recursion.
+
+    ``x_{i+1} = A_d x_i + B_d u_i + K_d`` with ``u_i = u_prev + du_0 + ... + du_i``, so the
+    sensitivity of ``x_{i+1}`` to ``du_l`` is ``A_d dx_i/ddu_l + B_d [l <= i]``.
+    """
+    n, nx, nu = layout.horizon, layout.nx, layout.nu
+    A, B = disc.A_d, disc.B_d
+    Sx = np.zeros((n, nx, n, nu))
+    x_free = np.zeros((n, nx))
+    state, sens = x0, np.zeros((nx, n, nu))
+    for i in range(n):
+        state = A @ state + B @ u_prev + disc.K_d
+        sens = np.einsum("ab,blm->alm", A, sens)
+        sens[:, : i + 1, :] += B[:, None, :]
+        x_free[i], Sx[i] = state, sens
+
+    def affine_map(J_x: Array, J_u: Array, c: Array) -> tuple[Array, Array]:
+        """Stack ``J_x x_i + J_u u_{held(i)} + c`` over ``i = 1..N``."""
+        rows = J_x.shape[0]
+        S = np.einsum("ab,iblm->ialm", J_x, Sx)
+        free = x_free @ J_x.T + J_u @ u_prev + c
+        for i in range(1, n + 1):
+            S[i - 1, :, : layout.held_step(i) + 1, :] += J_u[:, None, :]
+        return S.reshape(n * rows, n * nu), free.reshape(n * rows)
+
+    Sy, y_free = affine_map(lin.C_c, lin.D_c, lin.y_c)
+    Sg, g_free = affine_map(lin.G_c, lin.H_c, lin.g_c)
+    return Prediction(Sx=Sx.reshape(n * nx, n * nu), x_free=x_free.reshape(n * nx),
+                      Sy=Sy, y_free=y_free, Sg=Sg, g_free=g_free)
+
+
+def condense(layout: QpLayout, pred: Prediction, preview: Array, u_prev: Array) -> CondensedQP:
+    """The QP in increments: cost ``1/2 (e'Qe + du'R du)``, ``e = y - r``, and the rows of
+    :mod:`slmpcgen.layout` (input bounds as rows on ``u_prev + sum du``, errata 5)."""
+    n, nu = layout.horizon, layout.nu
+    q_diag = np.tile(layout.output_weights, n)
+    r_diag = np.tile(layout.input_rate_weights, n)
+    error_free = pred.y_free - preview.reshape(-1)
+    P = pred.Sy.T @ (q_diag[:, None] * pred.Sy) + np.diag(r_diag)
+    q = pred.Sy.T @ (q_diag * error_free)
+
+    g_low = np.tile(layout.g_lower, n) - pred.g_free
+    g_up = np.tile(layout.g_upper, n) - pred.g_free
+    bounded = list(layout.bounded_inputs)
+    cumulative = np.kron(np.tril(np.ones((n, n))), np.eye(nu))  # u_i - u_prev = cumulative du
+    rows = [i * nu + b for i in range(n) for b in bounded]
+    u_low = np.tile(np.asarray(layout.u_lower)[bounded] - u_prev[bounded], n)
+    u_up = np.tile(np.asarray(layout.u_upper)[bounded] - u_prev[bounded], n)
+    A = np.vstack([pred.Sg, cumulative[rows]])
+    return CondensedQP(P=0.5 * (P + P.T), q=q, A=A, l=np.concatenate([g_low, u_low]),
+                       u=np.concatenate([g_up, u_up]))
+
+
+def csc_values(dense: Array, mask: Mask) -> Array:
+    """Values of ``dense`` at the structural entries of ``mask``, in CSC (column-major) order."""
+    return dense.T[mask.T]
+
+
+def csc_pattern(mask: Mask, values: Array) -> sparse.csc_matrix:
+    """A CSC matrix holding every structural entry explicitly (zeros included)."""
+    cols, rows = np.nonzero(mask.T)
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(cols, minlength=mask.shape[1]))])
+    return sparse.csc_matrix((values, rows, indptr), shape=mask.shape)
+
+
+class ReferenceController:
+    """Stateful reference controller: remembers the last input and OSQP's warm start.
+
+    Parameters
+    ----------
+    spec
+        The validated model.
+    solver
+        OSQP settings; default: the spec's ``solver`` section.
+    """
+
+    def __init__(self, spec: ModelSpec, solver: SolverSettings | None = None,
+                 model: NumericModel | None = None) -> None:
+        self.spec = spec
+        self.model = model if model is not None else NumericModel(build_symbolic(spec))
+        self.layout = make_layout(spec, self.model.model)
+        self.settings = solver if solver is not None else spec.solver
+        self._p_mask = self.layout.p_pattern()
+        self._a_mask = self.layout.a_pattern()
+        self._solver: osqp.OSQP | None = None
+        self.u_prev = np.zeros(spec.nu)
+        self.u_lower = np.asarray(self.layout.u_lower)
+        self.u_upper = np.asarray(self.layout.u_upper)
+
+    def reset(self, u_prev: Array) -> None:
+        """Forget the warm start and set the previously applied input."""
+        self._solver = None
+        self.u_prev = np.array(u_prev, dtype=float)
+
+    def build_qp(self, x: Array, preview: Array) -> tuple[Linearization, Discretization,
+                                                          Prediction, CondensedQP]:
+        """Stages 1-4 at the measured state ``x`` with the stored previous input."""
+        lin = linearize(self.model, x, self.u_prev)
+        disc = discretize(lin, self.layout.sample_time)
+        pred = predict(self.layout, lin, disc, x, self.u_prev)
+        return lin, disc, pred, condense(self.layout, pred, preview, self.u_prev)
+
+    def step(self, x: Array, preview: Array) -> StepResult:
+        """One control step: ``preview`` holds the references at ``k+1..k+N`` (N x n_y)."""
+        x = np.asarray(x, dtype=float)
+        preview = np.asarray(preview, dtype=float)
+        if preview.shape != (self.layout.horizon, self.layout.ny):
+            raise ValueError(f"preview must be {self.layout.horizon} x {self.layout.ny}")
+        lin, disc, pred, qp = self.build_qp(x, preview)
+        start = time.perf_counter()
+        du, status, iterations = self._solve(qp)
+        elapsed = time.perf_counter() - start
+        u = np.clip(self.u_prev + du[: self.layout.nu], self.u_lower, self.u_upper)
+        self.u_prev = u
+        return StepResult(lin, disc, pred, qp, du, status, iterations, u.copy(), elapsed)
+
+    def _solve(self, qp: CondensedQP) -> tuple[Array, str, int]:
+        px = csc_values(qp.P, self._p_mask)
+        ax = csc_values(qp.A, self._a_mask)
+        low = np.maximum(qp.l, -OSQP_INFTY)
+        up = np.minimum(qp.u, OSQP_INFTY)
+        if self._solver is None:
+            self._solver = osqp.OSQP()
+            s = self.settings
+            self._solver.setup(
+                csc_pattern(self._p_mask, px), qp.q, csc_pattern(self._a_mask, ax), low, up,
+                eps_abs=s.eps_abs, eps_rel=s.eps_rel, max_iter=s.max_iter, verbose=False,
+                warm_starting=True, polishing=False)
+        else:
+            self._solver.update(q=qp.q, l=low, u=up, Px=px, Ax=ax)
+        result = self._solver.solve(raise_error=False)
+        status = str(result.info.status)
+        x = result.x
+        if status not in USABLE or x is None or not np.all(np.isfinite(x)):
+            return np.zeros(self.layout.n_var), status, int(result.info.iter)
+        return np.array(x, dtype=float), status, int(result.info.iter)

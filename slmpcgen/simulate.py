@@ -1,0 +1,258 @@
+"""Closed-loop simulation: a controller against the nonlinear plant, and the metrics of the run.
+
+The plant is the model's own nonlinear dynamics integrated with ``scipy.integrate.solve_ivp``
+(DOP853, rtol 1e-10, atol 1e-10: far below the controller's own errors, so the plant is exact for
+every metric printed) under zero-order hold of each input over one sample. Metrics are taken at
+the sampling instants ``t_k = k T_s``, ``k = 0..n-1``, where the controller measures the state.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import time
+from collections import Counter
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from .errors import ReferenceFileError, SimulationError
+from .layout import Array
+from .numeric import NumericModel
+from .spec import ModelSpec
+from . import expr as ex
+
+PLANT_RTOL = 1.0e-10
+PLANT_ATOL = 1.0e-10
+
+
+class Controller(Protocol):
+    """What the closed loop needs of a controller (the reference, later the generated C)."""
+
+    def reset(self, u_prev: Array) -> None: ...
+
+    def step(self, x: Array, preview: Array) -> object: ...
+
+
+@dataclass(frozen=True)
+class Reference:
+    """A reference trajectory resampled on the controller's grid ``t_k = k T_s``."""
+
+    t: Array  # (n,)
+    values: Array  # (n, n_y), in the order of the model's outputs
+
+    def preview(self, k: int, horizon: int) -> Array:
+        """References at ``k+1..k+horizon``, the index clipped at the last sample (errata 10)."""
+        idx = np.minimum(np.arange(k + 1, k + horizon + 1), len(self.t) - 1)
+        return self.values[idx]
+
+
+@dataclass(frozen=True)
+class Metrics:
+    """What a closed-loop run is judged by."""
+
+    output_names: tuple[str, ...]
+    rmse: tuple[float, ...]
+    max_abs_error: tuple[float, ...]
+    constraint_names: tuple[str, ...]
+    max_violation: tuple[float, ...]  # 0 when never violated, in the constraint's units
+    input_names: tuple[str, ...]
+    max_input_violation: tuple[float, ...]
+    status_counts: tuple[tuple[str, int], ...]
+    step_seconds_median: float
+    step_seconds_p90: float
+    step_seconds_max: float
+
+    @property
+    def failures(self) -> int:
+        return sum(n for s, n in self.status_counts if s not in ("solved",))
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """Trajectories at the sampling instants and the metrics."""
+
+    t: Array
+    x: Array  # (n, n_x): state measured at t_k
+    u: Array  # (n, n_u): input applied over [t_k, t_k + T_s)
+    y: Array  # (n, n_y)
+    r: Array  # (n, n_y)
+    g: Array  # (n, n_g): constraint functions at t_k
+    statuses: tuple[str, ...]
+    step_seconds: Array
+    metrics: Metrics
+
+
+def load_reference(path: str | Path, spec: ModelSpec, duration: float | None) -> Reference:
+    """Read a reference CSV (``t`` and one column per output, named ``<output>`` or
+    ``<output>_ref``) and resample it linearly on the grid ``k T_s`` up to ``duration``."""
+    display = str(path)
+    try:
+        with open(path, newline="", encoding="utf-8") as handle:
+            rows = list(csv.reader(handle))
+    except OSError as exc:
+        raise ReferenceFileError(f"{display}: cannot read file ({exc.strerror})") from None
+    except UnicodeDecodeError:
+        raise ReferenceFileError(f"{display}: file is not UTF-8 text") from None
+    if len(rows) < 2:
+        raise ReferenceFileError(f"{display}: expected a header and at least one row")
+    header = [h.strip() for h in rows[0]]
+    if "t" not in header:
+        raise ReferenceFileError(f"{display}: no 't' column (columns: {', '.join(header)})")
+    columns = []
+    for name in spec.output_names:
+        for candidate in (name, f"{name}_ref"):
+            if candidate in header:
+                columns.append(header.index(candidate))
+                break
+        else:
+            raise ReferenceFileError(f"{display}: no column '{name}' or '{name}_ref' for output "
+                                     f"'{name}' (columns: {', '.join(header)})")
+    try:
+        data = np.array([[float(row[i]) for i in [header.index("t"), *columns]]
+                         for row in rows[1:] if row], dtype=float)
+    except (ValueError, IndexError):
+        raise ReferenceFileError(f"{display}: every row needs a number in each used column") \
+            from None
+    if not np.all(np.isfinite(data)):
+        raise ReferenceFileError(f"{display}: non-finite value")
+    t_ref = data[:, 0]
+    if t_ref[0] != 0.0 or np.any(np.diff(t_ref) <= 0):
+        raise ReferenceFileError(f"{display}: 't' must start at 0 and increase strictly")
+    end = t_ref[-1] if duration is None else duration
+    if duration is not None and not (math.isfinite(duration) and duration >= 0.0):
+        raise ReferenceFileError(f"duration must be a non-negative number, got {duration}")
+    ts = spec.mpc.sample_time
+    n = int(math.floor(end / ts + 1e-9)) + 1
+    t = np.arange(n) * ts
+    values = np.column_stack([np.interp(t, t_ref, data[:, j + 1])
+                              for j in range(len(columns))])
+    return Reference(t=t, values=values)
+
+
+def initial_conditions(spec: ModelSpec) -> tuple[Array, Array]:
+    """The spec's ``simulation`` initial state and input, evaluated (they use parameters only)."""
+    scope = dict(spec.parameters)
+    return (np.array([evaluate(e, scope) for e in spec.simulation.initial_state]),
+            np.array([evaluate(e, scope) for e in spec.simulation.initial_input]))
+
+
+_MATH: dict[str, Callable[..., float]] = {
+    "sin": math.sin, "cos": math.cos, "tan": math.tan, "asin": math.asin, "acos": math.acos,
+    "atan": math.atan, "atan2": math.atan2, "sinh": math.sinh, "cosh": math.cosh,
+    "tanh": math.tanh, "exp": math.exp, "log": math.log, "sqrt": math.sqrt,
+}
+
+
+def evaluate(tree: ex.Expr, scope: dict[str, float]) -> float:
+    """Evaluate a constant expression tree in binary64 (our tree, never Python ``eval``)."""
+    if isinstance(tree, ex.Num):
+        return float(tree.value)
+    if isinstance(tree, ex.Name):
+        return math.pi if tree.id == "pi" else scope[tree.id]
+    if isinstance(tree, ex.Neg):
+        return -evaluate(tree.operand, scope)
+    if isinstance(tree, ex.Call):
+        return _MATH[tree.func](*(evaluate(a, scope) for a in tree.args))
+    a, b = evaluate(tree.left, scope), evaluate(tree.right, scope)
+    if tree.op == "+":
+        return a + b
+    if tree.op == "-":
+        return a - b
+    if tree.op == "*":
+        return a * b
+    if tree.op == "/":
+        return a / b
+    return math.pow(a, b)
+
+
+def simulate(spec: ModelSpec, model: NumericModel, controller: Controller, reference: Reference,
+             x0: Array, u0: Array, progress: Callable[[Iterable[int]], Iterator[int]] | None
+             = None) -> SimulationResult:
+    """Run the closed loop over the reference's grid and measure it."""
+    n, ts, horizon = len(reference.t), spec.mpc.sample_time, spec.mpc.horizon
+    xs = np.zeros((n, spec.nx))
+    us = np.zeros((n, spec.nu))
+    statuses: list[str] = []
+    seconds = np.zeros(n)
+    controller.reset(u0)
+    x = np.array(x0, dtype=float)
+
+    def rhs(_: float, state: Array, u: Array) -> Array:
+        return model.dynamics(state, u)
+
+    steps: Iterable[int] = range(n)
+    for k in (progress(steps) if progress is not None else steps):
+        if not np.all(np.isfinite(x)):
+            raise SimulationError(f"plant state is not finite at t = {reference.t[k]:.4f} s")
+        xs[k] = x
+        start = time.perf_counter()
+        result = controller.step(x, reference.preview(k, horizon))
+        seconds[k] = time.perf_counter() - start
+        u = np.asarray(getattr(result, "u"), dtype=float)
+        statuses.append(str(getattr(result, "status")))
+        us[k] = u
+        if k == n - 1:
+            break
+        sol = solve_ivp(rhs, (0.0, ts), x, method="DOP853", rtol=PLANT_RTOL, atol=PLANT_ATOL,
+                        args=(u,))
+        if not sol.success:
+            raise SimulationError(f"plant integration failed at t = {reference.t[k]:.4f} s: "
+                                  f"{sol.message}")
+        x = sol.y[:, -1]
+
+    ys = np.array([model.outputs(xs[k], us[k]) for k in range(n)])
+    gs = np.array([model.constraints(xs[k], us[k]) for k in range(n)]).reshape(n, -1)
+    metrics = measure(spec, ys, reference.values, gs, us, statuses, seconds)
+    return SimulationResult(t=reference.t, x=xs, u=us, y=ys, r=reference.values, g=gs,
+                            statuses=tuple(statuses), step_seconds=seconds, metrics=metrics)
+
+
+def measure(spec: ModelSpec, y: Array, r: Array, g: Array, u: Array, statuses: list[str],
+            seconds: Array) -> Metrics:
+    """Tracking errors, constraint violations on the plant, solver statuses and timings."""
+    err = y - r
+    lows = np.array([-np.inf if c.bound.lower is None else c.bound.lower
+                     for c in spec.constraints])
+    ups = np.array([np.inf if c.bound.upper is None else c.bound.upper for c in spec.constraints])
+    viol = np.maximum(np.maximum(lows - g, g - ups), 0.0).max(axis=0) if len(g) else \
+        np.zeros(len(spec.constraints))
+    ulow = np.array([-np.inf if b.lower is None else b.lower for b in spec.input_bounds])
+    uup = np.array([np.inf if b.upper is None else b.upper for b in spec.input_bounds])
+    uviol = np.maximum(np.maximum(ulow - u, u - uup), 0.0).max(axis=0)
+    counts = Counter(statuses)
+    return Metrics(
+        output_names=spec.output_names,
+        rmse=tuple(float(v) for v in np.sqrt(np.mean(err**2, axis=0))),
+        max_abs_error=tuple(float(v) for v in np.abs(err).max(axis=0)),
+        constraint_names=tuple(c.name for c in spec.constraints),
+        max_violation=tuple(float(v) for v in np.atleast_1d(viol)),
+        input_names=spec.inputs,
+        max_input_violation=tuple(float(v) for v in uviol),
+        status_counts=tuple(sorted(counts.items())),
+        step_seconds_median=float(np.median(seconds)),
+        step_seconds_p90=float(np.percentile(seconds, 90)),
+        step_seconds_max=float(seconds.max()),
+    )
+
+
+def write_trajectory(path: str | Path, spec: ModelSpec, result: SimulationResult) -> None:
+    """Write the run as CSV: t, states, inputs, outputs, references, constraint functions,
+    solver status and step time."""
+    header = ["t", *spec.states, *spec.inputs, *spec.output_names,
+              *(f"{n}_ref" for n in spec.output_names),
+              *(f"g_{c.name}" for c in spec.constraints), "status", "step_us"]
+    with open(path, "w", newline="", encoding="utf-8") as handle:
+        w = csv.writer(handle, lineterminator="\n")
+        w.writerow(header)
+        for k in range(len(result.t)):
+            w.writerow([repr(float(result.t[k])), *(repr(float(v)) for v in result.x[k]),
+                        *(repr(float(v)) for v in result.u[k]),
+                        *(repr(float(v)) for v in result.y[k]),
+                        *(repr(float(v)) for v in result.r[k]),
+                        *(repr(float(v)) for v in result.g[k]), result.statuses[k],
+                        f"{result.step_seconds[k] * 1e6:.1f}"])

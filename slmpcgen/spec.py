@@ -1,0 +1,525 @@
+"""Model file -> validated :class:`ModelSpec` (plain data, no sympy yet).
+
+Every check a model file can fail lives here, and every failure is a :class:`ModelFileError`
+naming the file, the key path and the reason. Later stages may assume a spec is consistent:
+names are unique C identifiers, every expression refers only to names declared before it,
+dimensions agree and bounds are ordered.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import keyword
+import math
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from . import expr as ex
+from .errors import ExpressionError, ModelFileError
+from .yamlio import load_yaml
+
+C_KEYWORDS = frozenset("""
+auto break case char const continue default do double else enum extern float for goto if
+inline int long register restrict return short signed sizeof static struct switch typedef union
+unsigned void volatile while _Bool _Complex _Imaginary _Alignas _Alignof _Atomic _Generic
+_Noreturn _Static_assert _Thread_local bool true false NULL
+""".split())
+
+#: Names the generated C and the expression language use themselves.
+RESERVED = frozenset(
+    set(ex.FUNCTIONS) | set(ex.CONSTANTS) | {
+        # the C math library and what the generated code calls
+        "fabs", "pow", "exp2", "log2", "log10", "floor", "ceil", "fmod", "fmin", "fmax",
+        "hypot", "cbrt", "sinf", "cosf", "tanf", "expf", "logf", "sqrtf", "fabsf", "powf",
+        "asinf", "acosf", "atanf", "atan2f", "sinhf", "coshf", "tanhf", "main", "abs",
+        "errno", "INFINITY", "NAN", "isnan", "isinf", "isfinite", "HUGE_VAL",
+        # the generated code's own identifiers all start with "slmpc" (refused below)
+    })
+_IDENT = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
+MAX_IDENT = 63
+MAX_HORIZON = 1000
+MAX_DIMENSION = 200
+
+TOP_KEYS = ("name", "description", "parameters", "states", "inputs", "definitions", "dynamics",
+            "mass_matrix", "outputs", "constraints", "input_bounds", "mpc", "solver",
+            "simulation")
+REQUIRED_TOP = ("name", "states", "inputs", "dynamics", "outputs", "mpc")
+MPC_KEYS = ("sample_time", "horizon", "output_weights", "input_rate_weights")
+SOLVER_KEYS = ("max_iter", "eps_abs", "eps_rel")
+SIMULATION_KEYS = ("initial_state", "initial_input")
+MASS_KEYS = ("states", "matrix")
+
+
+@dataclass(frozen=True)
+class Bound:
+    """A closed interval; ``None`` on a side means unbounded on that side."""
+
+    lower: float | None
+    upper: float | None
+
+
+@dataclass(frozen=True)
+class MassMatrix:
+    """``M(x, u) * d/dt[states] = dynamics[states]`` for the listed states."""
+
+    states: tuple[str, ...]
+    matrix: tuple[tuple[ex.Expr, ...], ...]
+
+
+@dataclass(frozen=True)
+class Constraint:
+    """A bound on a state, a definition or an output over the predicted horizon."""
+
+    name: str
+    kind: str  # "state" | "definition" | "output"
+    bound: Bound
+
+
+@dataclass(frozen=True)
+class MpcSettings:
+    """Sampling, horizon and the diagonal weights of the cost."""
+
+    sample_time: float
+    horizon: int
+    output_weights: tuple[float, ...]
+    input_rate_weights: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """QP solver settings (OSQP's meaning)."""
+
+    max_iter: int = 4000
+    eps_abs: float = 1.0e-5
+    eps_rel: float = 1.0e-5
+
+
+@dataclass(frozen=True)
+class SimulationSettings:
+    """Defaults for ``slmpcgen simulate``; expressions may use parameters only."""
+
+    initial_state: tuple[ex.Expr, ...]
+    initial_input: tuple[ex.Expr, ...]
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """A validated model file."""
+
+    file: str
+    sha256: str
+    name: str
+    description: str
+    parameters: tuple[tuple[str, float], ...]
+    states: tuple[str, ...]
+    inputs: tuple[str, ...]
+    definitions: tuple[tuple[str, ex.Expr], ...]
+    dynamics: tuple[ex.Expr, ...]  # in the order of ``states``
+    mass_matrix: MassMatrix | None
+    outputs: tuple[tuple[str, ex.Expr], ...]
+    constraints: tuple[Constraint, ...]
+    input_bounds: tuple[Bound, ...]  # one per input, in the order of ``inputs``
+    mpc: MpcSettings
+    solver: SolverSettings
+    simulation: SimulationSettings
+
+    @property
+    def nx(self) -> int:
+        return len(self.states)
+
+    @property
+    def nu(self) -> int:
+        return len(self.inputs)
+
+    @property
+    def ny(self) -> int:
+        return len(self.outputs)
+
+    @property
+    def output_names(self) -> tuple[str, ...]:
+        return tuple(name for name, _ in self.outputs)
+
+    @property
+    def bounded_inputs(self) -> tuple[int, ...]:
+        """Indices of inputs with at least one finite bound (they get QP rows)."""
+        return tuple(i for i, b in enumerate(self.input_bounds)
+                     if b.lower is not None or b.upper is not None)
+
+
+def load_spec(path: str | Path) -> ModelSpec:
+    """Read and validate a model file.
+
+    Raises
+    ------
+    ModelFileError
+        On any problem, naming the file, the key and the reason.
+    """
+    display = str(path)
+    raw_path = Path(path)
+    data = load_yaml(raw_path, display)
+    digest = hashlib.sha256(raw_path.read_bytes()).hexdigest()
+    return _Validator(display).spec(data, digest)
+
+
+class _Validator:
+    """Walks the parsed YAML once; each method validates one section."""
+
+    def __init__(self, file: str) -> None:
+        self.file = file
+        self.prefix = ""
+
+    def fail(self, key: str, reason: str) -> ModelFileError:
+        return ModelFileError(self.file, key, reason)
+
+    # -- generic value checks -----------------------------------------------------------------
+
+    def mapping(self, value: Any, key: str) -> Mapping[str, Any]:
+        if not isinstance(value, Mapping):
+            raise self.fail(key, f"expected a mapping, got {_kind(value)}")
+        return value
+
+    def sequence(self, value: Any, key: str) -> Sequence[Any]:
+        if not isinstance(value, list):
+            raise self.fail(key, f"expected a list, got {_kind(value)}")
+        return value
+
+    def keys(self, value: Mapping[str, Any], key: str, allowed: Sequence[str],
+             required: Sequence[str] = ()) -> None:
+        for k in value:
+            if k not in allowed:
+                where = f"{key}.{k}" if key else str(k)
+                raise self.fail(where, f"unknown key (allowed: {', '.join(allowed)})")
+        for k in required:
+            if k not in value:
+                raise self.fail(f"{key}.{k}" if key else k, "required key is missing")
+
+    def number(self, value: Any, key: str) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.fail(key, f"expected a number, got {_kind(value)}")
+        result = float(value)
+        if not math.isfinite(result):
+            raise self.fail(key, f"expected a finite number, got {value!r}")
+        return result
+
+    def integer(self, value: Any, key: str, low: int, high: int) -> int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self.fail(key, f"expected an integer, got {_kind(value)}")
+        if not low <= value <= high:
+            raise self.fail(key, f"expected an integer in [{low}, {high}], got {value}")
+        return value
+
+    def positive(self, value: Any, key: str) -> float:
+        result = self.number(value, key)
+        if result <= 0.0:
+            raise self.fail(key, f"expected a positive number, got {value!r}")
+        return result
+
+    def identifier(self, value: Any, key: str) -> str:
+        if not isinstance(value, str):
+            raise self.fail(key, f"expected a name, got {_kind(value)}")
+        if not value.isascii():
+            bad = next(c for c in value if not c.isascii())
+            raise self.fail(key, f"name {value!r} has the non-ASCII character {bad!r} "
+                            f"(U+{ord(bad):04X}); names must be ASCII C identifiers")
+        if not _IDENT.match(value):
+            raise self.fail(key, f"{value!r} is not a C identifier (a letter, then letters, "
+                            "digits or _)")
+        if len(value) > MAX_IDENT:
+            raise self.fail(key, f"name {value!r} is longer than {MAX_IDENT} characters")
+        if value in C_KEYWORDS:
+            raise self.fail(key, f"{value!r} is a C keyword")
+        if value in RESERVED or keyword.iskeyword(value):
+            raise self.fail(key, f"{value!r} is reserved by slmpcgen")
+        if value.lower().startswith("slmpc"):
+            raise self.fail(key, f"{value!r}: names starting with 'slmpc' are reserved")
+        if self.prefix and value.lower().startswith(self.prefix + "_"):
+            raise self.fail(key, f"{value!r}: names starting with the model name "
+                            f"'{self.prefix}_' are reserved for the generated C")
+        return value
+
+    def expression(self, value: Any, key: str, allowed: frozenset[str],
+                   what: str) -> ex.Expr:
+        try:
+            tree = ex.parse(value)
+        except ExpressionError as exc:
+            raise self.fail(key, str(exc)) from None
+        unknown = sorted(ex.names(tree) - allowed - ex.CONSTANTS)
+        if unknown:
+            raise self.fail(key, f"undeclared name {unknown[0]!r} (an expression here may use "
+                            f"{what})")
+        return tree
+
+    def bound(self, value: Any, key: str) -> Bound:
+        seq = self.sequence(value, key)
+        if len(seq) != 2:
+            raise self.fail(key, f"expected [min, max], got a list of {len(seq)}")
+        lower = None if seq[0] is None else self.number(seq[0], f"{key}[0]")
+        upper = None if seq[1] is None else self.number(seq[1], f"{key}[1]")
+        if lower is None and upper is None:
+            raise self.fail(key, "both sides are null: remove the entry instead")
+        if lower is not None and upper is not None and lower > upper:
+            raise self.fail(key, f"min {lower!r} is greater than max {upper!r}")
+        return Bound(lower, upper)
+
+    def names_list(self, value: Any, key: str, taken: dict[str, str], what: str) -> tuple[str, ...]:
+        seq = self.sequence(value, key)
+        if not seq:
+            raise self.fail(key, f"at least one {what} is required")
+        if len(seq) > MAX_DIMENSION:
+            raise self.fail(key, f"more than {MAX_DIMENSION} {what}s")
+        out = []
+        for i, item in enumerate(seq):
+            name = self.identifier(item, f"{key}[{i}]")
+            self.claim(name, f"{key}[{i}]", taken, what)
+            out.append(name)
+        return tuple(out)
+
+    def claim(self, name: str, key: str, taken: dict[str, str], what: str) -> None:
+        if name in taken:
+            raise self.fail(key, f"{name!r} is already declared as a {taken[name]}")
+        taken[name] = what
+
+    # -- sections -------------------------------------------------------------------------------
+
+    def spec(self, data: Any, digest: str) -> ModelSpec:
+        if data is None:
+            raise self.fail("", "file is empty")
+        top = self.mapping(data, "")
+        self.keys(top, "", TOP_KEYS, REQUIRED_TOP)
+        name = self.identifier(top["name"], "name")
+        if name != name.lower():
+            raise self.fail("name", f"{name!r} must be lowercase (it becomes the C prefix)")
+        self.prefix = name
+        description = top.get("description", "")
+        if description is None:
+            description = ""
+        if not isinstance(description, str):
+            raise self.fail("description", f"expected text, got {_kind(description)}")
+        if len(description) > 10_000:
+            raise self.fail("description", "longer than 10000 characters")
+
+        taken: dict[str, str] = {}
+        parameters = self.parameters(top.get("parameters"), taken)
+        states = self.names_list(top["states"], "states", taken, "state")
+        inputs = self.names_list(top["inputs"], "inputs", taken, "input")
+        definitions = self.definitions(top.get("definitions"), taken)
+        symbols = frozenset(taken)
+        what = "parameters, states, inputs and definitions"
+        dynamics = self.dynamics(top["dynamics"], states, symbols, what)
+        mass = self.mass_matrix(top.get("mass_matrix"), states, symbols, what)
+        outputs = self.outputs(top["outputs"], symbols, taken, what)
+        constraints = self.constraints(top.get("constraints"), states,
+                                       {n for n, _ in definitions}, outputs)
+        input_bounds = self.input_bounds(top.get("input_bounds"), inputs)
+        mpc = self.mpc(top["mpc"], len(outputs), len(inputs))
+        solver = self.solver(top.get("solver"))
+        simulation = self.simulation(top.get("simulation"), len(states), len(inputs),
+                                     frozenset(n for n, _ in parameters))
+        return ModelSpec(
+            file=self.file, sha256=digest, name=name, description=description,
+            parameters=parameters, states=states, inputs=inputs, definitions=definitions,
+            dynamics=dynamics, mass_matrix=mass, outputs=outputs, constraints=constraints,
+            input_bounds=input_bounds, mpc=mpc, solver=solver, simulation=simulation)
+
+    def parameters(self, value: Any, taken: dict[str, str]) -> tuple[tuple[str, float], ...]:
+        if value is None:
+            return ()
+        section = self.mapping(value, "parameters")
+        out = []
+        for key, raw in section.items():
+            name = self.identifier(key, f"parameters.{key}")
+            self.claim(name, f"parameters.{key}", taken, "parameter")
+            out.append((name, self.number(raw, f"parameters.{key}")))
+        return tuple(out)
+
+    def definitions(self, value: Any, taken: dict[str, str]) -> tuple[tuple[str, ex.Expr], ...]:
+        if value is None:
+            return ()
+        section = self.mapping(value, "definitions")
+        out = []
+        for key, raw in section.items():
+            where = f"definitions.{key}"
+            name = self.identifier(key, where)
+            if name in taken:
+                raise self.fail(where, f"{name!r} is already declared as a {taken[name]}")
+            # Only names declared before this definition are visible: no cycles possible.
+            tree = self.expression(raw, where, frozenset(taken),
+                                   "parameters, states, inputs and earlier definitions")
+            taken[name] = "definition"
+            out.append((name, tree))
+        return tuple(out)
+
+    def dynamics(self, value: Any, states: tuple[str, ...], symbols: frozenset[str],
+                 what: str) -> tuple[ex.Expr, ...]:
+        section = self.mapping(value, "dynamics")
+        for key in section:
+            if key not in states:
+                raise self.fail(f"dynamics.{key}", f"{key!r} is not a state (states: "
+                                f"{', '.join(states)})")
+        missing = [s for s in states if s not in section]
+        if missing:
+            raise self.fail("dynamics", f"no entry for state {missing[0]!r} (one entry per "
+                            "state is required)")
+        return tuple(self.expression(section[s], f"dynamics.{s}", symbols, what)
+                     for s in states)
+
+    def mass_matrix(self, value: Any, states: tuple[str, ...], symbols: frozenset[str],
+                    what: str) -> MassMatrix | None:
+        if value is None:
+            return None
+        section = self.mapping(value, "mass_matrix")
+        self.keys(section, "mass_matrix", MASS_KEYS, MASS_KEYS)
+        seq = self.sequence(section["states"], "mass_matrix.states")
+        if not seq:
+            raise self.fail("mass_matrix.states", "at least one state is required")
+        chosen: list[str] = []
+        for i, item in enumerate(seq):
+            key = f"mass_matrix.states[{i}]"
+            if not isinstance(item, str) or item not in states:
+                raise self.fail(key, f"{item!r} is not a state")
+            if item in chosen:
+                raise self.fail(key, f"state {item!r} is listed twice")
+            chosen.append(item)
+        n = len(chosen)
+        rows = self.sequence(section["matrix"], "mass_matrix.matrix")
+        if len(rows) != n:
+            raise self.fail("mass_matrix.matrix", f"expected {n} rows (one per listed state), "
+                            f"got {len(rows)}")
+        matrix = []
+        for i, row in enumerate(rows):
+            key = f"mass_matrix.matrix[{i}]"
+            entries = self.sequence(row, key)
+            if len(entries) != n:
+                raise self.fail(key, f"expected {n} entries, got {len(entries)}")
+            matrix.append(tuple(self.expression(e, f"{key}[{j}]", symbols, what)
+                                for j, e in enumerate(entries)))
+        return MassMatrix(tuple(chosen), tuple(matrix))
+
+    def outputs(self, value: Any, symbols: frozenset[str], taken: dict[str, str],
+                what: str) -> tuple[tuple[str, ex.Expr], ...]:
+        section = self.mapping(value, "outputs")
+        if not section:
+            raise self.fail("outputs", "at least one output is required")
+        out = []
+        for key, raw in section.items():
+            where = f"outputs.{key}"
+            name = self.identifier(key, where)
+            tree = self.expression(raw, where, symbols, what)
+            if name in taken:
+                if taken[name] not in ("state", "definition"):
+                    raise self.fail(where, f"{name!r} is already declared as a {taken[name]}")
+                if tree != ex.Name(name):
+                    raise self.fail(where, f"output {name!r} has the name of a "
+                                    f"{taken[name]} but a different expression")
+            out.append((name, tree))
+        return tuple(out)
+
+    def constraints(self, value: Any, states: tuple[str, ...], definitions: set[str],
+                    outputs: tuple[tuple[str, ex.Expr], ...]) -> tuple[Constraint, ...]:
+        if value is None:
+            return ()
+        section = self.mapping(value, "constraints")
+        output_names = {n for n, _ in outputs}
+        out = []
+        for key, raw in section.items():
+            where = f"constraints.{key}"
+            if key in states:
+                kind = "state"
+            elif key in definitions:
+                kind = "definition"
+            elif key in output_names:
+                kind = "output"
+            else:
+                raise self.fail(where, f"{key!r} is not a state, definition or output")
+            out.append(Constraint(str(key), kind, self.bound(raw, where)))
+        return tuple(out)
+
+    def input_bounds(self, value: Any, inputs: tuple[str, ...]) -> tuple[Bound, ...]:
+        bounds = {name: Bound(None, None) for name in inputs}
+        if value is None:
+            return tuple(bounds.values())
+        section = self.mapping(value, "input_bounds")
+        for key, raw in section.items():
+            where = f"input_bounds.{key}"
+            if key not in bounds:
+                raise self.fail(where, f"{key!r} is not an input (inputs: {', '.join(inputs)})")
+            bounds[key] = self.bound(raw, where)
+        return tuple(bounds.values())
+
+    def weights(self, value: Any, key: str, count: int, what: str,
+                strictly_positive: bool) -> tuple[float, ...]:
+        seq = self.sequence(value, key)
+        if len(seq) != count:
+            raise self.fail(key, f"expected {count} weights (one per {what}), got {len(seq)}")
+        out = []
+        for i, w in enumerate(seq):
+            number = self.number(w, f"{key}[{i}]")
+            if number < 0.0 or (strictly_positive and number == 0.0):
+                sign = "positive" if strictly_positive else "non-negative"
+                raise self.fail(f"{key}[{i}]", f"weight must be {sign}, got {w!r}")
+            out.append(number)
+        return tuple(out)
+
+    def mpc(self, value: Any, ny: int, nu: int) -> MpcSettings:
+        section = self.mapping(value, "mpc")
+        self.keys(section, "mpc", MPC_KEYS, MPC_KEYS)
+        ts = self.positive(section["sample_time"], "mpc.sample_time")
+        horizon = self.integer(section["horizon"], "mpc.horizon", 1, MAX_HORIZON)
+        q = self.weights(section["output_weights"], "mpc.output_weights", ny, "output", False)
+        # R > 0 keeps the condensed Hessian positive definite whatever the outputs see.
+        r = self.weights(section["input_rate_weights"], "mpc.input_rate_weights", nu, "input",
+                         True)
+        return MpcSettings(ts, horizon, q, r)
+
+    def solver(self, value: Any) -> SolverSettings:
+        if value is None:
+            return SolverSettings()
+        section = self.mapping(value, "solver")
+        self.keys(section, "solver", SOLVER_KEYS)
+        defaults = SolverSettings()
+        return SolverSettings(
+            max_iter=self.integer(section.get("max_iter", defaults.max_iter),
+                                  "solver.max_iter", 1, 1_000_000),
+            eps_abs=self.positive(section.get("eps_abs", defaults.eps_abs), "solver.eps_abs"),
+            eps_rel=self.positive(section.get("eps_rel", defaults.eps_rel), "solver.eps_rel"),
+        )
+
+    def simulation(self, value: Any, nx: int, nu: int,
+                   parameters: frozenset[str]) -> SimulationSettings:
+        zero = ex.Num(0)
+        if value is None:
+            return SimulationSettings((zero,) * nx, (zero,) * nu)
+        section = self.mapping(value, "simulation")
+        self.keys(section, "simulation", SIMULATION_KEYS)
+
+        def vector(key: str, count: int, what: str) -> tuple[ex.Expr, ...]:
+            if key not in section:
+                return (zero,) * count
+            seq = self.sequence(section[key], f"simulation.{key}")
+            if len(seq) != count:
+                raise self.fail(f"simulation.{key}", f"expected {count} values (one per "
+                                f"{what}), got {len(seq)}")
+            return tuple(self.expression(v, f"simulation.{key}[{i}]", parameters, "parameters")
+                         for i, v in enumerate(seq))
+
+        return SimulationSettings(vector("initial_state", nx, "state"),
+                                  vector("initial_input", nu, "input"))
+
+
+def _kind(value: object) -> str:
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return "a boolean"
+    if isinstance(value, str):
+        return f"the text {value[:40]!r}"
+    if isinstance(value, (int, float)):
+        return f"the number {value!r}"
+    if isinstance(value, list):
+        return "a list"
+    if isinstance(value, Mapping):
+        return "a mapping"
+    return type(value).__name__

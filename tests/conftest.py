@@ -1,0 +1,45 @@
+"""Shared fixtures: the examples, loaded once per session."""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from slmpcgen.numeric import NumericModel
+from slmpcgen.simulate import initial_conditions
+from slmpcgen.spec import ModelSpec, load_spec
+from slmpcgen.symbolic import build_symbolic
+
+ROOT = Path(__file__).resolve().parent.parent
+EXAMPLES = ROOT / "examples"
+EXAMPLE_MODELS = sorted(p.stem for p in EXAMPLES.glob("*.yaml"))
+
+
+@lru_cache(maxsize=None)
+def example(name: str) -> tuple[ModelSpec, NumericModel]:
+    spec = load_spec(EXAMPLES / f"{name}.yaml")
+    return spec, NumericModel(build_symbolic(spec))
+
+
+def random_points(name: str, count: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Seeded points around the example's initial condition: states perturbed by 0.3 (plus
+    10% of their size), inputs spread over their bounds (or +-1 where unbounded)."""
+    spec, _ = example(name)
+    x0, u0 = initial_conditions(spec)
+    rng = np.random.default_rng(seed)
+    points = []
+    for _ in range(count):
+        x = x0 + rng.normal(size=spec.nx) * (0.3 + 0.1 * np.abs(x0))
+        u = np.array([rng.uniform(-1.0 if b.lower is None else b.lower,
+                                  1.0 if b.upper is None else b.upper)
+                      for b in spec.input_bounds])
+        points.append((x, u))
+    return points
+
+
+@pytest.fixture(params=EXAMPLE_MODELS)
+def example_name(request: pytest.FixtureRequest) -> str:
+    return str(request.param)

@@ -1,0 +1,57 @@
+"""Closed loops of the reference controller on the examples, judged on the nonlinear plant."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import EXAMPLES, example
+from slmpcgen.reference import ReferenceController
+from slmpcgen.simulate import SimulationResult, initial_conditions, load_reference, simulate
+
+
+def run(name: str, reference_csv: str) -> SimulationResult:
+    spec, model = example(name)
+    reference = load_reference(EXAMPLES / reference_csv, spec, None)
+    x0, u0 = initial_conditions(spec)
+    return simulate(spec, model, ReferenceController(spec, model=model), reference, x0, u0)
+
+
+@pytest.fixture(scope="module")
+def vsa() -> SimulationResult:
+    return run("vsa_reaction_wheel", "vsa_reference_16s.csv")
+
+
+def test_vsa_initial_state_is_the_equilibrium_at_the_first_reference() -> None:
+    spec, model = example("vsa_reaction_wheel")
+    x0, u0 = initial_conditions(spec)
+    assert np.abs(model.dynamics(x0, u0)).max() < 1e-9
+    reference = load_reference(EXAMPLES / "vsa_reference_16s.csv", spec, None)
+    np.testing.assert_allclose(model.outputs(x0, u0), reference.values[0], atol=1e-15)
+
+
+def test_vsa_tracks_the_16s_reference(vsa: SimulationResult) -> None:
+    m = vsa.metrics
+    assert len(vsa.t) == 1601
+    psi_rmse_deg = np.degrees(m.rmse[0])
+    # a careful implementation reaches about 1.75 deg on this stand-in trajectory
+    assert psi_rmse_deg <= 1.80, psi_rmse_deg
+    assert dict(m.status_counts) == {"solved": 1601}
+
+
+def test_vsa_respects_bounds_and_constraints_on_the_plant(vsa: SimulationResult) -> None:
+    m = vsa.metrics
+    assert max(m.max_input_violation) == 0.0
+    # The QP holds the constraints on the linearized prediction up to the solver tolerance;
+    # the plant is nonlinear, so a small violation remains: at most 5e-3 of the units.
+    for name, violation in zip(m.constraint_names, m.max_violation):
+        assert violation <= 5e-3, (name, violation)
+
+
+def test_preview_is_clipped_at_the_end() -> None:
+    spec, _ = example("vsa_reaction_wheel")
+    reference = load_reference(EXAMPLES / "vsa_reference_16s.csv", spec, None)
+    last = len(reference.t) - 1
+    preview = reference.preview(last - 3, spec.mpc.horizon)
+    np.testing.assert_array_equal(preview[:3], reference.values[last - 2:])
+    np.testing.assert_array_equal(preview[3:], np.tile(reference.values[last], (17, 1)))
