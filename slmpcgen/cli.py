@@ -10,7 +10,6 @@ from collections.abc import Callable, Iterable, Iterator
 from typing import TypeVar
 
 import click
-import numpy as np
 
 from .errors import SlmpcgenError
 from .layout import make_layout
@@ -54,7 +53,8 @@ def check(model: str) -> None:
 
 def summary(spec: ModelSpec) -> str:
     """What ``check`` prints: dimensions of the model and of the condensed QP."""
-    layout = make_layout(spec, build_symbolic(spec))
+    build_symbolic(spec)  # symbolic checks (constant arithmetic, finiteness)
+    layout = make_layout(spec)
     mass = spec.mass_matrix
     lines = [
         f"model {spec.name}: {spec.file} (ok)",
@@ -114,9 +114,9 @@ def metrics_table(spec: ModelSpec, result: SimulationResult) -> str:
     duration = result.t[-1] if len(result.t) else 0.0
     lines = [f"closed loop: {spec.name}, {len(result.t)} steps ({duration:g} s), "
              "reference controller (numpy + osqp)", "",
-             f"{'output':<12}{'RMSE':>14}{'max |error|':>14}{'RMSE [deg]':>12}"]
+             f"{'output':<12}{'RMSE':>14}{'max |error|':>14}"]
     for name, rmse, worst in zip(m.output_names, m.rmse, m.max_abs_error):
-        lines.append(f"{name:<12}{rmse:>14.6g}{worst:>14.6g}{np.degrees(rmse):>12.4f}")
+        lines.append(f"{name:<12}{rmse:>14.6g}{worst:>14.6g}")
     lines += ["", f"{'constraint':<12}{'min':>12}{'max':>12}{'max violation':>16}"]
     for c, v in zip(spec.constraints, m.max_violation):
         lo = "-inf" if c.bound.lower is None else f"{c.bound.lower:g}"
@@ -126,7 +126,8 @@ def metrics_table(spec: ModelSpec, result: SimulationResult) -> str:
         lo = "-inf" if b.lower is None else f"{b.lower:g}"
         hi = "inf" if b.upper is None else f"{b.upper:g}"
         lines.append(f"{name + ' (in)':<12}{lo:>12}{hi:>12}{v:>16.3g}")
-    lines += ["", "solver status: " + ", ".join(f"{s} {n}" for s, n in m.status_counts),
+    lines += ["", "solver status: " + ", ".join(f"{s} {n}" for s, n in m.status_counts)
+              + f" ({m.failures} not solved)",
               f"step time [us]: median {m.step_seconds_median * 1e6:.0f}, "
               f"p90 {m.step_seconds_p90 * 1e6:.0f}, max {m.step_seconds_max * 1e6:.0f}"]
     return "\n".join(lines)

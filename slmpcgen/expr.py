@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import ast
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Literal, Union
 
@@ -30,6 +31,11 @@ CONSTANTS: frozenset[str] = frozenset({"pi"})
 MAX_EXPRESSION_CHARS = 20_000
 MAX_NODES = 5_000
 MAX_DEPTH = 60
+#: Terms of an expression once the definitions it uses are substituted (sympy works on the
+#: substituted tree: ``d1: d0*cos(d0)``, ``d2: d1*cos(d1)``, ... doubles it at each step).
+MAX_EXPANDED_NODES = 20_000
+#: How much of an expression an error message quotes.
+MAX_QUOTED_CHARS = 60
 #: An integer power larger than this is almost surely a typo and makes sympy expand huge terms.
 MAX_INTEGER_EXPONENT = 64
 #: Integer literals must be exactly representable as doubles.
@@ -121,13 +127,20 @@ def parse(text: object) -> Expr:
     try:
         tree = ast.parse(text.strip(), mode="eval")
     except SyntaxError as exc:
-        raise ExpressionError(f"syntax error in expression {text!r}: {exc.msg}") from None
+        raise ExpressionError(f"syntax error in expression {_excerpt(text)}: {exc.msg}") \
+            from None
     except (RecursionError, MemoryError, ValueError):
         raise ExpressionError("expression is nested too deeply") from None
     count = sum(1 for _ in ast.walk(tree))
     if count > MAX_NODES:
         raise ExpressionError(f"expression has more than {MAX_NODES} terms")
     return _convert(tree.body, 0)
+
+
+def _excerpt(text: str) -> str:
+    if len(text) <= MAX_QUOTED_CHARS:
+        return repr(text)
+    return f"{text[:MAX_QUOTED_CHARS]!r}... ({len(text)} characters)"
 
 
 def _yaml_kind(value: object) -> str:
@@ -223,3 +236,20 @@ def names(expr: Expr) -> frozenset[str]:
     if isinstance(expr, BinOp):
         return names(expr.left) | names(expr.right)
     return frozenset().union(*(names(a) for a in expr.args))
+
+
+def expanded_size(expr: Expr, sizes: Mapping[str, int]) -> int:
+    """Number of nodes of ``expr`` with each name in ``sizes`` counted as that many nodes.
+
+    With ``sizes`` the expanded sizes of the definitions, this is the size of the tree the
+    symbolic stage builds, computed without building it.
+    """
+    if isinstance(expr, Name):
+        return sizes.get(expr.id, 1)
+    if isinstance(expr, Num):
+        return 1
+    if isinstance(expr, Neg):
+        return 1 + expanded_size(expr.operand, sizes)
+    if isinstance(expr, BinOp):
+        return 1 + expanded_size(expr.left, sizes) + expanded_size(expr.right, sizes)
+    return 1 + sum(expanded_size(a, sizes) for a in expr.args)

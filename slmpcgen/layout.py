@@ -4,10 +4,14 @@ Decision variables are the input increments ``du = [du_0; ...; du_{N-1}]`` (``N`
 ``u_i = u_{k-1} + du_0 + ... + du_i``). Constraint rows come in two time-major groups:
 
 1. ``g`` rows: for predicted step ``i = 1..N`` and each spec constraint ``c``, row
-   ``(i-1)*n_g + c`` bounds ``g_c(x_{k+i}, u_{k+min(i, N-1)})`` (the input is held after the
-   horizon, so a constraint or output that depends on ``u`` is defined at ``i = N`` too);
+   ``(i-1)*n_g + c`` bounds ``g_c(x_{k+i}, u_{k+i-1})``;
 2. input rows: for step ``i = 0..N-1`` and each bounded input ``b``, row
    ``N*n_g + i*n_b + b`` bounds ``u_{k+i}[b]``.
+
+A function of the state and the input at predicted step ``i`` is evaluated with the input that
+acted over the interval ending there, ``u_{k+i-1}`` (its left limit at ``t_{k+i}`` under
+zero-order hold). So every input of the horizon, ``u_k`` included, enters the constraint rows,
+and no input beyond the horizon is needed. Outputs follow the same convention.
 
 The structural pattern is what the generated solver is built from: it must contain every entry
 that can ever be non-zero, whatever the linearization point (a pattern read off one numerical
@@ -22,7 +26,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .spec import ModelSpec
-from .symbolic import SymbolicModel
 
 Array = NDArray[np.float64]
 Mask = NDArray[np.bool_]
@@ -45,8 +48,6 @@ class QpLayout:
     u_lower: tuple[float, ...]
     u_upper: tuple[float, ...]
     bounded_inputs: tuple[int, ...]
-    g_uses_input: tuple[bool, ...]
-    y_uses_input: bool
 
     @property
     def n_var(self) -> int:
@@ -64,10 +65,6 @@ class QpLayout:
     def n_con(self) -> int:
         return self.n_g_rows + self.n_u_rows
 
-    def held_step(self, i: int) -> int:
-        """Index of the input acting at predicted step ``i`` (1..N) through ``D``."""
-        return min(i, self.horizon - 1)
-
     def p_pattern(self) -> Mask:
         """Upper triangle of the (dense) condensed Hessian."""
         return np.triu(np.ones((self.n_var, self.n_var), dtype=bool))
@@ -77,9 +74,8 @@ class QpLayout:
         n, nu = self.horizon, self.nu
         mask = np.zeros((self.n_con, self.n_var), dtype=bool)
         for i in range(1, n + 1):
-            for c in range(self.ng):
-                last = self.held_step(i) if self.g_uses_input[c] else i - 1
-                mask[(i - 1) * self.ng + c, : (last + 1) * nu] = True
+            # x_{k+i} and u_{k+i-1} depend on du_0 .. du_{i-1}
+            mask[(i - 1) * self.ng : i * self.ng, : i * nu] = True
         nb = len(self.bounded_inputs)
         for i in range(n):
             for b, inp in enumerate(self.bounded_inputs):
@@ -88,14 +84,13 @@ class QpLayout:
         return mask
 
 
-def make_layout(spec: ModelSpec, model: SymbolicModel) -> QpLayout:
-    """QP layout of a spec (the symbolic model tells which functions depend on inputs)."""
+def make_layout(spec: ModelSpec) -> QpLayout:
+    """QP layout of a spec."""
     inf = float("inf")
 
     def side(value: float | None, default: float) -> float:
         return default if value is None else value
 
-    g_uses = tuple(any(e != 0 for e in model.g_u.row(c)) for c in range(model.g.rows))
     return QpLayout(
         horizon=spec.mpc.horizon, nx=spec.nx, nu=spec.nu, ny=spec.ny, ng=len(spec.constraints),
         sample_time=spec.mpc.sample_time,
@@ -105,6 +100,4 @@ def make_layout(spec: ModelSpec, model: SymbolicModel) -> QpLayout:
         u_lower=tuple(side(b.lower, -inf) for b in spec.input_bounds),
         u_upper=tuple(side(b.upper, inf) for b in spec.input_bounds),
         bounded_inputs=spec.bounded_inputs,
-        g_uses_input=g_uses,
-        y_uses_input=any(e != 0 for e in model.y_u),
     )

@@ -28,6 +28,7 @@ import scipy.linalg
 import scipy.sparse as sparse
 
 from .layout import Array, Mask, QpLayout, make_layout
+from .errors import SimulationError
 from .numeric import NumericModel
 from .spec import ModelSpec, SolverSettings
 from .symbolic import build_symbolic
@@ -146,12 +147,12 @@ def predict(layout: QpLayout, lin: Linearization, disc: Discretization, x0: Arra
         x_free[i], Sx[i] = state, sens
 
     def affine_map(J_x: Array, J_u: Array, c: Array) -> tuple[Array, Array]:
-        """Stack ``J_x x_i + J_u u_{held(i)} + c`` over ``i = 1..N``."""
+        """Stack ``J_x x_i + J_u u_{i-1} + c`` over ``i = 1..N`` (see :mod:`.layout`)."""
         rows = J_x.shape[0]
         S = np.einsum("ab,iblm->ialm", J_x, Sx)
         free = x_free @ J_x.T + J_u @ u_prev + c
         for i in range(1, n + 1):
-            S[i - 1, :, : layout.held_step(i) + 1, :] += J_u[:, None, :]
+            S[i - 1, :, :i, :] += J_u[:, None, :]
         return S.reshape(n * rows, n * nu), free.reshape(n * rows)
 
     Sy, y_free = affine_map(lin.C_c, lin.D_c, lin.y_c)
@@ -209,7 +210,7 @@ class ReferenceController:
                  model: NumericModel | None = None) -> None:
         self.spec = spec
         self.model = model if model is not None else NumericModel(build_symbolic(spec))
-        self.layout = make_layout(spec, self.model.model)
+        self.layout = make_layout(spec)
         self.settings = solver if solver is not None else spec.solver
         self._p_mask = self.layout.p_pattern()
         self._a_mask = self.layout.a_pattern()
@@ -237,7 +238,17 @@ class ReferenceController:
         preview = np.asarray(preview, dtype=float)
         if preview.shape != (self.layout.horizon, self.layout.ny):
             raise ValueError(f"preview must be {self.layout.horizon} x {self.layout.ny}")
-        lin, disc, pred, qp = self.build_qp(x, preview)
+        if not np.all(np.isfinite(x)) or not np.all(np.isfinite(preview)):
+            raise SimulationError("the measured state or the reference is not finite")
+        try:
+            lin, disc, pred, qp = self.build_qp(x, preview)
+        except np.linalg.LinAlgError:
+            raise SimulationError("the mass matrix is singular at the measured state") from None
+        for name in ("P", "q", "A", "l", "u"):
+            value = getattr(qp, name)
+            if np.any(np.isnan(value)) or (name in "PqA" and not np.all(np.isfinite(value))):
+                raise SimulationError(f"the QP array {name} is not finite at the measured state "
+                                      "(the model is undefined there)")
         start = time.perf_counter()
         du, status, iterations = self._solve(qp)
         elapsed = time.perf_counter() - start

@@ -35,7 +35,17 @@ class Controller(Protocol):
 
     def reset(self, u_prev: Array) -> None: ...
 
-    def step(self, x: Array, preview: Array) -> object: ...
+    def step(self, x: Array, preview: Array) -> StepOutcome: ...
+
+
+class StepOutcome(Protocol):
+    """What the closed loop reads of a controller step."""
+
+    @property
+    def u(self) -> Array: ...
+
+    @property
+    def status(self) -> str: ...
 
 
 @dataclass(frozen=True)
@@ -191,22 +201,33 @@ def simulate(spec: ModelSpec, model: NumericModel, controller: Controller, refer
             raise SimulationError(f"plant state is not finite at t = {reference.t[k]:.4f} s")
         xs[k] = x
         start = time.perf_counter()
-        result = controller.step(x, reference.preview(k, horizon))
+        try:
+            result = controller.step(x, reference.preview(k, horizon))
+        except SimulationError as exc:
+            raise SimulationError(f"at t = {reference.t[k]:.4f} s: {exc}") from None
         seconds[k] = time.perf_counter() - start
-        u = np.asarray(getattr(result, "u"), dtype=float)
-        statuses.append(str(getattr(result, "status")))
+        u = np.asarray(result.u, dtype=float)
+        statuses.append(str(result.status))
         us[k] = u
         if k == n - 1:
             break
-        sol = solve_ivp(rhs, (0.0, ts), x, method="DOP853", rtol=PLANT_RTOL, atol=PLANT_ATOL,
-                        args=(u,))
+        try:
+            sol = solve_ivp(rhs, (0.0, ts), x, method="DOP853", rtol=PLANT_RTOL,
+                            atol=PLANT_ATOL, args=(u,))
+        except np.linalg.LinAlgError:
+            raise SimulationError(f"the mass matrix of the plant is singular during "
+                                  f"t = {reference.t[k]:.4f} .. {reference.t[k] + ts:.4f} s") \
+                from None
         if not sol.success:
             raise SimulationError(f"plant integration failed at t = {reference.t[k]:.4f} s: "
                                   f"{sol.message}")
         x = sol.y[:, -1]
 
-    ys = np.array([model.outputs(xs[k], us[k]) for k in range(n)])
-    gs = np.array([model.constraints(xs[k], us[k]) for k in range(n)]).reshape(n, -1)
+    # Outputs and constraint functions at t_k with the input that acted up to t_k (the
+    # convention of the prediction, see slmpcgen.layout): u_{k-1}, and u0 at k = 0.
+    acting = np.vstack([np.asarray(u0, dtype=float)[None, :], us[:-1]])
+    ys = np.array([model.outputs(xs[k], acting[k]) for k in range(n)])
+    gs = np.array([model.constraints(xs[k], acting[k]) for k in range(n)]).reshape(n, -1)
     metrics = measure(spec, ys, reference.values, gs, us, statuses, seconds)
     return SimulationResult(t=reference.t, x=xs, u=us, y=ys, r=reference.values, g=gs,
                             statuses=tuple(statuses), step_seconds=seconds, metrics=metrics)
@@ -241,9 +262,9 @@ def measure(spec: ModelSpec, y: Array, r: Array, g: Array, u: Array, statuses: l
 
 
 def write_trajectory(path: str | Path, spec: ModelSpec, result: SimulationResult) -> None:
-    """Write the run as CSV: t, states, inputs, outputs, references, constraint functions,
-    solver status and step time."""
-    header = ["t", *spec.states, *spec.inputs, *spec.output_names,
+    """Write the run as CSV: t, states, inputs, outputs (``y_<name>``), references
+    (``<name>_ref``), constraint functions (``g_<name>``), solver status and step time."""
+    header = ["t", *spec.states, *spec.inputs, *(f"y_{n}" for n in spec.output_names),
               *(f"{n}_ref" for n in spec.output_names),
               *(f"g_{c.name}" for c in spec.constraints), "status", "step_us"]
     with open(path, "w", newline="", encoding="utf-8") as handle:

@@ -170,6 +170,8 @@ class _Validator:
     def __init__(self, file: str) -> None:
         self.file = file
         self.prefix = ""
+        #: Expanded size (:func:`expr.expanded_size`) of each definition read so far.
+        self.expanded: dict[str, int] = {}
 
     def fail(self, key: str, reason: str) -> ModelFileError:
         return ModelFileError(self.file, key, reason)
@@ -199,7 +201,11 @@ class _Validator:
     def number(self, value: Any, key: str) -> float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise self.fail(key, f"expected a number, got {_kind(value)}")
-        result = float(value)
+        try:
+            result = float(value)
+        except OverflowError:  # an int beyond the double range
+            raise self.fail(key, "expected a finite number, got an integer too large "
+                            "for a double") from None
         if not math.isfinite(result):
             raise self.fail(key, f"expected a finite number, got {value!r}")
         return result
@@ -250,6 +256,9 @@ class _Validator:
         if unknown:
             raise self.fail(key, f"undeclared name {unknown[0]!r} (an expression here may use "
                             f"{what})")
+        if ex.expanded_size(tree, self.expanded) > ex.MAX_EXPANDED_NODES:
+            raise self.fail(key, f"expression has more than {ex.MAX_EXPANDED_NODES} terms once "
+                            "the definitions it uses are substituted")
         return tree
 
     def bound(self, value: Any, key: str) -> Bound:
@@ -279,7 +288,7 @@ class _Validator:
 
     def claim(self, name: str, key: str, taken: dict[str, str], what: str) -> None:
         if name in taken:
-            raise self.fail(key, f"{name!r} is already declared as a {taken[name]}")
+            raise self.fail(key, f"{name!r} is already declared as {_a(taken[name])}")
         taken[name] = what
 
     # -- sections -------------------------------------------------------------------------------
@@ -344,11 +353,12 @@ class _Validator:
             where = f"definitions.{key}"
             name = self.identifier(key, where)
             if name in taken:
-                raise self.fail(where, f"{name!r} is already declared as a {taken[name]}")
+                raise self.fail(where, f"{name!r} is already declared as {_a(taken[name])}")
             # Only names declared before this definition are visible: no cycles possible.
             tree = self.expression(raw, where, frozenset(taken),
                                    "parameters, states, inputs and earlier definitions")
             taken[name] = "definition"
+            self.expanded[name] = ex.expanded_size(tree, self.expanded)
             out.append((name, tree))
         return tuple(out)
 
@@ -410,7 +420,7 @@ class _Validator:
             tree = self.expression(raw, where, symbols, what)
             if name in taken:
                 if taken[name] not in ("state", "definition"):
-                    raise self.fail(where, f"{name!r} is already declared as a {taken[name]}")
+                    raise self.fail(where, f"{name!r} is already declared as {_a(taken[name])}")
                 if tree != ex.Name(name):
                     raise self.fail(where, f"output {name!r} has the name of a "
                                     f"{taken[name]} but a different expression")
@@ -507,6 +517,11 @@ class _Validator:
 
         return SimulationSettings(vector("initial_state", nx, "state"),
                                   vector("initial_input", nu, "input"))
+
+
+def _a(noun: str) -> str:
+    """The noun with its indefinite article ("an input", "a state")."""
+    return f"an {noun}" if noun[:1] in ("a", "e", "i", "o", "u") else f"a {noun}"
 
 
 def _kind(value: object) -> str:

@@ -27,6 +27,9 @@ _FUNCTIONS: dict[str, sp.Function] = {
     "exp": sp.exp, "log": sp.log, "sqrt": sp.sqrt,
 }
 _DOUBLE_MAX = 1.7976931348623157e308
+#: Exact constants (integers, numerator and denominator of fractions) stay below this many bits:
+#: beyond it exact arithmetic gets slow and Python refuses to print them (4300 digits).
+_MAX_CONSTANT_BITS = 4096
 
 
 @dataclass(frozen=True)
@@ -128,20 +131,33 @@ class _Builder:
             # A constant power with a float part is evaluated in binary64, so a chain like
             # 10.0**(10**10) cannot make sympy compute with huge numbers.
             return sp.Float(math.pow(float(left), float(right)))
-        if left.is_Integer and right.is_Integer and abs(int(right)) * max(
-                1, int(abs(left)).bit_length()) > 4096:
+        if left.is_Rational and right.is_Integer and abs(int(right)) * max(
+                1, _bits(left)) > _MAX_CONSTANT_BITS:
             raise OverflowError("constant power is too large")
         return left**right
 
     def _check_finite(self, value: sp.Expr, key: str) -> None:
         for atom in value.atoms(sp.Number):
+            if atom.is_Rational and _bits(atom) > _MAX_CONSTANT_BITS:
+                raise ModelFileError(self.spec.file, key, "constant arithmetic gives a number "
+                                     f"of more than {_MAX_CONSTANT_BITS} bits")
             if atom.is_Float or atom.is_Rational:
                 magnitude = abs(float(atom)) if abs(atom) < 10**400 else math.inf
                 if not magnitude <= _DOUBLE_MAX:
                     raise ModelFileError(self.spec.file, key,
-                                         f"constant {atom} is not a finite double")
+                                         f"constant {sp.Float(atom, 4)} is not a finite double")
         if value.has(sp.zoo, sp.oo, -sp.oo, sp.nan):
             raise ModelFileError(self.spec.file, key, "expression is infinite or undefined")
+        # sqrt(-1) becomes I and log(-1) I*pi; acos(2) stays unevaluated but is not real either.
+        if value.has(sp.I) or any(f.is_number and f.is_extended_real is False
+                                  for f in value.atoms(sp.Function)):
+            raise ModelFileError(self.spec.file, key, "expression has a constant that is not a "
+                                 "real number (a function outside its domain)")
+
+
+def _bits(value: sp.Rational) -> int:
+    """Bits of the larger of the numerator and denominator of an exact constant."""
+    return max(int(abs(value.p)).bit_length(), int(value.q).bit_length())
 
 
 def build_symbolic(spec: ModelSpec) -> SymbolicModel:

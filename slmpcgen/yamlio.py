@@ -19,6 +19,10 @@ from .errors import ModelFileError
 #: A model file is a few kilobytes; anything this large is not a model file.
 MAX_FILE_BYTES = 1_000_000
 MAX_NESTING = 20
+#: A double has at most 309 integer digits; longer integer scalars are refused unread.
+MAX_INT_CHARS = 400
+_STR_TAG = "tag:yaml.org,2002:str"
+_INT_TAG = "tag:yaml.org,2002:int"
 
 _FLOAT_12 = re.compile(
     r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
@@ -57,19 +61,39 @@ class _Loader(yaml.SafeLoader):
         finally:
             self.depth -= 1
 
-    def construct_mapping(self, node: Any, deep: bool = False) -> dict[Any, Any]:
-        seen: set[Any] = set()
-        for key_node, _ in node.value:
-            key = self.construct_object(key_node, deep=True)
-            if not isinstance(key, str):
-                raise ModelFileError(
-                    self.file, "", f"line {key_node.start_mark.line + 1}: key {key!r} is not "
-                    "a name")
-            if key in seen:
-                raise ModelFileError(
-                    self.file, key, f"line {key_node.start_mark.line + 1}: duplicate key")
-            seen.add(key)
-        return super().construct_mapping(node, deep=True)
+    def construct_document(self, node: Any) -> Any:
+        self._check_keys(node, "")
+        return super().construct_document(node)
+
+    def _check_keys(self, node: Any, path: str) -> None:
+        """Refuse keys that are not one-line text, duplicate keys and overlong integers.
+
+        Runs on the composed node tree (no aliases, so a tree of bounded depth) before anything
+        is constructed, so each error can name the dotted key path of the offending entry.
+        """
+        if isinstance(node, yaml.MappingNode):
+            seen: set[str] = set()
+            for key_node, value_node in node.value:
+                line = key_node.start_mark.line + 1
+                if not isinstance(key_node, yaml.ScalarNode):
+                    raise ModelFileError(self.file, path, f"line {line}: a list or mapping "
+                                         "as key is not a name")
+                key = key_node.value
+                if key_node.tag != _STR_TAG or not key.isprintable():
+                    raise ModelFileError(self.file, path, f"line {line}: key {key!r} is not "
+                                         "a name")
+                child = f"{path}.{key}" if path else key
+                if key in seen:
+                    raise ModelFileError(self.file, child, f"line {line}: duplicate key")
+                seen.add(key)
+                self._check_keys(value_node, child)
+        elif isinstance(node, yaml.SequenceNode):
+            for i, item in enumerate(node.value):
+                self._check_keys(item, f"{path}[{i}]")
+        elif node.tag == _INT_TAG and len(node.value) > MAX_INT_CHARS:
+            # Python refuses to convert decimal text of more than 4300 digits (ValueError).
+            raise ModelFileError(self.file, path, f"line {node.start_mark.line + 1}: integer "
+                                 f"with more than {MAX_INT_CHARS} digits")
 
 
 _Loader.add_implicit_resolver(
@@ -97,7 +121,13 @@ def load_yaml(path: Path, display: str) -> Any:
         raise ModelFileError(display, "", f"cannot read file ({exc.strerror})") from None
     except UnicodeDecodeError:
         raise ModelFileError(display, "", "file is not UTF-8 text") from None
-    loader = _Loader(text, display)
+    try:
+        loader = _Loader(text, display)
+    except yaml.reader.ReaderError as exc:
+        # Raised for control characters before any parsing; str(exc) spans two lines.
+        lineno = text.count("\n", 0, exc.position) + 1
+        raise ModelFileError(display, "", f"line {lineno}: character U+{exc.character:04X} is "
+                             "not allowed in YAML") from None
     try:
         return loader.get_single_data()
     except ModelFileError:
@@ -105,7 +135,9 @@ def load_yaml(path: Path, display: str) -> Any:
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark
         line = f"line {mark.line + 1}: " if mark is not None else ""
-        problem = exc.problem or exc.context or "malformed YAML"
+        # Both parts: "expected a single document in the stream, but found another document".
+        parts = [part for part in (exc.context, exc.problem) if part]
+        problem = ", ".join(parts) or "malformed YAML"
         raise ModelFileError(display, "", f"{line}YAML syntax error: {problem}") from None
     except yaml.YAMLError as exc:
         raise ModelFileError(display, "", f"YAML error: {exc}") from None

@@ -15,7 +15,7 @@ TOL = 1.0e-10
 
 def test_prediction_reproduces_step_by_step_simulation(example_name: str) -> None:
     spec, model = example(example_name)
-    layout = make_layout(spec, model.model)
+    layout = make_layout(spec)
     n, nu = layout.horizon, layout.nu
     rng = np.random.default_rng(6)
     for x, u_prev in random_points(example_name, 5, seed=7):
@@ -28,7 +28,7 @@ def test_prediction_reproduces_step_by_step_simulation(example_name: str) -> Non
         state, xs, ys, gs = x, [], [], []
         for i in range(1, n + 1):
             state = disc.A_d @ state + disc.B_d @ u_seq[i - 1] + disc.K_d
-            held = u_seq[min(i, n - 1)]
+            held = u_seq[i - 1]  # the input acting over the interval ending at step i
             xs.append(state)
             ys.append(lin.C_c @ state + lin.D_c @ held + lin.y_c)
             gs.append(lin.G_c @ state + lin.H_c @ held + lin.g_c)
@@ -56,7 +56,7 @@ def test_affine_output_and_constraint_maps_are_exact_for_linear_functions(
 def test_cost_equals_the_definition(example_name: str) -> None:
     """1/2 du'P du + q'du + const equals 1/2 (e'Qe + du'R du) for random du."""
     spec, model = example(example_name)
-    layout = make_layout(spec, model.model)
+    layout = make_layout(spec)
     n = layout.horizon
     rng = np.random.default_rng(9)
     for x, u_prev in random_points(example_name, 3, seed=10):

@@ -1,0 +1,2 @@
+# expect:  | file is empty
+# a model file should be here

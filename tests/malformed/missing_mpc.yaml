@@ -1,0 +1,28 @@
+# expect: mpc | required key is missing
+name: dint
+description: Double integrator with viscous friction (position x, velocity v, force f).
+parameters:
+  m: 2.0
+  c: 0.1
+  x0: 0.5
+states: [x, v]
+inputs: [f]
+definitions:
+  e: x - 1
+dynamics:
+  x: v
+  v: f - c*v
+mass_matrix:
+  states: [v]
+  matrix: [[m]]
+outputs:
+  x: x
+constraints:
+  v: [-1, 1]
+input_bounds:
+  f: [-2, 2]
+solver:
+  max_iter: 100
+simulation:
+  initial_state: [x0, 0]
+  initial_input: [0]

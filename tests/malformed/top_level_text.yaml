@@ -1,0 +1,2 @@
+# expect:  | expected a mapping, got the text
+just some text

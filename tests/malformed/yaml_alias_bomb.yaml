@@ -1,0 +1,43 @@
+# expect:  | YAML anchors are not allowed
+lol0: &a0 [lol, lol, lol, lol, lol, lol, lol, lol, lol, lol]
+lol1: &a1 [*a0, *a0, *a0, *a0, *a0, *a0, *a0, *a0, *a0, *a0]
+lol2: &a2 [*a1, *a1, *a1, *a1, *a1, *a1, *a1, *a1, *a1, *a1]
+lol3: &a3 [*a2, *a2, *a2, *a2, *a2, *a2, *a2, *a2, *a2, *a2]
+lol4: &a4 [*a3, *a3, *a3, *a3, *a3, *a3, *a3, *a3, *a3, *a3]
+lol5: &a5 [*a4, *a4, *a4, *a4, *a4, *a4, *a4, *a4, *a4, *a4]
+lol6: &a6 [*a5, *a5, *a5, *a5, *a5, *a5, *a5, *a5, *a5, *a5]
+lol7: &a7 [*a6, *a6, *a6, *a6, *a6, *a6, *a6, *a6, *a6, *a6]
+lol8: &a8 [*a7, *a7, *a7, *a7, *a7, *a7, *a7, *a7, *a7, *a7]
+lol9: &a9 [*a8, *a8, *a8, *a8, *a8, *a8, *a8, *a8, *a8, *a8]
+name: dint
+description: Double integrator with viscous friction (position x, velocity v, force f).
+parameters:
+  m: 2.0
+  c: 0.1
+  x0: 0.5
+states: [x, v]
+inputs: [f]
+definitions:
+  e: x - 1
+dynamics:
+  x: v
+  v: f - c*v
+mass_matrix:
+  states: [v]
+  matrix: [[m]]
+outputs:
+  x: x
+constraints:
+  v: [-1, 1]
+input_bounds:
+  f: [-2, 2]
+mpc:
+  sample_time: 0.1
+  horizon: 10
+  output_weights: [1.0]
+  input_rate_weights: [0.01]
+solver:
+  max_iter: 100
+simulation:
+  initial_state: [x0, 0]
+  initial_input: [0]

@@ -1,0 +1,60 @@
+"""The command line as a user sees it: output, files written, exit codes."""
+
+from __future__ import annotations
+
+import csv
+
+from click.testing import CliRunner
+
+from conftest import EXAMPLES
+from slmpcgen.cli import main
+
+VSA = str(EXAMPLES / "vsa_reaction_wheel.yaml")
+VSA_REF = str(EXAMPLES / "vsa_reference_16s.csv")
+
+
+def test_check_prints_dimensions_and_qp_size() -> None:
+    result = CliRunner().invoke(main, ["check", VSA])
+    assert result.exit_code == 0, result.output
+    assert "states         7  psi, dpsi, dzeta, th1, th2, dth1, dth2" in result.output
+    assert "mass matrix 2x2" in result.output
+    # 20 steps x 3 inputs; 20 x 5 constraint rows + 20 x 3 input-bound rows
+    assert "60 variables, 160 constraint rows (100 state/output, 60 input)" in result.output
+
+
+def test_check_every_example(example_name: str) -> None:
+    result = CliRunner().invoke(main, ["check", str(EXAMPLES / f"{example_name}.yaml")])
+    assert result.exit_code == 0, result.output
+
+
+def test_simulate_prints_metrics_and_writes_the_trajectory(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    out = tmp_path / "run.csv"
+    result = CliRunner().invoke(main, ["simulate", VSA, "--reference", VSA_REF,
+                                       "--duration", "0.5", "--csv", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "51 steps (0.5 s)" in result.output
+    assert "solver status: solved 51 (0 not solved)" in result.output
+    for word in ("psi", "dpsi", "delta1", "Iw (in)", "step time [us]: median"):
+        assert word in result.output
+    with open(out, newline="") as handle:
+        rows = list(csv.reader(handle))
+    assert rows[0][:3] == ["t", "psi", "dpsi"] and "y_psi" in rows[0]
+    assert "psi_ref" in rows[0] and rows[0][-2:] == ["status", "step_us"]
+    assert len(rows) == 52
+    assert float(rows[-1][0]) == 0.5
+
+
+def test_bad_reference_is_one_line_exit_2(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    bad = tmp_path / "ref.csv"
+    bad.write_text("t,psi_ref\n0,1\n0.01,2\n")
+    result = CliRunner().invoke(main, ["simulate", VSA, "--reference", str(bad)])
+    assert result.exit_code == 2
+    assert result.stderr.count("\n") == 1
+    assert result.stderr.startswith(f"error: {bad}: no column 'dpsi' or 'dpsi_ref'")
+
+
+def test_missing_model_file_is_one_line_exit_2(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    result = CliRunner().invoke(main, ["check", str(tmp_path / "nope.yaml")])
+    assert result.exit_code == 2
+    assert result.stderr == f"error: {tmp_path / 'nope.yaml'}: cannot read file " \
+        "(No such file or directory)\n"
