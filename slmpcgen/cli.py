@@ -15,8 +15,13 @@ from .errors import SlmpcgenError
 from .layout import make_layout
 from .numeric import NumericModel
 from .reference import ReferenceController
-from .simulate import (SimulationResult, initial_conditions, load_reference, simulate,
-                       write_trajectory)
+from .simulate import (
+    SimulationResult,
+    initial_conditions,
+    load_reference,
+    simulate,
+    write_trajectory,
+)
 from .spec import ModelSpec, load_spec
 from .symbolic import build_symbolic
 

@@ -13,9 +13,9 @@ from __future__ import annotations
 
 import ast
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Literal, Union
+from typing import Literal
 
 from .errors import ExpressionError
 
@@ -31,6 +31,8 @@ CONSTANTS: frozenset[str] = frozenset({"pi"})
 MAX_EXPRESSION_CHARS = 20_000
 MAX_NODES = 5_000
 MAX_DEPTH = 60
+#: Flat chains of + - (or * /) at least this long are stored as balanced trees.
+REBALANCE_CHAIN = 16
 #: Terms of an expression once the definitions it uses are substituted (sympy works on the
 #: substituted tree: ``d1: d0*cos(d0)``, ``d2: d1*cos(d1)``, ... doubles it at each step).
 MAX_EXPANDED_NODES = 20_000
@@ -82,7 +84,7 @@ class Call:
     args: tuple[Expr, ...]
 
 
-Expr = Union[Num, Name, Neg, BinOp, Call]
+Expr = Num | Name | Neg | BinOp | Call
 
 _BINOPS: dict[type, BinaryOp] = {
     ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/", ast.Pow: "**",
@@ -130,8 +132,9 @@ def parse(text: object) -> Expr:
         raise ExpressionError(f"syntax error in expression {_excerpt(text)}: {exc.msg}") \
             from None
     except (RecursionError, MemoryError, ValueError):
-        raise ExpressionError("expression is nested too deeply") from None
-    count = sum(1 for _ in ast.walk(tree))
+        raise ExpressionError("expression is too long or nested too deeply for the parser") \
+            from None
+    count = sum(1 for n in ast.walk(tree) if isinstance(n, ast.expr))
     if count > MAX_NODES:
         raise ExpressionError(f"expression has more than {MAX_NODES} terms")
     return _convert(tree.body, 0)
@@ -188,15 +191,46 @@ def _convert(node: ast.AST, depth: int) -> Expr:
         if op is None:
             raise ExpressionError(
                 f"operator {type(node.op).__name__} is not allowed (use + - * / **)")
+        if op != "**":
+            return _chain(node, depth)
         left = _convert(node.left, depth + 1)
         right = _convert(node.right, depth + 1)
-        if op == "**":
-            _check_exponent(right)
+        _check_exponent(right)
         return BinOp(op, left, right)
     if isinstance(node, ast.Call):
         return _call(node, depth)
     kind = _DESCRIBE.get(type(node), type(node).__name__)
     raise ExpressionError(f"{kind} is not allowed in an expression")
+
+
+def _chain(node: ast.BinOp, depth: int) -> Expr:
+    """A left-associative chain ``a + b - c + ...`` (or of ``*`` and ``/``) as one level.
+
+    Python parses it as a left spine as deep as the chain is long; a long flat sum (an expanded
+    inertia term) is not deep nesting, so its operands count one level deeper than the chain, and
+    a chain longer than :data:`REBALANCE_CHAIN` is rebuilt as a balanced tree (``a - b`` as
+    ``a + (-b)``, ``a / b`` as ``a * (1 / b)``) so that no later stage recurses along it.
+    """
+    family = ("+", "-") if _BINOPS[type(node.op)] in ("+", "-") else ("*", "/")
+    spine: list[tuple[BinaryOp, ast.AST]] = []
+    current: ast.AST = node
+    while isinstance(current, ast.BinOp) and _BINOPS.get(type(current.op)) in family:
+        spine.append((_BINOPS[type(current.op)], current.right))
+        current = current.left
+    result = _convert(current, depth + 1)
+    operands = [(op, _convert(right, depth + 1)) for op, right in reversed(spine)]
+    if len(operands) < REBALANCE_CHAIN:
+        for op, right in operands:
+            result = BinOp(op, result, right)
+        return result
+    terms = [result] + [
+        right if op in ("+", "*") else Neg(right) if op == "-" else BinOp("/", Num(1), right)
+        for op, right in operands]
+    joiner: BinaryOp = "+" if family[0] == "+" else "*"
+    while len(terms) > 1:
+        paired = [BinOp(joiner, terms[i], terms[i + 1]) for i in range(0, len(terms) - 1, 2)]
+        terms = paired + ([terms[-1]] if len(terms) % 2 else [])
+    return terms[0]
 
 
 def _call(node: ast.Call, depth: int) -> Call:
@@ -253,3 +287,35 @@ def expanded_size(expr: Expr, sizes: Mapping[str, int]) -> int:
     if isinstance(expr, BinOp):
         return 1 + expanded_size(expr.left, sizes) + expanded_size(expr.right, sizes)
     return 1 + sum(expanded_size(a, sizes) for a in expr.args)
+
+
+_MATH: dict[str, Callable[..., float]] = {
+    "sin": math.sin, "cos": math.cos, "tan": math.tan, "asin": math.asin, "acos": math.acos,
+    "atan": math.atan, "atan2": math.atan2, "sinh": math.sinh, "cosh": math.cosh,
+    "tanh": math.tanh, "exp": math.exp, "log": math.log, "sqrt": math.sqrt,
+}
+
+
+def evaluate(tree: Expr, scope: Mapping[str, float]) -> float:
+    """Evaluate a constant expression tree in binary64 (our tree, never Python ``eval``).
+
+    Raises ``ValueError``, ``ZeroDivisionError`` or ``OverflowError`` where ``math`` does.
+    """
+    if isinstance(tree, Num):
+        return float(tree.value)
+    if isinstance(tree, Name):
+        return math.pi if tree.id == "pi" else scope[tree.id]
+    if isinstance(tree, Neg):
+        return -evaluate(tree.operand, scope)
+    if isinstance(tree, Call):
+        return _MATH[tree.func](*(evaluate(a, scope) for a in tree.args))
+    a, b = evaluate(tree.left, scope), evaluate(tree.right, scope)
+    if tree.op == "+":
+        return a + b
+    if tree.op == "-":
+        return a - b
+    if tree.op == "*":
+        return a * b
+    if tree.op == "/":
+        return a / b
+    return math.pow(a, b)

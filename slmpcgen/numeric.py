@@ -22,7 +22,8 @@ _Fn = Callable[..., object]
 
 
 def _lambdify(args: list[sp.Symbol], expr: sp.ImmutableMatrix) -> _Fn:
-    return sp.lambdify(args, expr, modules="numpy", dummify=True, cse=True)
+    fn: _Fn = sp.lambdify(args, expr, modules="numpy", dummify=True, cse=True)
+    return fn
 
 
 @dataclass(frozen=True)

@@ -27,8 +27,8 @@ import osqp
 import scipy.linalg
 import scipy.sparse as sparse
 
-from .layout import Array, Mask, QpLayout, make_layout
 from .errors import SimulationError
+from .layout import Array, Mask, QpLayout, make_layout
 from .numeric import NumericModel
 from .spec import ModelSpec, SolverSettings
 from .symbolic import build_symbolic

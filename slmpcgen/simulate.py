@@ -20,11 +20,11 @@ from typing import Protocol
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from . import expr as ex
 from .errors import ReferenceFileError, SimulationError
 from .layout import Array
 from .numeric import NumericModel
 from .spec import ModelSpec
-from . import expr as ex
 
 PLANT_RTOL = 1.0e-10
 PLANT_ATOL = 1.0e-10
@@ -137,8 +137,8 @@ def load_reference(path: str | Path, spec: ModelSpec, duration: float | None) ->
     if duration is not None and not (math.isfinite(duration) and duration >= 0.0):
         raise ReferenceFileError(f"duration must be a non-negative number, got {duration}")
     ts = spec.mpc.sample_time
-    n = int(math.floor(end / ts + 1e-9)) + 1
-    t = np.arange(n) * ts
+    n = math.floor(end / ts + 1e-9) + 1
+    t = np.arange(n, dtype=np.float64) * ts
     values = np.column_stack([np.interp(t, t_ref, data[:, j + 1])
                               for j in range(len(columns))])
     return Reference(t=t, values=values)
@@ -147,37 +147,8 @@ def load_reference(path: str | Path, spec: ModelSpec, duration: float | None) ->
 def initial_conditions(spec: ModelSpec) -> tuple[Array, Array]:
     """The spec's ``simulation`` initial state and input, evaluated (they use parameters only)."""
     scope = dict(spec.parameters)
-    return (np.array([evaluate(e, scope) for e in spec.simulation.initial_state]),
-            np.array([evaluate(e, scope) for e in spec.simulation.initial_input]))
-
-
-_MATH: dict[str, Callable[..., float]] = {
-    "sin": math.sin, "cos": math.cos, "tan": math.tan, "asin": math.asin, "acos": math.acos,
-    "atan": math.atan, "atan2": math.atan2, "sinh": math.sinh, "cosh": math.cosh,
-    "tanh": math.tanh, "exp": math.exp, "log": math.log, "sqrt": math.sqrt,
-}
-
-
-def evaluate(tree: ex.Expr, scope: dict[str, float]) -> float:
-    """Evaluate a constant expression tree in binary64 (our tree, never Python ``eval``)."""
-    if isinstance(tree, ex.Num):
-        return float(tree.value)
-    if isinstance(tree, ex.Name):
-        return math.pi if tree.id == "pi" else scope[tree.id]
-    if isinstance(tree, ex.Neg):
-        return -evaluate(tree.operand, scope)
-    if isinstance(tree, ex.Call):
-        return _MATH[tree.func](*(evaluate(a, scope) for a in tree.args))
-    a, b = evaluate(tree.left, scope), evaluate(tree.right, scope)
-    if tree.op == "+":
-        return a + b
-    if tree.op == "-":
-        return a - b
-    if tree.op == "*":
-        return a * b
-    if tree.op == "/":
-        return a / b
-    return math.pow(a, b)
+    return (np.array([ex.evaluate(e, scope) for e in spec.simulation.initial_state]),
+            np.array([ex.evaluate(e, scope) for e in spec.simulation.initial_input]))
 
 
 def simulate(spec: ModelSpec, model: NumericModel, controller: Controller, reference: Reference,

@@ -21,12 +21,14 @@ from . import expr as ex
 from .errors import ExpressionError, ModelFileError
 from .yamlio import load_yaml
 
-C_KEYWORDS = frozenset("""
-auto break case char const continue default do double else enum extern float for goto if
-inline int long register restrict return short signed sizeof static struct switch typedef union
-unsigned void volatile while _Bool _Complex _Imaginary _Alignas _Alignof _Atomic _Generic
-_Noreturn _Static_assert _Thread_local bool true false NULL
-""".split())
+C_KEYWORDS = frozenset([
+    "auto", "break", "case", "char", "const", "continue", "default", "do", "double", "else",
+    "enum", "extern", "float", "for", "goto", "if", "inline", "int", "long", "register",
+    "restrict", "return", "short", "signed", "sizeof", "static", "struct", "switch", "typedef",
+    "union", "unsigned", "void", "volatile", "while", "_Bool", "_Complex", "_Imaginary",
+    "_Alignas", "_Alignof", "_Atomic", "_Generic", "_Noreturn", "_Static_assert",
+    "_Thread_local", "bool", "true", "false", "NULL",
+])
 
 #: Names the generated C and the expression language use themselves.
 RESERVED = frozenset(
@@ -326,7 +328,7 @@ class _Validator:
         mpc = self.mpc(top["mpc"], len(outputs), len(inputs))
         solver = self.solver(top.get("solver"))
         simulation = self.simulation(top.get("simulation"), len(states), len(inputs),
-                                     frozenset(n for n, _ in parameters))
+                                     parameters)
         return ModelSpec(
             file=self.file, sha256=digest, name=name, description=description,
             parameters=parameters, states=states, inputs=inputs, definitions=definitions,
@@ -498,12 +500,13 @@ class _Validator:
         )
 
     def simulation(self, value: Any, nx: int, nu: int,
-                   parameters: frozenset[str]) -> SimulationSettings:
+                   parameters: tuple[tuple[str, float], ...]) -> SimulationSettings:
         zero = ex.Num(0)
         if value is None:
             return SimulationSettings((zero,) * nx, (zero,) * nu)
         section = self.mapping(value, "simulation")
         self.keys(section, "simulation", SIMULATION_KEYS)
+        scope = dict(parameters)
 
         def vector(key: str, count: int, what: str) -> tuple[ex.Expr, ...]:
             if key not in section:
@@ -512,8 +515,18 @@ class _Validator:
             if len(seq) != count:
                 raise self.fail(f"simulation.{key}", f"expected {count} values (one per "
                                 f"{what}), got {len(seq)}")
-            return tuple(self.expression(v, f"simulation.{key}[{i}]", parameters, "parameters")
-                         for i, v in enumerate(seq))
+            values = []
+            for i, v in enumerate(seq):
+                where = f"simulation.{key}[{i}]"
+                tree = self.expression(v, where, frozenset(scope), "parameters")
+                try:
+                    number = ex.evaluate(tree, scope)
+                except (ValueError, ZeroDivisionError, OverflowError) as exc:
+                    raise self.fail(where, f"cannot be evaluated ({exc})") from None
+                if not math.isfinite(number):
+                    raise self.fail(where, f"evaluates to {number!r}, not a finite number")
+                values.append(tree)
+            return tuple(values)
 
         return SimulationSettings(vector("initial_state", nx, "state"),
                                   vector("initial_input", nu, "input"))

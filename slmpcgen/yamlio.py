@@ -34,7 +34,7 @@ _FLOAT_12 = re.compile(
 )
 
 
-class _Loader(yaml.SafeLoader):
+class _Loader(yaml.SafeLoader):  # type: ignore[misc]
     """SafeLoader without aliases or duplicate keys, with YAML 1.2 floats."""
 
     def __init__(self, stream: str, file: str) -> None:
@@ -96,13 +96,29 @@ class _Loader(yaml.SafeLoader):
                                  f"with more than {MAX_INT_CHARS} digits")
 
 
-_Loader.add_implicit_resolver(
-    "tag:yaml.org,2002:float", _FLOAT_12, list("-+0123456789."))
-# Only plain data: drop the resolvers for timestamps (a date is not a model value).
+# YAML 1.2 core schema for scalars: PyYAML's YAML 1.1 resolvers read 010 as 8, 1:10 as 70,
+# "on"/"no" as booleans and dates as timestamps; drop them and resolve the 1.2 forms only.
+_DROPPED = {"tag:yaml.org,2002:timestamp", "tag:yaml.org,2002:int", "tag:yaml.org,2002:bool",
+            "tag:yaml.org,2002:float"}
 _Loader.yaml_implicit_resolvers = {
-    key: [(tag, rx) for tag, rx in resolvers if tag != "tag:yaml.org,2002:timestamp"]
+    key: [(tag, rx) for tag, rx in resolvers if tag not in _DROPPED]
     for key, resolvers in _Loader.yaml_implicit_resolvers.items()
 }
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:bool", re.compile(r"^(?:true|True|TRUE|false|False|FALSE)$"),
+    list("tTfF"))
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:int", re.compile(r"^[-+]?[0-9]+$"), list("-+0123456789"))
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float", _FLOAT_12, list("-+0123456789."))
+
+
+def _decimal_int(loader: yaml.SafeLoader, node: yaml.ScalarNode) -> int:
+    """YAML 1.2 integers are decimal: ``010`` is ten (PyYAML would read octal 8)."""
+    return int(str(loader.construct_scalar(node)), 10)
+
+
+_Loader.add_constructor(_INT_TAG, _decimal_int)
 
 
 def load_yaml(path: Path, display: str) -> Any:

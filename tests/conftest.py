@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +18,7 @@ EXAMPLES = ROOT / "examples"
 EXAMPLE_MODELS = sorted(p.stem for p in EXAMPLES.glob("*.yaml"))
 
 
-@lru_cache(maxsize=None)
+@cache
 def example(name: str) -> tuple[ModelSpec, NumericModel]:
     spec = load_spec(EXAMPLES / f"{name}.yaml")
     return spec, NumericModel(build_symbolic(spec))
@@ -28,7 +28,7 @@ def random_points(name: str, count: int, seed: int) -> list[tuple[np.ndarray, np
     """Seeded points around the example's initial condition: states perturbed by 0.3 (plus
     10% of their size), inputs spread over their bounds (or +-1 where unbounded)."""
     spec, _ = example(name)
-    x0, u0 = initial_conditions(spec)
+    x0, _u0 = initial_conditions(spec)
     rng = np.random.default_rng(seed)
     points = []
     for _ in range(count):

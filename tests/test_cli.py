@@ -5,8 +5,8 @@ from __future__ import annotations
 import csv
 
 from click.testing import CliRunner
-
 from conftest import EXAMPLES
+
 from slmpcgen.cli import main
 
 VSA = str(EXAMPLES / "vsa_reaction_wheel.yaml")

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from conftest import EXAMPLES, example
+
 from slmpcgen.reference import ReferenceController
 from slmpcgen.simulate import SimulationResult, initial_conditions, load_reference, simulate
 

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.signal
+from conftest import example, random_points
 from scipy.integrate import solve_ivp
 
-from conftest import example, random_points
 from slmpcgen.reference import discretize, linearize
 
 # Both references are exact up to rounding: cont2discrete uses the same expm of a different
@@ -40,7 +40,8 @@ def test_matches_fine_integration_of_the_affine_model(example_name: str) -> None
         rng = np.random.default_rng(5)
         x_start = x + 0.1 * rng.normal(size=spec.nx)
         u_held = u + 0.1 * rng.normal(size=spec.nu)
-        sol = solve_ivp(lambda _t, s: lin.A_c @ s + lin.B_c @ u_held + lin.K_c, (0.0, ts),
+        sol = solve_ivp(lambda _t, s, lin=lin, u_held=u_held: lin.A_c @ s + lin.B_c @ u_held
+                        + lin.K_c, (0.0, ts),
                         x_start, method="RK45", rtol=1e-13, atol=1e-13)
         exact = sol.y[:, -1]
         step = disc.A_d @ x_start + disc.B_d @ u_held + disc.K_d

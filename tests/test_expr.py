@@ -265,3 +265,31 @@ def test_example_model_loads() -> None:
     assert spec.name == "vsa_reaction_wheel"
     assert (spec.nx, spec.nu, spec.ny) == (7, 3, 2)
     assert spec.mass_matrix is not None and spec.mass_matrix.states == ("dpsi", "dzeta")
+
+
+def test_a_long_flat_sum_is_one_level_and_builds(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """An expanded inertia term is a long flat sum, not deep nesting: 400 terms parse into a
+    balanced tree and the symbolic stage builds it."""
+    from slmpcgen.symbolic import build_symbolic
+
+    terms = " - ".join(f"{i + 1}*x*f" for i in range(400))
+    path = tmp_path / "flat.yaml"
+    path.write_text("name: flat\nstates: [x]\ninputs: [f]\n"
+                    f"dynamics:\n  x: {terms}\noutputs: {{x: x}}\n"
+                    "mpc: {sample_time: 0.1, horizon: 5, output_weights: [1], "
+                    "input_rate_weights: [1]}\n")
+    model = build_symbolic(load_spec(path))
+    expected = (1 - sum(range(2, 401))) * model.x[0] * model.u[0]
+    assert sp.simplify(model.f[0] - expected) == 0
+
+
+def test_yaml_12_scalars(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """010 is ten and 'no' is a name, as in YAML 1.2 (PyYAML's 1.1 reads 8 and False)."""
+    path = tmp_path / "m.yaml"
+    path.write_text("name: m\nparameters: {k: 010}\nstates: [no]\ninputs: [f]\n"
+                    "dynamics: {no: k*f}\noutputs: {no: no}\n"
+                    "mpc: {sample_time: 0.1, horizon: 5, output_weights: [1], "
+                    "input_rate_weights: [1]}\n")
+    spec = load_spec(path)
+    assert spec.parameters == (("k", 10.0),)
+    assert spec.states == ("no",)

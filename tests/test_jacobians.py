@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-
 from conftest import example, random_points
 
 # Central differences with step h = 1e-6 (1 + |z|) have truncation error ~h^2 |f'''| and

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
-
 from conftest import example, random_points
+
 from slmpcgen.layout import make_layout
 from slmpcgen.reference import ReferenceController, condense, discretize, linearize, predict
-from slmpcgen.spec import SolverSettings
 from slmpcgen.simulate import initial_conditions
+from slmpcgen.spec import SolverSettings
 
 TOL = 1.0e-10
 
@@ -42,7 +42,7 @@ def test_prediction_reproduces_step_by_step_simulation(example_name: str) -> Non
 def test_affine_output_and_constraint_maps_are_exact_for_linear_functions(
         example_name: str) -> None:
     """At the operating point the linearized outputs reproduce the nonlinear ones."""
-    spec, model = example(example_name)
+    _spec, model = example(example_name)
     for x, u in random_points(example_name, 5, seed=8):
         lin = linearize(model, x, u)
         np.testing.assert_allclose(lin.C_c @ x + lin.D_c @ u + lin.y_c, model.outputs(x, u),
@@ -96,6 +96,7 @@ def test_unconstrained_solution_equals_closed_form(example_name: str, tmp_path) 
 def _without_constraints(name: str, tmp_path):  # type: ignore[no-untyped-def]
     import yaml
     from conftest import EXAMPLES
+
     from slmpcgen.spec import load_spec
 
     data = yaml.safe_load((EXAMPLES / f"{name}.yaml").read_text())

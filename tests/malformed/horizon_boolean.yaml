@@ -23,7 +23,7 @@ input_bounds:
   f: [-2, 2]
 mpc:
   sample_time: 0.1
-  horizon: yes
+  horizon: true
   output_weights: [1.0]
   input_rate_weights: [0.01]
 solver:
