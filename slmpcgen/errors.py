@@ -46,3 +46,10 @@ class ReferenceFileError(SlmpcgenError):
 
 class SimulationError(SlmpcgenError):
     """The closed-loop simulation cannot continue (for example the plant integration failed)."""
+
+
+class BuildError(SlmpcgenError):
+    """The C compiler rejected generated code, or the built extension could not be loaded.
+
+    The message is the first error line the compiler printed, not its whole output.
+    """

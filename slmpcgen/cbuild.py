@@ -1,0 +1,375 @@
+"""Templates -> C text, and C sources -> a loaded cffi extension.
+
+Two jobs that every later C stage shares:
+
+* :func:`render` fills a Jinja2 template of the ``slmpcgen.templates`` package (the top-level
+  ``templates/`` folder of the source tree); :func:`linalg_context` prepares what the
+  linear-algebra templates need, so that they contain no arithmetic;
+* :func:`load_c` compiles C sources into an out-of-line API-mode cffi extension under a name
+  unique to its inputs (several builds coexist in one process) and imports it.
+
+The generated sources are compiled by the C compiler directly with the strict flags
+(``-std=c99 -pedantic -Werror`` by default) so its diagnostics can be captured; cffi's own
+wrapper is then compiled with the interpreter's flags plus :data:`WRAPPER_COMPILE_ARGS`,
+because it is not ``-pedantic`` clean (it converts between object and function pointers).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.resources
+import importlib.util
+import math
+import os
+import re
+import shlex
+import subprocess
+import sys
+import sysconfig
+import tempfile
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from fractions import Fraction
+from functools import lru_cache
+from math import factorial
+from pathlib import Path
+from typing import IO, Any, Literal
+
+import cffi
+import jinja2
+
+from .errors import BuildError
+
+TEMPLATES_PACKAGE = "slmpcgen.templates"
+#: The source-tree folder, used when the package resources cannot be found.
+SOURCE_TEMPLATES = Path(__file__).resolve().parent.parent / "templates"
+
+#: The linear-algebra templates and the file each one becomes (``{prefix}`` substituted).
+LINALG_FILES: Mapping[str, str] = {
+    "linalg.h.j2": "{prefix}_linalg.h",
+    "linalg.c.j2": "{prefix}_linalg.c",
+}
+
+#: Higham (2005), Table 2.3: the largest 1-norm for which the Pade approximant of degree m has
+#: a backward error at most the unit roundoff of IEEE double, 2^-53. (They are also used for
+#: ``float``: they are smaller than the single-precision thresholds, so only cost work.)
+PADE_THETAS: Mapping[int, float] = {
+    3: 1.495585217958292e-2,
+    5: 2.539398330063230e-1,
+    7: 9.504178996162932e-1,
+    9: 2.097847961257068e0,
+    13: 5.371920351148152e0,
+}
+
+DEFAULT_COMPILE_ARGS: tuple[str, ...] = (
+    "-std=c99", "-O2", "-Wall", "-Wextra", "-pedantic", "-Werror")
+#: cffi's wrapper: only the errors that catch a ``cdef`` disagreeing with the headers (a name
+#: they do not declare, a pointer of another type); it is not ``-pedantic`` clean.
+WRAPPER_COMPILE_ARGS: tuple[str, ...] = (
+    "-Werror=implicit-function-declaration", "-Werror=incompatible-pointer-types")
+
+_C_PREFIX = re.compile(r"^[a-z][a-z0-9_]*$")
+_ERROR_LINE = re.compile(r"\berror\b", re.IGNORECASE)
+
+
+# --------------------------------------------------------------------------- templates
+
+
+@dataclass(frozen=True)
+class PadeRow:
+    """One Pade degree as the C template prints it: literals, not numbers."""
+
+    m: int
+    theta: str
+    coefficients: tuple[str, ...]  # b_0 .. b_m
+
+
+def pade_coefficients(m: int) -> tuple[int, ...]:
+    """Numerator coefficients ``b_0..b_m`` of the ``[m/m]`` Pade approximant of ``exp``.
+
+    ``p_m(x) = sum_j c_j x^j`` with ``c_j = (2m-j)! m! / ((2m)! j! (m-j)!)``, scaled so that
+    ``b_m = 1`` as in Higham (2005): ``b_j = (2m-j)! / (j! (m-j)!)``, an integer.
+    """
+    exact = [Fraction(factorial(2 * m - j), factorial(j) * factorial(m - j))
+             for j in range(m + 1)]
+    if any(b.denominator != 1 for b in exact):  # pragma: no cover - a property of the formula
+        raise ValueError(f"Pade coefficients of degree {m} are not integers")
+    return tuple(int(b) for b in exact)
+
+
+def _literal(value: int | float) -> str:
+    """Shortest round-trip C literal of a finite double, refusing inexact integers."""
+    x = float(value)
+    if not math.isfinite(x):
+        raise ValueError(f"non-finite constant {value!r}")
+    if isinstance(value, int) and int(x) != value:
+        raise ValueError(f"{value} is not exactly representable as a double")
+    return repr(x)
+
+
+def pade_table() -> tuple[PadeRow, ...]:
+    """The degrees 3, 5, 7, 9, 13 with their thresholds and coefficients, ascending."""
+    return tuple(
+        PadeRow(m=m, theta=_literal(theta),
+                coefficients=tuple(_literal(b) for b in pade_coefficients(m)))
+        for m, theta in sorted(PADE_THETAS.items()))
+
+
+def linalg_context(prefix: str, real: Literal["double", "float"], max_n: int) -> dict[str, object]:
+    """The context of the linear-algebra templates.
+
+    Parameters
+    ----------
+    prefix
+        Lowercase C prefix of every emitted symbol (``vsa`` gives ``vsa_expm``).
+    real
+        The floating type of the generated code.
+    max_n
+        Largest matrix order ``{prefix}_expm`` accepts (it sizes a stack array of pivots).
+
+    Returns
+    -------
+    dict
+        ``prefix``, ``PREFIX``, ``real``, ``max_n``, the file names ``header`` and ``source``,
+        and ``pade``, a tuple of :class:`PadeRow`.
+    """
+    if not _C_PREFIX.match(prefix):
+        raise ValueError(f"prefix {prefix!r} is not a lowercase C identifier")
+    if real not in ("double", "float"):
+        raise ValueError(f"real must be 'double' or 'float', not {real!r}")
+    if isinstance(max_n, bool) or not isinstance(max_n, int) or max_n < 1:
+        raise ValueError(f"max_n must be a positive integer, not {max_n!r}")
+    return {
+        "prefix": prefix,
+        "PREFIX": prefix.upper(),
+        "real": real,
+        "max_n": max_n,
+        "header": LINALG_FILES["linalg.h.j2"].format(prefix=prefix),
+        "source": LINALG_FILES["linalg.c.j2"].format(prefix=prefix),
+        "pade": pade_table(),
+    }
+
+
+def render_linalg(prefix: str, real: Literal["double", "float"], max_n: int) -> dict[str, str]:
+    """The linear-algebra files as ``{file name: text}`` (arguments: :func:`linalg_context`)."""
+    context = linalg_context(prefix, real, max_n)
+    return {out.format(prefix=prefix): render(template, context)
+            for template, out in LINALG_FILES.items()}
+
+
+def _read_template(name: str) -> str | None:
+    """A template's text from the installed package, else from the source tree."""
+    try:
+        resource = importlib.resources.files(TEMPLATES_PACKAGE).joinpath(name)
+        if resource.is_file():
+            return resource.read_text(encoding="utf-8")
+    except (ModuleNotFoundError, FileNotFoundError, NotADirectoryError):
+        pass
+    path = SOURCE_TEMPLATES / name
+    return path.read_text(encoding="utf-8") if path.is_file() else None
+
+
+@lru_cache(maxsize=1)
+def _environment() -> jinja2.Environment:
+    # trim_blocks and lstrip_blocks: a line holding only a {% tag %} leaves nothing behind.
+    return jinja2.Environment(
+        loader=jinja2.FunctionLoader(_read_template),
+        undefined=jinja2.StrictUndefined,
+        keep_trailing_newline=True,
+        autoescape=False,
+        trim_blocks=True,
+        lstrip_blocks=True,
+    )
+
+
+def render(template_name: str, context: Mapping[str, object]) -> str:
+    """Render one template of ``slmpcgen.templates``.
+
+    Parameters
+    ----------
+    template_name
+        File name inside the templates folder, e.g. ``"linalg.c.j2"``.
+    context
+        Every variable the template uses (a missing one raises ``jinja2.UndefinedError``).
+
+    Returns
+    -------
+    str
+        The rendered text; the same context always gives the same text.
+    """
+    return _environment().get_template(template_name).render(dict(context))
+
+
+# --------------------------------------------------------------------------- build and load
+
+
+@dataclass(frozen=True)
+class LoadedC:
+    """A compiled and imported cffi extension."""
+
+    ffi: Any  # the extension's cffi.FFI instance (cffi ships no type hints)
+    lib: Any  # its functions and integer constants
+    module_name: str
+    path: Path
+
+
+def _module_name(cdef: str, sources: Sequence[Path], headers: Sequence[str],
+                 include_dirs: Sequence[Path], args: Sequence[str]) -> str:
+    """``_slmpc_`` + a hash of everything that goes into the build."""
+    digest = hashlib.sha256()
+
+    def add(text: str | bytes) -> None:
+        data = text.encode() if isinstance(text, str) else text
+        digest.update(len(data).to_bytes(8, "little") + data)
+
+    add(cdef)
+    for source in sources:
+        add(str(source))
+        add(source.read_bytes())
+    for header in headers:
+        add(header)
+    for folder in include_dirs:
+        add(str(folder))
+        for path in sorted(folder.glob("*.h")):
+            add(path.name)
+            add(path.read_bytes())
+    for arg in args:
+        add(arg)
+    add(sys.version)
+    return f"_slmpc_{digest.hexdigest()[:20]}"
+
+
+def _compiler() -> list[str]:
+    """The C compiler command the interpreter's extensions are built with (``$CC`` wins)."""
+    command = os.environ.get("CC") or sysconfig.get_config_var("CC") or "cc"
+    return shlex.split(str(command))
+
+
+def _first_error(output: str, fallback: str) -> str:
+    """The first line of compiler output that reports an error, else the first line."""
+    lines = [line.strip() for line in output.splitlines() if line.strip()]
+    for line in lines:
+        if _ERROR_LINE.search(line):
+            return line
+    return lines[0] if lines else fallback
+
+
+def _compile_object(source: Path, obj: Path, include_dirs: Sequence[Path],
+                    args: Sequence[str]) -> None:
+    shared = shlex.split(str(sysconfig.get_config_var("CCSHARED") or "-fPIC"))
+    command = [*_compiler(), *shared, *args, *(f"-I{d}" for d in include_dirs),
+               "-c", str(source), "-o", str(obj)]
+    try:
+        done = subprocess.run(command, capture_output=True, text=True, check=False)
+    except OSError as exc:
+        raise BuildError(f"cannot run the C compiler {command[0]!r}: {exc.strerror}") from None
+    if done.returncode != 0:
+        raise BuildError(_first_error(done.stderr + done.stdout,
+                                      f"{command[0]} failed on {source.name}"))
+
+
+@contextmanager
+def _captured_output() -> Iterator[IO[str]]:
+    """Send file descriptors 1 and 2 (the compiler that distutils spawns) to a temporary file."""
+    with tempfile.TemporaryFile(mode="w+", encoding="utf-8", errors="replace") as log:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        saved = [os.dup(1), os.dup(2)]
+        try:
+            os.dup2(log.fileno(), 1)
+            os.dup2(log.fileno(), 2)
+            yield log
+        finally:
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+            for fd in saved:
+                os.close(fd)
+
+
+def load_c(cdef: str, sources: Sequence[Path], include_dirs: Sequence[Path], build_dir: Path,
+           extra_compile_args: Sequence[str] = DEFAULT_COMPILE_ARGS, *,
+           headers: Sequence[str] = ()) -> LoadedC:
+    """Compile C sources into a cffi extension and import it.
+
+    Parameters
+    ----------
+    cdef
+        The declarations Python may use, in cffi's ``cdef`` syntax.
+    sources
+        C files to compile with ``extra_compile_args`` and link into the extension.
+    include_dirs
+        Folders searched for headers, by the sources and by the extension.
+    build_dir
+        Where the objects, the wrapper and the extension are written (created if missing).
+    extra_compile_args
+        Compiler flags for ``sources`` only; cffi's wrapper gets the interpreter's flags plus
+        :data:`WRAPPER_COMPILE_ARGS`.
+    headers
+        Headers the extension ``#include``s to declare what ``cdef`` names, so the compiler
+        checks the ``cdef`` against them. When empty, ``cdef`` itself is pasted as the
+        declarations (it must then be plain C).
+
+    Returns
+    -------
+    LoadedC
+        The extension's ``ffi`` and ``lib``. Its module name hashes every input, so different
+        builds load side by side and an identical one is reused.
+
+    Raises
+    ------
+    BuildError
+        The compiler rejected a source, the ``cdef`` or the wrapper; the message is the first
+        error line the compiler printed.
+    """
+    sources = [Path(s).resolve() for s in sources]
+    include_dirs = [Path(d).resolve() for d in include_dirs]
+    args = list(extra_compile_args)
+    name = _module_name(cdef, sources, headers, include_dirs, args)
+    build_dir = Path(build_dir).resolve()
+
+    loaded = sys.modules.get(name)
+    if loaded is None:
+        object_dir = build_dir / name
+        object_dir.mkdir(parents=True, exist_ok=True)
+        objects = []
+        for i, source in enumerate(sources):
+            obj = object_dir / f"{i}_{source.stem}.o"
+            _compile_object(source, obj, include_dirs, args)
+            objects.append(obj)
+
+        ffi = cffi.FFI()
+        try:
+            ffi.cdef(cdef)
+        except cffi.CDefError as exc:
+            raise BuildError(f"cdef: {str(exc).splitlines()[0]}") from None
+        preamble = "".join(f'#include "{h}"\n' for h in headers) if headers else cdef
+        ffi.set_source(name, preamble, include_dirs=[str(d) for d in include_dirs],
+                       extra_objects=[str(o) for o in objects],
+                       extra_compile_args=list(WRAPPER_COMPILE_ARGS),
+                       libraries=["m"] if os.name == "posix" else [])
+        failure = ""
+        with _captured_output() as log:
+            try:
+                built = str(ffi.compile(tmpdir=str(build_dir), verbose=False))
+            except (cffi.VerificationError, OSError) as exc:
+                failure = str(exc) or type(exc).__name__
+            log.seek(0)
+            output = log.read()
+        if failure:
+            raise BuildError(_first_error(output, failure))
+        path = Path(built)
+
+        spec = importlib.util.spec_from_file_location(name, path)
+        if spec is None or spec.loader is None:
+            raise BuildError(f"cannot import the built extension {path}")
+        loaded = importlib.util.module_from_spec(spec)
+        try:
+            spec.loader.exec_module(loaded)
+        except ImportError as exc:
+            raise BuildError(f"cannot import the built extension: {exc}") from None
+        sys.modules[name] = loaded
+    return LoadedC(ffi=loaded.ffi, lib=loaded.lib, module_name=name,
+                   path=Path(str(loaded.__file__)))
