@@ -291,7 +291,8 @@ def _captured_output() -> Iterator[IO[str]]:
 
 def load_c(cdef: str, sources: Sequence[Path], include_dirs: Sequence[Path], build_dir: Path,
            extra_compile_args: Sequence[str] = DEFAULT_COMPILE_ARGS, *,
-           headers: Sequence[str] = ()) -> LoadedC:
+           headers: Sequence[str] = (),
+           source_flags: Mapping[Path, Sequence[str]] | None = None) -> LoadedC:
     """Compile C sources into a cffi extension and import it.
 
     Parameters
@@ -307,6 +308,9 @@ def load_c(cdef: str, sources: Sequence[Path], include_dirs: Sequence[Path], bui
     extra_compile_args
         Compiler flags for ``sources`` only; cffi's wrapper gets the interpreter's flags plus
         :data:`WRAPPER_COMPILE_ARGS`.
+    source_flags
+        Extra flags for single sources (for example the warnings one vendored file is known to
+        raise), appended to ``extra_compile_args`` for that file only.
     headers
         Headers the extension ``#include``s to declare what ``cdef`` names, so the compiler
         checks the ``cdef`` against them. When empty, ``cdef`` itself is pasted as the
@@ -327,7 +331,9 @@ def load_c(cdef: str, sources: Sequence[Path], include_dirs: Sequence[Path], bui
     sources = [Path(s).resolve() for s in sources]
     include_dirs = [Path(d).resolve() for d in include_dirs]
     args = list(extra_compile_args)
-    name = _module_name(cdef, sources, headers, include_dirs, args)
+    per_file = {Path(k).resolve(): list(v) for k, v in (source_flags or {}).items()}
+    name = _module_name(cdef, sources, headers, include_dirs,
+                        [*args, *(f"{k}:{' '.join(v)}" for k, v in sorted(per_file.items()))])
     build_dir = Path(build_dir).resolve()
 
     loaded = sys.modules.get(name)
@@ -337,7 +343,7 @@ def load_c(cdef: str, sources: Sequence[Path], include_dirs: Sequence[Path], bui
         objects = []
         for i, source in enumerate(sources):
             obj = object_dir / f"{i}_{source.stem}.o"
-            _compile_object(source, obj, include_dirs, args)
+            _compile_object(source, obj, include_dirs, [*args, *per_file.get(source, [])])
             objects.append(obj)
 
         ffi = cffi.FFI()

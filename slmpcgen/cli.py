@@ -6,16 +6,21 @@ Errors the user caused (a bad model file, a bad reference) print one line and ex
 from __future__ import annotations
 
 import sys
+import tempfile
 from collections.abc import Callable, Iterable, Iterator
+from pathlib import Path
 from typing import TypeVar
 
 import click
 
+from .emit import Generated, generate
 from .errors import SlmpcgenError
 from .layout import make_layout
+from .loader import GeneratedController
 from .numeric import NumericModel
 from .reference import ReferenceController
 from .simulate import (
+    Controller,
     SimulationResult,
     initial_conditions,
     load_reference,
@@ -76,6 +81,31 @@ def summary(spec: ModelSpec) -> str:
     return "\n".join(lines)
 
 
+@main.command()
+@click.argument("model", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", type=click.Path(file_okay=False), default=None,
+              help="Output folder (default: generated/<name>/).")
+def build(model: str, output: str | None) -> None:
+    """Generate the dependency-free C controller of MODEL.yaml."""
+
+    def work() -> Generated:
+        spec = load_spec(model)
+        folder = Path(output) if output is not None else Path("generated") / spec.name
+        return generate(spec, folder)
+
+    result = _run(work)
+    ours = [f for f in result.files if f.parent == result.folder]
+    solver = [f for f in result.files if f.parent != result.folder]
+    click.echo(f"wrote {len(result.files)} files to {result.folder}/")
+    for f in ours:
+        click.echo(f"  {f.name}")
+    click.echo(f"  osqp/ ({len(solver)} files: OSQP's embedded solver and its LICENSE)")
+    total = result.workspace_bytes + result.solver_bytes
+    click.echo(f"static RAM: workspace {result.workspace_bytes} B + solver data "
+               f"{result.solver_bytes} B = {total} B ({total / 1024:.1f} KiB)")
+    click.echo(f"generated in {result.seconds:.2f} s")
+
+
 @main.command(name="simulate")
 @click.argument("model", type=click.Path(dir_okay=False))
 @click.option("--reference", "reference_csv", required=True, type=click.Path(dir_okay=False),
@@ -84,28 +114,39 @@ def summary(spec: ModelSpec) -> str:
               "(default: the whole reference).")
 @click.option("--csv", "csv_out", type=click.Path(dir_okay=False), default=None,
               help="Write the trajectory to this CSV file.")
+@click.option("--controller", type=click.Choice(["reference", "c"]), default="reference",
+              show_default=True, help="The numpy reference, or the generated C (built into a "
+              "temporary folder and loaded with cffi).")
 def simulate_command(model: str, reference_csv: str, duration: float | None,
-                     csv_out: str | None) -> None:
-    """Closed loop of MODEL.yaml with the numpy reference controller."""
+                     csv_out: str | None, controller: str) -> None:
+    """Closed loop of MODEL.yaml against the nonlinear plant."""
 
     def work() -> tuple[ModelSpec, SimulationResult]:
         spec = load_spec(model)
         numeric = NumericModel(build_symbolic(spec))
         reference = load_reference(reference_csv, spec, duration)
         x0, u0 = initial_conditions(spec)
-        controller = ReferenceController(spec, model=numeric)
         show = len(reference.t) > 200 and sys.stderr.isatty()
-        return spec, simulate(spec, numeric, controller, reference, x0, u0,
-                              progress=_progress if show else None)
+        with tempfile.TemporaryDirectory(prefix="slmpcgen-") as tmp:
+            chosen: Controller
+            if controller == "c":
+                folder = Path(tmp) / spec.name
+                generate(spec, folder)
+                chosen = GeneratedController(folder, Path(tmp) / "build")
+            else:
+                chosen = ReferenceController(spec, model=numeric)
+            return spec, simulate(spec, numeric, chosen, reference, x0, u0,
+                                  progress=_progress if show else None)
 
     spec, result = _run(work)
+    label = "generated C (cffi)" if controller == "c" else "reference controller (numpy + osqp)"
     if csv_out is not None:
         try:
             write_trajectory(csv_out, spec, result)
         except OSError as exc:
             click.echo(f"error: {csv_out}: cannot write ({exc.strerror})", err=True)
             sys.exit(EXIT_USAGE)
-    click.echo(metrics_table(spec, result))
+    click.echo(metrics_table(spec, result, label))
 
 
 def _progress(steps: Iterable[int]) -> Iterator[int]:
@@ -113,12 +154,13 @@ def _progress(steps: Iterable[int]) -> Iterator[int]:
         yield from bar
 
 
-def metrics_table(spec: ModelSpec, result: SimulationResult) -> str:
+def metrics_table(spec: ModelSpec, result: SimulationResult,
+                  label: str = "reference controller (numpy + osqp)") -> str:
     """The table ``simulate`` prints."""
     m = result.metrics
     duration = result.t[-1] if len(result.t) else 0.0
     lines = [f"closed loop: {spec.name}, {len(result.t)} steps ({duration:g} s), "
-             "reference controller (numpy + osqp)", "",
+             f"{label}", "",
              f"{'output':<12}{'RMSE':>14}{'max |error|':>14}"]
     for name, rmse, worst in zip(m.output_names, m.rmse, m.max_abs_error):
         lines.append(f"{name:<12}{rmse:>14.6g}{worst:>14.6g}")

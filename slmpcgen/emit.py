@@ -1,0 +1,201 @@
+"""Validated spec -> the generated C folder: emission context, the list of files, writing them.
+
+The list of templates and the files they become lives in :data:`OUTPUT_FILES` and nowhere
+else. Templates get everything already computed (sizes, constants as C literals, members of the
+workspace); they only loop and test booleans. The QP formulation (``condensed.c.j2``), the
+solver backend (``osqp_solver.c.j2`` with :mod:`slmpcgen.osqp_backend`) and the model
+(``model.c.j2``) are separate files, so another formulation or backend replaces one of them.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from . import __version__
+from .cbuild import linalg_context, render
+from .cmodel import legend, model_functions
+from .errors import SlmpcgenError
+from .layout import QpLayout, make_layout
+from .numeric import NumericModel
+from .osqp_backend import OSQP_SOURCES, generate_osqp
+from .reference import OSQP_INFTY
+from .simulate import initial_conditions
+from .spec import ModelSpec
+from .symbolic import SymbolicModel, build_symbolic
+
+#: (template, output file name with {p} for the prefix), in the order they are written.
+OUTPUT_FILES: tuple[tuple[str, str], ...] = (
+    ("controller.h.j2", "{p}.h"),
+    ("data.h.j2", "{p}_data.h"),
+    ("controller.c.j2", "{p}.c"),
+    ("condensed.c.j2", "{p}_condense.c"),
+    ("osqp_solver.c.j2", "{p}_solver.c"),
+    ("model.h.j2", "{p}_model.h"),
+    ("model.c.j2", "{p}_model.c"),
+    ("linalg.h.j2", "{p}_linalg.h"),
+    ("linalg.c.j2", "{p}_linalg.c"),
+    ("Makefile.j2", "Makefile"),
+    ("cmake.j2", "{p}.cmake"),
+    ("example_main.c.j2", "example_main.c"),
+)
+#: Our C sources (compiled with the strict flags); OSQP's live under osqp/.
+OUR_SOURCES = ("{p}.c", "{p}_condense.c", "{p}_solver.c", "{p}_model.c", "{p}_linalg.c")
+
+
+class OutputError(SlmpcgenError):
+    """The output folder cannot be written."""
+
+
+@dataclass(frozen=True)
+class Member:
+    """One array of the workspace struct."""
+
+    ctype: str
+    name: str
+    size: int
+    comment: str
+
+
+@dataclass(frozen=True)
+class Generated:
+    """What :func:`generate` wrote."""
+
+    folder: Path
+    files: tuple[Path, ...]
+    workspace_bytes: int
+    solver_bytes: int
+    seconds: float
+
+
+def _literal(value: float) -> str:
+    text = repr(float(value))
+    return text if ("e" in text or "." in text) else text + ".0"
+
+
+def _bound(value: float) -> str:
+    return _literal(max(-OSQP_INFTY, min(OSQP_INFTY, value)))
+
+
+def workspace_members(spec: ModelSpec, layout: QpLayout, real: str) -> tuple[Member, ...]:
+    """The workspace arrays (sizes at least 1: C has no empty arrays)."""
+    nx, nu, ny, ng, n = layout.nx, layout.nu, layout.ny, layout.ng, layout.horizon
+    nz, naug = nx + nu, nx + nu + 1
+    p_nnz = int(layout.p_pattern().sum())
+    a_nnz = int(layout.a_pattern().sum())
+    rows: list[tuple[str, int, str]] = [
+        ("u_prev", nu, "input applied last (the linearization input)"),
+        ("xdot", nx, "F(x, u_prev)"),
+        ("jac", max(nx, ny, ng) * nz, "scratch: model Jacobians [J_x, J_u]"),
+        ("A_c", nx * nx, "dF/dx, row-major"),
+        ("B_c", nx * nu, "dF/du"),
+        ("K_c", nx, "F - A_c x - B_c u"),
+        ("C_c", ny * nx, "dy/dx"),
+        ("D_c", ny * nu, "dy/du"),
+        ("y_c", ny, "y - C_c x - D_c u"),
+        ("G_c", ng * nx, "dg/dx"),
+        ("H_c", ng * nu, "dg/du"),
+        ("g_c", ng, "g - G_c x - H_c u"),
+        ("aug", naug * naug, "augmented matrix [[A_c, B_c, K_c], [0, 0, 0]] Ts"),
+        ("expm", naug * naug, "its exponential"),
+        ("expm_work", 7 * naug * naug, "expm work array"),
+        ("A_d", nx * nx, "discrete dynamics"),
+        ("B_d", nx * nu, ""),
+        ("K_d", nx, ""),
+        ("gamma", n * nx * nu, "step responses Gamma_j, j = 0..N-1"),
+        ("xfree", n * nx, "free response x_{k+1..k+N}"),
+        ("ybl", n * ny * nu, "output blocks Y_j = C Gamma_j + D"),
+        ("yerr", n * ny, "free output errors y_free - r"),
+        ("gbl", n * ng * nu, "constraint blocks G Gamma_j + H"),
+        ("gfree", n * ng, "free constraint functions"),
+        ("P_x", p_nnz, "QP Hessian, CSC values of its upper triangle"),
+        ("q", layout.n_var, "QP gradient"),
+        ("A_x", a_nnz, "QP constraint matrix, CSC values"),
+        ("l", layout.n_con, "QP lower bounds"),
+        ("u", layout.n_con, "QP upper bounds"),
+        ("du", layout.n_var, "solution: input increments"),
+    ]
+    return tuple(Member(f"{spec.name}_real", name, max(1, size), comment)
+                 for name, size, comment in rows)
+
+
+def emission_context(spec: ModelSpec, model: SymbolicModel, layout: QpLayout,
+                     real: str = "double") -> dict[str, object]:
+    """Everything the templates print, prepared."""
+    p = spec.name
+    members = workspace_members(spec, layout, real)
+    bounded = {inp: k for k, inp in enumerate(layout.bounded_inputs)}
+    banner = (f"Generated by slmpcgen {__version__} from {Path(spec.file).name} "
+              f"(sha256 {spec.sha256}). Do not edit: regenerate with slmpcgen build.")
+    context: dict[str, object] = {
+        **linalg_context(p, real, spec.nx + spec.nu + 1),  # type: ignore[arg-type]
+        "banner": banner, "prefix": p, "PREFIX": p.upper(), "real": real,
+        "nx": layout.nx, "nu": layout.nu, "ny": layout.ny, "ng": layout.ng,
+        "horizon": layout.horizon, "n_var": layout.n_var, "n_con": layout.n_con,
+        "p_nnz": int(layout.p_pattern().sum()), "a_nnz": int(layout.a_pattern().sum()),
+        "nz": layout.nx + layout.nu, "naug": layout.nx + layout.nu + 1,
+        "ns": len(model.mass_index), "ns_dim": max(1, len(model.mass_index)),
+        "nb": len(layout.bounded_inputs), "nb_dim": max(1, len(layout.bounded_inputs)),
+        "n_g_rows": layout.n_g_rows, "infty": _literal(OSQP_INFTY),
+        "sample_time": _literal(layout.sample_time),
+        "q_weights": ", ".join(_literal(w) for w in layout.output_weights),
+        "r_weights": ", ".join(_literal(w) for w in layout.input_rate_weights),
+        "u_lower": ", ".join(_bound(v) for v in layout.u_lower),
+        "u_upper": ", ".join(_bound(v) for v in layout.u_upper),
+        "bounded_index": ", ".join(str(bounded.get(i, -1)) for i in range(layout.nu)),
+        "g_lower": ", ".join(_bound(v) for v in layout.g_lower),
+        "g_upper": ", ".join(_bound(v) for v in layout.g_upper),
+        "g_names": ", ".join(c.name for c in spec.constraints),
+        "mass_rows": ", ".join(str(i) for i in model.mass_index),
+        "mass_names": ", ".join(spec.states[i] for i in model.mass_index),
+        "members": members,
+        "functions": model_functions(model, real),
+        "legend": legend(model),
+        "our_sources": tuple(s.format(p=p) for s in OUR_SOURCES),
+        "osqp_sources": tuple((s.format(p=p), flags) for s, flags in OSQP_SOURCES),
+    }
+    x0, u0 = initial_conditions(spec)
+    y0 = NumericModel(model).outputs(x0, u0)
+    context["example_x0"] = ", ".join(_literal(v) for v in x0)
+    context["example_u0"] = ", ".join(_literal(v) for v in u0)
+    context["example_r"] = ", ".join(_literal(v) for v in y0)
+    return context
+
+
+def generate(spec: ModelSpec, folder: Path, real: str = "double") -> Generated:
+    """Write the generated controller of ``spec`` into ``folder`` (created; files replaced)."""
+    start = time.perf_counter()
+    model = build_symbolic(spec)
+    layout = make_layout(spec)
+    context = emission_context(spec, model, layout, real)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{folder}: cannot create the output folder ({exc.strerror})") \
+            from None
+    written: list[Path] = []
+    try:
+        for template, name in OUTPUT_FILES:
+            path = folder / name.format(p=spec.name)
+            path.write_text(render(template, context), encoding="utf-8")
+            written.append(path)
+    except OSError as exc:
+        raise OutputError(f"{folder}: cannot write ({exc.strerror})") from None
+    solver_files, solver_bytes = generate_osqp(spec, model, layout, folder / "osqp")
+    members = context["members"]
+    assert isinstance(members, tuple)
+    real_bytes = 8 if real == "double" else 4
+    workspace = sum(m.size for m in members) * real_bytes + 2 * 4
+    return Generated(folder, (*written, *solver_files), workspace, solver_bytes,
+                     time.perf_counter() - start)
+
+
+def folder_digest(folder: Path) -> str:
+    """SHA-256 over every file's relative path and bytes (to compare two generations)."""
+    digest = hashlib.sha256()
+    for path in sorted(p for p in folder.rglob("*") if p.is_file()):
+        digest.update(str(path.relative_to(folder)).encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()

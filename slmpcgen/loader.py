@@ -1,0 +1,157 @@
+"""A generated C folder -> a Python object: compile it with cffi and wrap every stage in numpy.
+
+The declarations come from the generated header itself (the lines between its
+``slmpcgen:api-begin`` and ``slmpcgen:api-end`` markers are plain cffi ``cdef`` syntax), so the
+Python side cannot drift from the C it loads. The object mirrors the reference stages and
+returns the reference's dataclasses, so tests compare them field by field.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .cbuild import DEFAULT_COMPILE_ARGS, LoadedC, load_c
+from .emit import OUR_SOURCES
+from .errors import BuildError
+from .layout import Array
+from .osqp_backend import OSQP_INCLUDES, OSQP_SOURCES
+from .reference import CondensedQP, Discretization, Linearization
+
+_API = re.compile(r"/\* slmpcgen:api-begin[^\n]*\n(.*?)/\* slmpcgen:api-end \*/", re.S)
+
+
+@dataclass(frozen=True)
+class StepOutput:
+    """What one C step returned."""
+
+    u: Array
+    status: str
+    code: int
+    iterations: int
+
+
+class GeneratedController:
+    """The generated controller of one folder, loaded in this process.
+
+    Parameters
+    ----------
+    folder
+        A folder written by ``slmpcgen build`` (it holds ``<name>.h``).
+    build_dir
+        Where to compile (the extension's module name is unique per folder content).
+    """
+
+    def __init__(self, folder: Path, build_dir: Path) -> None:
+        folder = Path(folder)
+        headers = sorted(p for p in folder.glob("*.h") if (folder / f"{p.stem}_data.h").exists())
+        if len(headers) != 1:
+            raise BuildError(f"{folder}: not a generated controller folder (no <name>.h)")
+        self.prefix = prefix = headers[0].stem
+        match = _API.search(headers[0].read_text(encoding="utf-8"))
+        if match is None:
+            raise BuildError(f"{headers[0]}: no slmpcgen:api-begin/api-end section")
+        sources = [folder / s.format(p=prefix) for s in OUR_SOURCES]
+        quiet = {folder / s.format(p=prefix): flags.split() for s, flags in OSQP_SOURCES if flags}
+        sources += [folder / s.format(p=prefix) for s, _ in OSQP_SOURCES]
+        self.c: LoadedC = load_c(match.group(1), sources,
+                                 [folder, *(folder / d for d in OSQP_INCLUDES)], build_dir,
+                                 DEFAULT_COMPILE_ARGS, headers=[headers[0].name],
+                                 source_flags=quiet)
+        lib = self.c.lib
+        P = prefix.upper()
+        self.nx, self.nu, self.ny, self.ng = (getattr(lib, f"{P}_{k}") for k in
+                                              ("NX", "NU", "NY", "NG"))
+        self.horizon = getattr(lib, f"{P}_N")
+        self.n_var, self.n_con = getattr(lib, f"{P}_NVAR"), getattr(lib, f"{P}_NCON")
+        self.codes = {getattr(lib, f"{P}_{k}"): k.lower() for k in
+                      ("OK", "ERR_NONFINITE", "ERR_SINGULAR_MASS", "ERR_DISCRETIZE",
+                       "ERR_SOLVER", "WARN_NOT_SOLVED")}
+        self.ws = self.c.ffi.new(f"{prefix}_workspace *")
+
+    def _fn(self, name: str) -> Any:
+        return getattr(self.c.lib, f"{self.prefix}_{name}")
+
+    # -- helpers ---------------------------------------------------------------------------------
+
+    def _in(self, values: Any, n: int) -> Any:
+        array = np.ascontiguousarray(values, dtype=np.float64).reshape(-1)
+        if array.size != n:
+            raise ValueError(f"expected {n} values, got {array.size}")
+        return self.c.ffi.from_buffer("double[]", array), array
+
+    def _ws(self, name: str, n: int, shape: tuple[int, ...] | None = None) -> Array:
+        buf = self.c.ffi.buffer(getattr(self.ws, name), n * 8)
+        out = np.frombuffer(buf, dtype=np.float64).copy()
+        return out.reshape(shape) if shape is not None else out
+
+    def _check(self, code: int, stage: str) -> None:
+        if code < 0:
+            raise RuntimeError(f"{self.prefix}_{stage} returned {self.codes.get(code, code)}")
+
+    # -- the API ------------------------------------------------------------------------------
+
+    def reset(self, u_prev: Array) -> None:
+        """``<name>_init``: set the previous input, cold-start the solver."""
+        buf, _ = self._in(u_prev, self.nu)
+        self._check(self._fn("init")(self.ws, buf), "init")
+
+    def step(self, x: Array, preview: Array) -> StepOutput:
+        """``<name>_step`` with the references at ``k+1..k+N`` (``N x n_y``)."""
+        xb, _ = self._in(x, self.nx)
+        rb, _ = self._in(preview, self.horizon * self.ny)
+        u = np.zeros(self.nu)
+        code = self._fn("step")(self.ws, xb, rb, self.c.ffi.from_buffer("double[]", u))
+        status = "solved" if code == 0 else self.codes.get(code, str(code))
+        return StepOutput(u, status, int(code), int(self.ws.iterations))
+
+    @property
+    def u_prev(self) -> Array:
+        return self._ws("u_prev", self.nu)
+
+    def dynamics(self, x: Array, u: Array) -> Array:
+        xb, _ = self._in(x, self.nx)
+        ub, _ = self._in(u, self.nu)
+        out = np.zeros(self.nx)
+        self._check(self._fn("dynamics")(xb, ub, self.c.ffi.from_buffer("double[]", out)),
+                    "dynamics")
+        return out
+
+    def linearize(self, x: Array, u_op: Array) -> Linearization:
+        """``<name>_linearize`` at ``(x, u_op)`` (sets the previous input to ``u_op``)."""
+        self.reset(u_op)
+        xb, xa = self._in(x, self.nx)
+        self._check(self._fn("linearize")(self.ws, xb), "linearize")
+        nx, nu, ny, ng = self.nx, self.nu, self.ny, self.ng
+        return Linearization(
+            x_op=xa.copy(), u_op=np.array(u_op, dtype=float), xdot=self._ws("xdot", nx),
+            A_c=self._ws("A_c", nx * nx, (nx, nx)), B_c=self._ws("B_c", nx * nu, (nx, nu)),
+            K_c=self._ws("K_c", nx), C_c=self._ws("C_c", ny * nx, (ny, nx)),
+            D_c=self._ws("D_c", ny * nu, (ny, nu)), y_c=self._ws("y_c", ny),
+            G_c=self._ws("G_c", ng * nx, (ng, nx)), H_c=self._ws("H_c", ng * nu, (ng, nu)),
+            g_c=self._ws("g_c", ng))
+
+    def discretize(self) -> Discretization:
+        """``<name>_discretize`` of the current linearization."""
+        self._check(self._fn("discretize")(self.ws), "discretize")
+        nx, nu = self.nx, self.nu
+        return Discretization(A_d=self._ws("A_d", nx * nx, (nx, nx)),
+                              B_d=self._ws("B_d", nx * nu, (nx, nu)), K_d=self._ws("K_d", nx))
+
+    def condense(self, x: Array, preview: Array, p_mask: Any, a_mask: Any) -> CondensedQP:
+        """``<name>_condense`` after linearize and discretize; P and A are expanded from their
+        CSC values with the structural masks of :class:`~slmpcgen.layout.QpLayout`."""
+        xb, _ = self._in(x, self.nx)
+        rb, _ = self._in(preview, self.horizon * self.ny)
+        self._fn("condense")(self.ws, xb, rb)
+        P = np.zeros(p_mask.shape)
+        P.T[p_mask.T] = self._ws("P_x", int(p_mask.sum()))
+        P = P + np.triu(P, 1).T
+        A = np.zeros(a_mask.shape)
+        A.T[a_mask.T] = self._ws("A_x", int(a_mask.sum()))
+        return CondensedQP(P=P, q=self._ws("q", self.n_var), A=A,
+                           l=self._ws("l", self.n_con), u=self._ws("u", self.n_con))
