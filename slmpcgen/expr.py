@@ -13,9 +13,10 @@ from __future__ import annotations
 
 import ast
 import math
+import operator
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, TypeVar
 
 from .errors import ExpressionError
 
@@ -44,6 +45,7 @@ MAX_INTEGER_EXPONENT = 64
 MAX_INTEGER_LITERAL = 2**53
 
 BinaryOp = Literal["+", "-", "*", "/", "**"]
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -259,17 +261,24 @@ def _check_exponent(exponent: Expr) -> None:
             f"exponent {value} is larger than {MAX_INTEGER_EXPONENT} in magnitude")
 
 
+def fold(tree: Expr, leaf: Callable[[Num | Name], T], neg: Callable[[T], T],
+         binop: Callable[[BinaryOp, T, T], T], call: Callable[[str, list[T]], T]) -> T:
+    """Evaluate ``tree`` bottom-up with one function per node kind (the one tree walker that
+    names, sizes, float evaluation and the sympy conversion share)."""
+    if isinstance(tree, (Num, Name)):
+        return leaf(tree)
+    if isinstance(tree, Neg):
+        return neg(fold(tree.operand, leaf, neg, binop, call))
+    if isinstance(tree, BinOp):
+        return binop(tree.op, fold(tree.left, leaf, neg, binop, call),
+                     fold(tree.right, leaf, neg, binop, call))
+    return call(tree.func, [fold(a, leaf, neg, binop, call) for a in tree.args])
+
+
 def names(expr: Expr) -> frozenset[str]:
     """Every name an expression refers to (``pi`` included)."""
-    if isinstance(expr, Name):
-        return frozenset({expr.id})
-    if isinstance(expr, Num):
-        return frozenset()
-    if isinstance(expr, Neg):
-        return names(expr.operand)
-    if isinstance(expr, BinOp):
-        return names(expr.left) | names(expr.right)
-    return frozenset().union(*(names(a) for a in expr.args))
+    return fold(expr, lambda e: frozenset({e.id}) if isinstance(e, Name) else frozenset(),
+                lambda a: a, lambda _, a, b: a | b, lambda _, args: frozenset().union(*args))
 
 
 def expanded_size(expr: Expr, sizes: Mapping[str, int]) -> int:
@@ -278,15 +287,8 @@ def expanded_size(expr: Expr, sizes: Mapping[str, int]) -> int:
     With ``sizes`` the expanded sizes of the definitions, this is the size of the tree the
     symbolic stage builds, computed without building it.
     """
-    if isinstance(expr, Name):
-        return sizes.get(expr.id, 1)
-    if isinstance(expr, Num):
-        return 1
-    if isinstance(expr, Neg):
-        return 1 + expanded_size(expr.operand, sizes)
-    if isinstance(expr, BinOp):
-        return 1 + expanded_size(expr.left, sizes) + expanded_size(expr.right, sizes)
-    return 1 + sum(expanded_size(a, sizes) for a in expr.args)
+    return fold(expr, lambda e: sizes.get(e.id, 1) if isinstance(e, Name) else 1,
+                lambda a: 1 + a, lambda _, a, b: 1 + a + b, lambda _, args: 1 + sum(args))
 
 
 _MATH: dict[str, Callable[..., float]] = {
@@ -296,26 +298,25 @@ _MATH: dict[str, Callable[..., float]] = {
 }
 
 
+_FLOAT_OPS: dict[str, Callable[[float, float], float]] = {
+    "+": operator.add, "-": operator.sub, "*": operator.mul, "/": operator.truediv,
+    "**": math.pow,
+}
+
+
 def evaluate(tree: Expr, scope: Mapping[str, float]) -> float:
     """Evaluate a constant expression tree in binary64 (our tree, never Python ``eval``).
 
     Raises ``ValueError``, ``ZeroDivisionError`` or ``OverflowError`` where ``math`` does.
     """
-    if isinstance(tree, Num):
-        return float(tree.value)
-    if isinstance(tree, Name):
-        return math.pi if tree.id == "pi" else scope[tree.id]
-    if isinstance(tree, Neg):
-        return -evaluate(tree.operand, scope)
-    if isinstance(tree, Call):
-        return _MATH[tree.func](*(evaluate(a, scope) for a in tree.args))
-    a, b = evaluate(tree.left, scope), evaluate(tree.right, scope)
-    if tree.op == "+":
-        return a + b
-    if tree.op == "-":
-        return a - b
-    if tree.op == "*":
-        return a * b
-    if tree.op == "/":
-        return a / b
-    return math.pow(a, b)
+
+    def leaf(e: Num | Name) -> float:
+        if isinstance(e, Num):
+            return float(e.value)
+        return math.pi if e.id == "pi" else scope[e.id]
+
+    def neg(a: float) -> float:
+        return -a
+
+    return fold(tree, leaf, neg, lambda op, a, b: _FLOAT_OPS[op](a, b),
+                lambda func, args: _MATH[func](*args))

@@ -106,24 +106,23 @@ class _Builder:
         return result
 
     def _build(self, tree: ex.Expr) -> sp.Expr:
-        if isinstance(tree, ex.Num):
-            value = tree.value
-            return sp.Integer(value) if isinstance(value, int) else sp.Float(value)
+        return ex.fold(tree, self._leaf, lambda a: -a, self._binop,
+                       lambda func, args: _FUNCTIONS[func](*args))
+
+    def _leaf(self, tree: ex.Num | ex.Name) -> sp.Expr:
         if isinstance(tree, ex.Name):
             return self.scope[tree.id]
-        if isinstance(tree, ex.Neg):
-            return -self._build(tree.operand)
-        if isinstance(tree, ex.Call):
-            return _FUNCTIONS[tree.func](*(self._build(a) for a in tree.args))
-        left = self._build(tree.left)
-        right = self._build(tree.right)
-        if tree.op == "+":
+        value = tree.value
+        return sp.Integer(value) if isinstance(value, int) else sp.Float(value)
+
+    def _binop(self, op: str, left: sp.Expr, right: sp.Expr) -> sp.Expr:
+        if op == "+":
             return left + right
-        if tree.op == "-":
+        if op == "-":
             return left - right
-        if tree.op == "*":
+        if op == "*":
             return left * right
-        if tree.op == "/":
+        if op == "/":
             if right == 0:
                 raise ZeroDivisionError("division by zero")
             return left / right

@@ -184,6 +184,10 @@ def test_makefile_builds_and_example_runs(tmp_path: Path, compiler: str) -> None
                    "memmove", "memcpy", "memset"}
         assert all(n in allowed or n.startswith((f"{spec.name}_", "osqp_")) for n in names), \
             names
+        # and every global symbol we define carries the model's prefix
+        defined = subprocess.run(["nm", "-g", "--defined-only", str(obj)], capture_output=True,
+                                 text=True, check=True).stdout.split()[2::3]
+        assert defined and all(d.startswith(f"{spec.name}_") for d in defined), defined
 
 
 def test_build_cli_reports_files_ram_and_time(tmp_path: Path) -> None:
