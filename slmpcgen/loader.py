@@ -72,6 +72,7 @@ class GeneratedController:
                       ("OK", "ERR_NONFINITE", "ERR_SINGULAR_MASS", "ERR_DISCRETIZE",
                        "ERR_SOLVER", "WARN_NOT_SOLVED")}
         self.ws = self.c.ffi.new(f"{prefix}_workspace *")
+        self.bounded_index = [int(v) for v in getattr(lib, f"{prefix}_bounded_index")]
 
     def _fn(self, name: str) -> Any:
         return getattr(self.c.lib, f"{self.prefix}_{name}")
@@ -151,7 +152,20 @@ class GeneratedController:
         P = np.zeros(p_mask.shape)
         P.T[p_mask.T] = self._ws("P_x", int(p_mask.sum()))
         P = P + np.triu(P, 1).T
-        A = np.zeros(a_mask.shape)
-        A.T[a_mask.T] = self._ws("A_x", int(a_mask.sum()))
+        A = self._structured_a(a_mask.shape)
         return CondensedQP(P=P, q=self._ws("q", self.n_var), A=A,
                            l=self._ws("l", self.n_con), u=self._ws("u", self.n_con))
+
+    def _structured_a(self, shape: tuple[int, int]) -> Array:
+        """A from the formulation's structured output (see ``<name>_condense.c``)."""
+        n, nu, ng = self.horizon, self.nu, self.ng
+        gbl = self._ws("gbl", max(1, n * ng * nu))[: n * ng * nu].reshape(n, ng, nu)
+        A = np.zeros(shape)
+        for i in range(1, n + 1):
+            for l in range(i):
+                A[(i - 1) * ng : i * ng, l * nu : (l + 1) * nu] = gbl[i - 1 - l]
+        bounded = [b for b in range(nu) if self.bounded_index[b] >= 0]
+        for i in range(n):
+            for k, b in enumerate(bounded):
+                A[n * ng + i * len(bounded) + k, b : (i + 1) * nu : nu] = 1.0
+        return A

@@ -9,6 +9,8 @@
 #include "vsa_reaction_wheel_linalg.h"
 #include "vsa_reaction_wheel_model.h"
 
+const int vsa_reaction_wheel_bounded_index[3] = { 0, 1, 2 };
+
 static vsa_reaction_wheel_real vsa_reaction_wheel_clip(vsa_reaction_wheel_real value, int i)
 {
     if (value < vsa_reaction_wheel_u_lower[i]) {

@@ -90,6 +90,9 @@ typedef struct {
     int iterations;      /* ADMM iterations of the last solve */
 } vsa_reaction_wheel_workspace;
 
+/* Each input's index among the bounded inputs (their QP rows), -1 for an unbounded input. */
+extern const int vsa_reaction_wheel_bounded_index[3];
+
 /* Set the previously applied input and cold-start the solver. */
 int vsa_reaction_wheel_init(vsa_reaction_wheel_workspace *ws, const vsa_reaction_wheel_real *u_prev);
 

@@ -8,7 +8,10 @@
  *     y_{k+i} = yf_i + sum_{l < i} Y_{i-1-l} du_l,   Y_j = C Gamma_j + D   (G, H likewise).
  * The cost 1/2 (e'Q e + du'R du), e = y - r, gives P = S'QS + R, q = S'Q (yf - r); the rows are
  * the constraint functions at steps 1..N, then the bounded inputs at steps 0..N-1 (time-major).
- * P (upper triangle) and A are written as the values of OSQP's CSC structure, column by column.
+ * Output for the solver backend: P's upper triangle packed column by column (OSQP's CSC values
+ * of the full upper triangle), q, l, u, and A in structured form: the constraint blocks
+ * gbl[j] = G Gamma_j + H (row (i-1)*NG + c, column block l holds gbl[i-1-l] for l < i) and the
+ * input rows, which sum du over l <= i for their input (no matrix is stored for them).
  */
 #include "vsa_reaction_wheel.h"
 #include "vsa_reaction_wheel_data.h"
@@ -21,7 +24,8 @@ void vsa_reaction_wheel_condense(vsa_reaction_wheel_workspace *ws, const vsa_rea
     const vsa_reaction_wheel_real *A = ws->A_d;
     const vsa_reaction_wheel_real *B = ws->B_d;
     vsa_reaction_wheel_real *gamma = ws->gamma;
-    int i, j, a, b, o, c, l, m, idx;
+    int i, j, a, b, o, l, m, idx;
+    int c;
 
     /* Step responses Gamma_j (NX x NU each) and free responses xf_1..xf_N. */
     for (i = 0; i < VSA_REACTION_WHEEL_BLOCK; ++i) {
@@ -122,24 +126,6 @@ void vsa_reaction_wheel_condense(vsa_reaction_wheel_workspace *ws, const vsa_rea
                 }
             }
             ws->q[l * VSA_REACTION_WHEEL_NU + a] = acc;
-        }
-    }
-
-    /* A, column (l, b): constraint rows of steps i = l+1..N, then the rows of input b at steps
-     * l..N-1 (the input at step i is u_prev + du_0 + ... + du_i). */
-    idx = 0;
-    for (l = 0; l < VSA_REACTION_WHEEL_N; ++l) {
-        for (b = 0; b < VSA_REACTION_WHEEL_NU; ++b) {
-            for (i = l + 1; i <= VSA_REACTION_WHEEL_N; ++i) {
-                for (c = 0; c < VSA_REACTION_WHEEL_NG; ++c) {
-                    ws->A_x[idx++] = ws->gbl[((i - 1 - l) * VSA_REACTION_WHEEL_NG + c) * VSA_REACTION_WHEEL_NU + b];
-                }
-            }
-            if (vsa_reaction_wheel_bounded_index[b] >= 0) {
-                for (i = l; i < VSA_REACTION_WHEEL_N; ++i) {
-                    ws->A_x[idx++] = 1;
-                }
-            }
         }
     }
 

@@ -18,10 +18,9 @@
 /* Diagonal weights: output errors (Q) and input increments (R), the same at every step. */
 static const vsa_reaction_wheel_real vsa_reaction_wheel_q_weight[2] = { 100.0, 0.1 };
 static const vsa_reaction_wheel_real vsa_reaction_wheel_r_weight[3] = { 0.001, 0.001, 0.1 };
-/* Input bounds (+-INFTY where absent) and each input's index among the bounded ones (-1: none). */
+/* Input bounds (+-INFTY where absent); vsa_reaction_wheel_bounded_index is in vsa_reaction_wheel.h. */
 static const vsa_reaction_wheel_real vsa_reaction_wheel_u_lower[3] = { -3.1, -3.1, -1.2 };
 static const vsa_reaction_wheel_real vsa_reaction_wheel_u_upper[3] = { 3.1, 3.1, 1.2 };
-static const int vsa_reaction_wheel_bounded_index[3] = { 0, 1, 2 };
 /* Constraint bounds on g = [dzeta, dth1, dth2, delta1, delta2] (+-INFTY where absent). */
 static const vsa_reaction_wheel_real vsa_reaction_wheel_g_lower[5] = { -260.0, -5.0, -5.0, 0.001, 0.001 };
 static const vsa_reaction_wheel_real vsa_reaction_wheel_g_upper[5] = { 260.0, 5.0, 5.0, 0.035, 0.035 };

@@ -15,11 +15,34 @@ int vsa_reaction_wheel_solver_reset(void)
     return VSA_REACTION_WHEEL_OK;
 }
 
+/* A's values in OSQP's CSC order, column (l, b): constraint rows of steps i = l+1..N, then the
+ * rows of input b at steps l..N-1 (the input at step i is u_prev + du_0 + ... + du_i). */
+static void vsa_reaction_wheel_expand_a(vsa_reaction_wheel_workspace *ws)
+{
+    int i, l, b, idx = 0;
+    int c;
+    for (l = 0; l < VSA_REACTION_WHEEL_N; ++l) {
+        for (b = 0; b < VSA_REACTION_WHEEL_NU; ++b) {
+            for (i = l + 1; i <= VSA_REACTION_WHEEL_N; ++i) {
+                for (c = 0; c < VSA_REACTION_WHEEL_NG; ++c) {
+                    ws->A_x[idx++] = ws->gbl[((i - 1 - l) * VSA_REACTION_WHEEL_NG + c) * VSA_REACTION_WHEEL_NU + b];
+                }
+            }
+            if (vsa_reaction_wheel_bounded_index[b] >= 0) {
+                for (i = l; i < VSA_REACTION_WHEEL_N; ++i) {
+                    ws->A_x[idx++] = 1;
+                }
+            }
+        }
+    }
+}
+
 int vsa_reaction_wheel_solve(vsa_reaction_wheel_workspace *ws)
 {
     OSQPSolver *solver = &vsa_reaction_wheel_osqp_solver;
     OSQPInt status;
     int i;
+    vsa_reaction_wheel_expand_a(ws);
     /* Vectors first: the matrix update re-equilibrates the data, and its cost scaling must
      * see the new q (the order osqp's Python interface uses, so both follow the same path). */
     if (osqp_update_data_vec(solver, ws->q, ws->l, ws->u) != 0
