@@ -27,7 +27,7 @@ from .simulate import (
     simulate,
     write_trajectory,
 )
-from .spec import ModelSpec, load_spec
+from .spec import BACKEND_NAMES, Backend, ModelSpec, load_spec
 from .symbolic import build_symbolic
 
 T = TypeVar("T")
@@ -85,13 +85,16 @@ def summary(spec: ModelSpec) -> str:
 @click.argument("model", type=click.Path(dir_okay=False))
 @click.option("-o", "--output", type=click.Path(file_okay=False), default=None,
               help="Output folder (default: generated/<name>/).")
-def build(model: str, output: str | None) -> None:
+@click.option("--backend", type=click.Choice(BACKEND_NAMES), default=None,
+              help="QP solver of the generated controller (default: the model file's "
+              "solver.backend).")
+def build(model: str, output: str | None, backend: Backend | None) -> None:
     """Generate the dependency-free C controller of MODEL.yaml."""
 
     def work() -> Generated:
         spec = load_spec(model)
         folder = Path(output) if output is not None else Path("generated") / spec.name
-        return generate(spec, folder)
+        return generate(spec, folder, backend=backend)
 
     result = _run(work)
     ours = [f for f in result.files if f.parent == result.folder]
@@ -117,8 +120,10 @@ def build(model: str, output: str | None) -> None:
 @click.option("--controller", type=click.Choice(["reference", "c"]), default="reference",
               show_default=True, help="The numpy reference, or the generated C (built into a "
               "temporary folder and loaded with cffi).")
+@click.option("--backend", type=click.Choice(BACKEND_NAMES), default=None,
+              help="With --controller c: the generated QP solver (default: the model file's).")
 def simulate_command(model: str, reference_csv: str, duration: float | None,
-                     csv_out: str | None, controller: str) -> None:
+                     csv_out: str | None, controller: str, backend: Backend | None) -> None:
     """Closed loop of MODEL.yaml against the nonlinear plant."""
 
     def work() -> tuple[ModelSpec, SimulationResult]:
@@ -131,7 +136,7 @@ def simulate_command(model: str, reference_csv: str, duration: float | None,
             chosen: Controller
             if controller == "c":
                 folder = Path(tmp) / spec.name
-                generate(spec, folder)
+                generate(spec, folder, backend=backend)
                 chosen = GeneratedController(folder, Path(tmp) / "build")
             else:
                 chosen = ReferenceController(spec, model=numeric)

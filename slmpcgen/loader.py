@@ -16,11 +16,12 @@ from typing import Any
 import numpy as np
 
 from .cbuild import DEFAULT_COMPILE_ARGS, LoadedC, load_c
-from .emit import OUR_SOURCES
+from .emit import our_sources
 from .errors import BuildError
 from .layout import Array
 from .osqp_backend import OSQP_INCLUDES, OSQP_SOURCES
 from .reference import CondensedQP, Discretization, Linearization
+from .spec import BACKEND_NAMES, Backend
 
 _API = re.compile(r"/\* slmpcgen:api-begin[^\n]*\n(.*?)/\* slmpcgen:api-end \*/", re.S)
 
@@ -55,9 +56,16 @@ class GeneratedController:
         match = _API.search(headers[0].read_text(encoding="utf-8"))
         if match is None:
             raise BuildError(f"{headers[0]}: no slmpcgen:api-begin/api-end section")
-        sources = [folder / s.format(p=prefix) for s in OUR_SOURCES]
-        quiet = {folder / s.format(p=prefix): flags.split() for s, flags in OSQP_SOURCES if flags}
-        sources += [folder / s.format(p=prefix) for s, _ in OSQP_SOURCES]
+        backend = re.search(rf"#define {prefix.upper()}_BACKEND_(\w+) 1", match.group(1))
+        if backend is None or backend.group(1).lower() not in BACKEND_NAMES:
+            raise BuildError(f"{headers[0]}: no known solver backend is declared")
+        self.backend: Backend = backend.group(1).lower()  # type: ignore[assignment]
+        sources = [folder / s.format(p=prefix) for s in our_sources(self.backend)]
+        quiet: dict[Path, list[str]] = {}
+        if self.backend == "osqp":
+            quiet = {folder / s.format(p=prefix): flags.split() for s, flags in OSQP_SOURCES
+                     if flags}
+            sources += [folder / s.format(p=prefix) for s, _ in OSQP_SOURCES]
         self.c: LoadedC = load_c(match.group(1), sources,
                                  [folder, *(folder / d for d in OSQP_INCLUDES)], build_dir,
                                  DEFAULT_COMPILE_ARGS, headers=[headers[0].name],

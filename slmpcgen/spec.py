@@ -15,7 +15,7 @@ import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from . import expr as ex
 from .errors import ExpressionError, ModelFileError
@@ -50,7 +50,11 @@ TOP_KEYS = ("name", "description", "parameters", "states", "inputs", "definition
             "simulation")
 REQUIRED_TOP = ("name", "states", "inputs", "dynamics", "outputs", "mpc")
 MPC_KEYS = ("sample_time", "horizon", "output_weights", "input_rate_weights")
-SOLVER_KEYS = ("max_iter", "eps_abs", "eps_rel")
+SOLVER_KEYS = ("backend", "max_iter", "eps_abs", "eps_rel")
+#: QP solvers the generated controller can use (see slmpcgen.emit.BACKENDS).
+Backend = Literal["osqp"]
+BACKEND_NAMES: tuple[Backend, ...] = ("osqp",)
+DEFAULT_BACKEND: Backend = "osqp"
 SIMULATION_KEYS = ("initial_state", "initial_input")
 MASS_KEYS = ("states", "matrix")
 
@@ -92,8 +96,9 @@ class MpcSettings:
 
 @dataclass(frozen=True)
 class SolverSettings:
-    """QP solver settings (OSQP's meaning)."""
+    """QP solver: the generated backend, and its limits (eps: OSQP's meaning)."""
 
+    backend: Backend = DEFAULT_BACKEND
     max_iter: int = 4000
     eps_abs: float = 1.0e-5
     eps_rel: float = 1.0e-5
@@ -492,7 +497,12 @@ class _Validator:
         section = self.mapping(value, "solver")
         self.keys(section, "solver", SOLVER_KEYS)
         defaults = SolverSettings()
+        backend = section.get("backend", defaults.backend)
+        if backend not in BACKEND_NAMES:
+            raise self.fail("solver.backend", f"unknown backend {backend!r} (allowed: "
+                            f"{', '.join(BACKEND_NAMES)})")
         return SolverSettings(
+            backend=backend,
             max_iter=self.integer(section.get("max_iter", defaults.max_iter),
                                   "solver.max_iter", 1, 1_000_000),
             eps_abs=self.positive(section.get("eps_abs", defaults.eps_abs), "solver.eps_abs"),

@@ -36,6 +36,7 @@
 #define VSA_REACTION_WHEEL_H
 
 /* slmpcgen:api-begin (the lines down to api-end are also read by slmpcgen's cffi loader) */
+#define VSA_REACTION_WHEEL_BACKEND_OSQP 1
 #define VSA_REACTION_WHEEL_NX 7
 #define VSA_REACTION_WHEEL_NU 3
 #define VSA_REACTION_WHEEL_NY 2
