@@ -24,7 +24,7 @@ void vsa_reaction_wheel_condense(vsa_reaction_wheel_workspace *ws, const vsa_rea
     const vsa_reaction_wheel_real *A = ws->A_d;
     const vsa_reaction_wheel_real *B = ws->B_d;
     vsa_reaction_wheel_real *gamma = ws->gamma;
-    int i, j, a, b, o, l, m, idx;
+    int i, j, a, b, o, l, m, d, idx;
     int c;
 
     /* Step responses Gamma_j (NX x NU each) and free responses xf_1..xf_N. */
@@ -94,22 +94,35 @@ void vsa_reaction_wheel_condense(vsa_reaction_wheel_workspace *ws, const vsa_rea
         }
     }
 
-    /* P, upper triangle, column (m, b) and row (l, a) with l*NU + a <= m*NU + b:
-     * P = sum_{i > m} Y_{i-1-l}' Q Y_{i-1-m} (+ R on the diagonal). */
-    idx = 0;
-    for (m = 0; m < VSA_REACTION_WHEEL_N; ++m) {
-        for (b = 0; b < VSA_REACTION_WHEEL_NU; ++b) {
-            for (l = 0; l <= m; ++l) {
-                for (a = 0; a < VSA_REACTION_WHEEL_NU && (l < m || a <= b); ++a) {
-                    vsa_reaction_wheel_real acc = (l == m && a == b) ? vsa_reaction_wheel_r_weight[a] : 0;
-                    for (i = m + 1; i <= VSA_REACTION_WHEEL_N; ++i) {
-                        const vsa_reaction_wheel_real *yl = ws->ybl + (i - 1 - l) * VSA_REACTION_WHEEL_NY * VSA_REACTION_WHEEL_NU;
-                        const vsa_reaction_wheel_real *ym = ws->ybl + (i - 1 - m) * VSA_REACTION_WHEEL_NY * VSA_REACTION_WHEEL_NU;
-                        for (o = 0; o < VSA_REACTION_WHEEL_NY; ++o) {
-                            acc += yl[o * VSA_REACTION_WHEEL_NU + a] * vsa_reaction_wheel_q_weight[o] * ym[o * VSA_REACTION_WHEEL_NU + b];
-                        }
+    /* P, upper triangle: block (l, m), l <= m, is sum_{i > m} Y_{i-1-l}' Q Y_{i-1-m}, which
+     * depends on d = m - l and on the number of terms only: with j = i - 1 - m,
+     *     P_(m-d, m) = sum_{j = 0}^{N-1-m} Y_{j+d}' Q Y_j,
+     * so for each d one running sum over j gives every block of that diagonal (O(N^2), not the
+     * O(N^3) of summing each block anew). R is added on the diagonal. Packed column-major
+     * upper triangle: entry (r, c), r <= c, is at c (c + 1) / 2 + r. */
+    for (d = 0; d < VSA_REACTION_WHEEL_N; ++d) {
+        vsa_reaction_wheel_real sum[VSA_REACTION_WHEEL_NU * VSA_REACTION_WHEEL_NU];
+        for (i = 0; i < VSA_REACTION_WHEEL_NU * VSA_REACTION_WHEEL_NU; ++i) {
+            sum[i] = 0;
+        }
+        for (idx = 0; idx + d < VSA_REACTION_WHEEL_N; ++idx) {
+            const vsa_reaction_wheel_real *yl = ws->ybl + (idx + d) * VSA_REACTION_WHEEL_NY * VSA_REACTION_WHEEL_NU;
+            const vsa_reaction_wheel_real *ym = ws->ybl + idx * VSA_REACTION_WHEEL_NY * VSA_REACTION_WHEEL_NU;
+            m = VSA_REACTION_WHEEL_N - 1 - idx;
+            l = m - d;
+            for (a = 0; a < VSA_REACTION_WHEEL_NU; ++a) {
+                for (b = 0; b < VSA_REACTION_WHEEL_NU; ++b) {
+                    vsa_reaction_wheel_real acc = sum[a * VSA_REACTION_WHEEL_NU + b];
+                    for (o = 0; o < VSA_REACTION_WHEEL_NY; ++o) {
+                        acc += yl[o * VSA_REACTION_WHEEL_NU + a] * vsa_reaction_wheel_q_weight[o] * ym[o * VSA_REACTION_WHEEL_NU + b];
                     }
-                    ws->P_x[idx++] = acc;
+                    sum[a * VSA_REACTION_WHEEL_NU + b] = acc;
+                    if (d > 0 || a <= b) {
+                        int row = l * VSA_REACTION_WHEEL_NU + a;
+                        int col = m * VSA_REACTION_WHEEL_NU + b;
+                        ws->P_x[col * (col + 1) / 2 + row] =
+                            acc + ((d == 0 && a == b) ? vsa_reaction_wheel_r_weight[a] : 0);
+                    }
                 }
             }
         }
