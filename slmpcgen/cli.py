@@ -185,5 +185,47 @@ def metrics_table(spec: ModelSpec, result: SimulationResult,
     return "\n".join(lines)
 
 
+@main.command(name="bench")
+@click.argument("model", type=click.Path(dir_okay=False))
+@click.option("--reference", "reference_csv", type=click.Path(dir_okay=False), default=None,
+              help="Reference CSV (default: the model's sibling <name>_reference.csv).")
+@click.option("--steps", type=click.IntRange(min=1), default=None,
+              help="Control steps to record and replay (default: the whole reference).")
+@click.option("--repeat", type=click.IntRange(min=1), default=3, show_default=True,
+              help="Replays of every step on each side; the per-step minimum is kept.")
+@click.option("--generated", type=click.Path(file_okay=False), default=None,
+              help="Benchmark this generated folder (default: generate into a temporary one).")
+@click.option("--backend", type=click.Choice(BACKEND_NAMES), default=None,
+              help="QP solver to generate and time (default: the model file's).")
+def bench_command(model: str, reference_csv: str | None, steps: int | None, repeat: int,
+                  generated: str | None, backend: Backend | None) -> None:
+    """Time one control step of the generated C, stage by stage, against the reference."""
+    from .bench import format_table, run_bench
+
+    show = sys.stderr.isatty()
+    result = _run(lambda: run_bench(model, reference_csv, steps, repeat, generated,
+                                    progress=_progress if show else None, backend=backend))
+    click.echo(format_table(result))
+
+
+@main.command(name="validate")
+@click.argument("model", type=click.Path(dir_okay=False))
+@click.option("--points", type=int, default=20, show_default=True,
+              help="Seeded points per class (box and near).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the points.")
+@click.option("--generated", type=click.Path(file_okay=False), default=None,
+              help="Validate this generated folder (default: build into a temporary one).")
+@click.option("--tol", multiple=True, metavar="STAGE=VALUE",
+              help="Override a stage's tolerance (repeatable).")
+def validate_command(model: str, points: int, seed: int, generated: str | None,
+                     tol: tuple[str, ...]) -> None:
+    """Check the generated C of MODEL.yaml stage by stage against the reference."""
+    from . import validate
+
+    report = _run(lambda: validate.validate_model(model, points, seed, generated, tol))
+    click.echo(validate.format_report(report))
+    sys.exit(0 if report.passed else 1)
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

@@ -16,12 +16,12 @@ from typing import Any
 import numpy as np
 
 from .cbuild import DEFAULT_COMPILE_ARGS, LoadedC, load_c
-from .emit import our_sources
+from .emit import folder_backend, folder_sources
 from .errors import BuildError
 from .layout import Array
-from .osqp_backend import OSQP_INCLUDES, OSQP_SOURCES
+from .osqp_backend import OSQP_INCLUDES
 from .reference import CondensedQP, Discretization, Linearization
-from .spec import BACKEND_NAMES, Backend
+from .spec import Backend
 
 _API = re.compile(r"/\* slmpcgen:api-begin[^\n]*\n(.*?)/\* slmpcgen:api-end \*/", re.S)
 
@@ -56,17 +56,14 @@ class GeneratedController:
         match = _API.search(headers[0].read_text(encoding="utf-8"))
         if match is None:
             raise BuildError(f"{headers[0]}: no slmpcgen:api-begin/api-end section")
-        backend = re.search(rf"#define {prefix.upper()}_BACKEND_(\w+) 1", match.group(1))
-        if backend is None or backend.group(1).lower() not in BACKEND_NAMES:
-            raise BuildError(f"{headers[0]}: no known solver backend is declared")
-        self.backend: Backend = backend.group(1).lower()  # type: ignore[assignment]
-        sources = [folder / s.format(p=prefix) for s in our_sources(self.backend)]
-        quiet: dict[Path, list[str]] = {}
-        if self.backend == "osqp":
-            quiet = {folder / s.format(p=prefix): flags.split() for s, flags in OSQP_SOURCES
-                     if flags}
-            sources += [folder / s.format(p=prefix) for s, _ in OSQP_SOURCES]
-        self.c: LoadedC = load_c(match.group(1), sources,
+        self.backend: Backend = folder_backend(folder, prefix)
+        found = folder_sources(folder, prefix)
+        sources = [path for path, _ in found]
+        quiet = {path: flags.split() for path, flags in found if flags}
+        # Fields only C needs (the solver's work struct) are left to the compiler: "...;".
+        cdef = re.sub(r"/\* slmpcgen:opaque-begin.*?slmpcgen:opaque-end \*/", "...;",
+                      match.group(1), flags=re.S)
+        self.c: LoadedC = load_c(cdef, sources,
                                  [folder, *(folder / d for d in OSQP_INCLUDES)], build_dir,
                                  DEFAULT_COMPILE_ARGS, headers=[headers[0].name],
                                  source_flags=quiet)

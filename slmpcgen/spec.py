@@ -52,8 +52,8 @@ REQUIRED_TOP = ("name", "states", "inputs", "dynamics", "outputs", "mpc")
 MPC_KEYS = ("sample_time", "horizon", "output_weights", "input_rate_weights")
 SOLVER_KEYS = ("backend", "max_iter", "eps_abs", "eps_rel")
 #: QP solvers the generated controller can use (see slmpcgen.emit.BACKENDS).
-Backend = Literal["osqp"]
-BACKEND_NAMES: tuple[Backend, ...] = ("osqp",)
+Backend = Literal["osqp", "active_set"]
+BACKEND_NAMES: tuple[Backend, ...] = ("osqp", "active_set")
 DEFAULT_BACKEND: Backend = "osqp"
 SIMULATION_KEYS = ("initial_state", "initial_input")
 MASS_KEYS = ("states", "matrix")

@@ -13,31 +13,33 @@ from conftest import EXAMPLES, ROOT, example, random_points
 
 from slmpcgen.cli import main
 from slmpcgen.emit import OUR_SOURCES, folder_digest, generate
-from slmpcgen.layout import make_layout
 from slmpcgen.loader import GeneratedController
-from slmpcgen.osqp_backend import seeded_solver
-from slmpcgen.reference import (
-    OSQP_INFTY,
-    ReferenceController,
-    csc_values,
-    discretize,
-    linearize,
-)
+from slmpcgen.reference import ReferenceController
 from slmpcgen.simulate import initial_conditions, load_reference, simulate
+from slmpcgen.validate import (
+    POINT_CLASSES,
+    STAGES,
+    TOLERANCES,
+    Point,
+    Subject,
+    check_discretization,
+    check_dynamics,
+    check_linearization,
+    check_qp,
+    check_solver,
+    run_all,
+)
 
 NAMES = ("vsa_reaction_wheel", "cartpole", "sea_arm")
-# Model functions: the same sympy expressions evaluated in another order (CSE) and one LU of
-# the mass matrix instead of LAPACK's: a few ulps relative to the array norms.
-RTOL_MODEL = 1e-12
-# expm: Pade 13 + squarings in C against scipy's Al-Mohy-Higham; both backward stable, the
-# augmented matrices of these models are well conditioned (kappa < 2e3, measured).
-RTOL_DISCRETE = 1e-11
-# QP arrays: sums of products of the above over the horizon (N <= 40 steps).
-RTOL_QP = 1e-10
-
-
-def rel(a: np.ndarray, b: np.ndarray) -> float:
-    return float(np.linalg.norm(a - b) / max(np.linalg.norm(b), 1e-300))
+# The tolerances and their reasons live with the checks (slmpcgen.validate.TOLERANCES): model
+# functions 1e-12 (the same sympy expressions in another order, one LU instead of LAPACK's),
+# discretization 1e-11 (Pade 13 + squarings against Al-Mohy-Higham, both backward stable,
+# kappa < 2e3 measured), QP arrays 1e-10 (sums of products over horizons up to 40), first input
+# 1e-6 (the same OSQP code on the same QP).
+RTOL_MODEL = TOLERANCES["dynamics"].value
+RTOL_DISCRETE = TOLERANCES["discretization"].value
+RTOL_QP = TOLERANCES["qp"].value
+RTOL_INPUT = TOLERANCES["solver"].value
 
 
 @pytest.fixture(scope="module")
@@ -51,81 +53,78 @@ def built(tmp_path_factory: pytest.TempPathFactory) -> dict[str, GeneratedContro
     return out
 
 
+@pytest.fixture(scope="module")
+def subjects(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Subject]:
+    """Controllers of their own: the solver checks follow the C solver's state from its first
+    solve, which the closed loop on ``built`` would move on (see validate.check_solver)."""
+    out = {}
+    for name in NAMES:
+        spec, model = example(name)
+        folder = tmp_path_factory.mktemp(f"{name}-validate") / spec.name
+        generate(spec, folder)
+        out[name] = Subject(spec, GeneratedController(folder, folder.parent / "build"), model)
+    return out
+
+
+def test_tolerances_are_the_documented_ones() -> None:
+    assert (RTOL_MODEL, TOLERANCES["linearization"].value, RTOL_DISCRETE, RTOL_QP,
+            RTOL_INPUT) == (1e-12, 1e-12, 1e-11, 1e-10, 1e-6)
+
+
 @pytest.mark.parametrize("name", NAMES)
 def test_stages_equal_the_reference(built: dict[str, GeneratedController], name: str) -> None:
+    """Every stage at the test's own 20 points, every array relative to its own norm
+    (``own_norms``: stricter than validate's default, which measures the arrays computed as
+    differences relative to their terms too), the QP's infinite bounds exactly."""
     spec, model = example(name)
-    c = built[name]
-    layout = make_layout(spec)
-    p_mask, a_mask = layout.p_pattern(), layout.a_pattern()
-    reference = ReferenceController(spec, model=model)
+    subject = Subject(spec, built[name], model)
     rng = np.random.default_rng(30)
-    worst: dict[str, float] = {}
-    for x, u in random_points(name, 20, seed=31):
-        np.testing.assert_allclose(c.dynamics(x, u), model.dynamics(x, u), rtol=0,
-                                   atol=RTOL_MODEL * np.linalg.norm(model.dynamics(x, u)))
-        lin_c, lin_r = c.linearize(x, u), linearize(model, x, u)
-        for field in ("xdot", "A_c", "B_c", "K_c", "C_c", "D_c", "y_c", "G_c", "H_c", "g_c"):
-            err = rel(getattr(lin_c, field), getattr(lin_r, field))
-            worst[field] = max(worst.get(field, 0.0), err)
-            assert err <= RTOL_MODEL, (field, err)
-        disc_c, disc_r = c.discretize(), discretize(lin_r, spec.mpc.sample_time)
-        for field in ("A_d", "B_d", "K_d"):
-            err = rel(getattr(disc_c, field), getattr(disc_r, field))
-            worst[field] = max(worst.get(field, 0.0), err)
-            assert err <= RTOL_DISCRETE, (field, err)
-        preview = np.tile(model.outputs(x, u), (layout.horizon, 1)) + 0.1 * rng.normal(
-            size=(layout.horizon, layout.ny))
-        reference.reset(u)
-        *_, qp_r = reference.build_qp(x, preview)
-        qp_c = c.condense(x, preview, p_mask, a_mask)
-        for field in ("P", "q", "A", "l", "u"):
-            expected = np.clip(getattr(qp_r, field), -OSQP_INFTY, OSQP_INFTY)
-            err = rel(getattr(qp_c, field), expected)
-            worst[field] = max(worst.get(field, 0.0), err)
-            assert err <= RTOL_QP, (field, err)
+    points = []
+    for i, (x, u) in enumerate(random_points(name, 20, seed=31)):
+        preview = np.tile(model.outputs(x, u), (spec.mpc.horizon, 1)) + 0.1 * rng.normal(
+            size=(spec.mpc.horizon, spec.ny))
+        points.append(Point(i, x, u, preview))
+    checks = [check_dynamics(subject, points, RTOL_MODEL),
+              check_linearization(subject, points, RTOL_MODEL, own_norms=True),
+              check_discretization(subject, points, RTOL_DISCRETE, own_norms=True),
+              check_qp(subject, points, RTOL_QP, own_norms=True)]
+    for check in checks:
+        assert check.passed, check
+        assert check.points == 20 and not check.problems, check
 
 
 @pytest.mark.parametrize("name", NAMES)
-def test_first_input_equals_the_reference_solution(built: dict[str, GeneratedController],
-                                                   name: str) -> None:
-    """The C step solves the QP the reference builds, as OSQP does.
-
-    The reference's OSQP is set up like the generated solver (same structure, seed data and
-    settings, :func:`seeded_solver`) and then given the reference QP: the same library code on
-    the same data sequence, so both take the same number of iterations and the C solution
-    agrees to 1e-6 relative: the QP arrays differ by rounding (~1e-14) and hundreds of ADMM
-    iterations on an ill-conditioned P amplify that (measured: up to 7e-8 on the cart-pole,
-    1e-9 on the others), far below the solver tolerance. Comparing with
-    an independently started OSQP would only show that ADMM stopped at eps 1e-5 on an
-    ill-conditioned QP (R = 1e-3): a few 1e-3 apart."""
+def test_first_input_equals_the_osqp_solution(subjects: dict[str, Subject], name: str) -> None:
+    """The C step solves the QP it condenses as OSQP does (validate.check_solver gives why the
+    comparison is with an OSQP set up like the generated one and given the C's QP: the same
+    status after the same iterations and the first input to 1e-6), and that QP is the
+    reference's to 1e-10 at the same points: realistic, feasible QPs near the operating region,
+    from the initial input."""
     spec, model = example(name)
-    c = built[name]
-    layout = make_layout(spec)
-    p_mask, a_mask = layout.p_pattern(), layout.a_pattern()
+    subject = subjects[name]
     x0, u0 = initial_conditions(spec)
     rng = np.random.default_rng(32)
-    solver = seeded_solver(spec, model.model, layout)
-    c.reset(u0)
-    for x, _ in random_points(name, 20, seed=33):
-        x = x0 + 0.02 * (x - x0)  # near the operating region: realistic, feasible QPs
+    points = []
+    for i, (x, _) in enumerate(random_points(name, 20, seed=33)):
+        x = x0 + 0.02 * (x - x0)
         preview = np.tile(model.outputs(x0, u0), (spec.mpc.horizon, 1)) + 0.05 * rng.normal(
             size=(spec.mpc.horizon, spec.ny))
-        reference = ReferenceController(spec, model=model)
-        reference.reset(u0)
-        *_, qp = reference.build_qp(x, preview)
-        # both keep their adapted rho from the previous QP and start from zero iterates
-        solver.warm_start(x=np.zeros(layout.n_var), y=np.zeros(layout.n_con))
-        solver.update(q=qp.q, l=np.maximum(qp.l, -OSQP_INFTY), u=np.minimum(qp.u, OSQP_INFTY),
-                      Px=csc_values(qp.P, p_mask), Ax=csc_values(qp.A, a_mask))
-        solution = solver.solve(raise_error=False)
-        assert solution.info.status == "solved"
-        expected = np.clip(u0 + solution.x[: spec.nu], layout.u_lower, layout.u_upper)
-        c.reset(u0)
-        ours = c.step(x, preview)
-        assert ours.status == "solved", ours
-        assert ours.iterations == solution.info.iter
-        width = np.maximum(np.abs(expected), 1.0)
-        assert np.all(np.abs(ours.u - expected) <= 1e-6 * width), (ours.u, expected)
+        points.append(Point(i, x, u0, preview))
+    solver = check_solver(subject, points, RTOL_INPUT)
+    assert solver.passed, solver
+    assert solver.points == 20 and solver.statuses == ("solved",) * 20, solver
+    qp = check_qp(subject, points, RTOL_QP)  # q relative to its terms: r is close to y here
+    assert qp.passed and qp.points == 20, qp
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_validate_rule_passes(subjects: dict[str, Subject], name: str) -> None:
+    """What `slmpcgen validate` runs: every stage at 20 box and 20 near points."""
+    checks = run_all(subjects[name], 20, seed=0)
+    assert [(c.stage, c.point_class) for c in checks] == [
+        (stage, point_class) for stage in STAGES for point_class in POINT_CLASSES]
+    for check in checks:
+        assert check.passed and check.points == 20, check
 
 
 def test_vsa_closed_loop_matches_the_reference(built: dict[str, GeneratedController]) -> None:

@@ -141,7 +141,8 @@ int vsa_reaction_wheel_discretize(vsa_reaction_wheel_workspace *ws)
 {
     /* expm([[A_c, B_c, K_c], [0, 0, 0]] Ts) = [[A_d, B_d, K_d], [0, I, 0]]: exact ZOH, also for
      * a singular A_c (the paper's eq. 9 divides by A_c). */
-    vsa_reaction_wheel_real *aug = ws->aug;
+    vsa_reaction_wheel_real *aug = ws->scratch.discretize.aug;
+    vsa_reaction_wheel_real *e = ws->scratch.discretize.expm;
     int i, j;
     for (i = 0; i < VSA_REACTION_WHEEL_NAUG * VSA_REACTION_WHEEL_NAUG; ++i) {
         aug[i] = 0;
@@ -155,17 +156,18 @@ int vsa_reaction_wheel_discretize(vsa_reaction_wheel_workspace *ws)
         }
         aug[i * VSA_REACTION_WHEEL_NAUG + VSA_REACTION_WHEEL_NZ] = ws->K_c[i] * VSA_REACTION_WHEEL_TS;
     }
-    if (vsa_reaction_wheel_expm(VSA_REACTION_WHEEL_NAUG, aug, ws->expm, ws->expm_work) != VSA_REACTION_WHEEL_LINALG_OK) {
+    if (vsa_reaction_wheel_expm(VSA_REACTION_WHEEL_NAUG, aug, e, ws->scratch.discretize.expm_work)
+        != VSA_REACTION_WHEEL_LINALG_OK) {
         return VSA_REACTION_WHEEL_ERR_DISCRETIZE;
     }
     for (i = 0; i < VSA_REACTION_WHEEL_NX; ++i) {
         for (j = 0; j < VSA_REACTION_WHEEL_NX; ++j) {
-            ws->A_d[i * VSA_REACTION_WHEEL_NX + j] = ws->expm[i * VSA_REACTION_WHEEL_NAUG + j];
+            ws->A_d[i * VSA_REACTION_WHEEL_NX + j] = e[i * VSA_REACTION_WHEEL_NAUG + j];
         }
         for (j = 0; j < VSA_REACTION_WHEEL_NU; ++j) {
-            ws->B_d[i * VSA_REACTION_WHEEL_NU + j] = ws->expm[i * VSA_REACTION_WHEEL_NAUG + VSA_REACTION_WHEEL_NX + j];
+            ws->B_d[i * VSA_REACTION_WHEEL_NU + j] = e[i * VSA_REACTION_WHEEL_NAUG + VSA_REACTION_WHEEL_NX + j];
         }
-        ws->K_d[i] = ws->expm[i * VSA_REACTION_WHEEL_NAUG + VSA_REACTION_WHEEL_NZ];
+        ws->K_d[i] = e[i * VSA_REACTION_WHEEL_NAUG + VSA_REACTION_WHEEL_NZ];
     }
     return VSA_REACTION_WHEEL_OK;
 }
@@ -178,7 +180,7 @@ int vsa_reaction_wheel_init(vsa_reaction_wheel_workspace *ws, const vsa_reaction
     }
     ws->solver_status = 0;
     ws->iterations = 0;
-    return vsa_reaction_wheel_solver_reset();
+    return vsa_reaction_wheel_solver_reset(ws);
 }
 
 int vsa_reaction_wheel_step(vsa_reaction_wheel_workspace *ws, const vsa_reaction_wheel_real *x,

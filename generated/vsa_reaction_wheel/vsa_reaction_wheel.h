@@ -69,24 +69,32 @@ typedef struct {
     vsa_reaction_wheel_real G_c[35]; /* dg/dx */
     vsa_reaction_wheel_real H_c[15]; /* dg/du */
     vsa_reaction_wheel_real g_c[5]; /* g - G_c x - H_c u */
-    vsa_reaction_wheel_real aug[121]; /* augmented matrix [[A_c, B_c, K_c], [0, 0, 0]] Ts */
-    vsa_reaction_wheel_real expm[121]; /* its exponential */
-    vsa_reaction_wheel_real expm_work[847]; /* expm work array */
     vsa_reaction_wheel_real A_d[49]; /* discrete dynamics */
     vsa_reaction_wheel_real B_d[21]; /*  */
     vsa_reaction_wheel_real K_d[7]; /*  */
-    vsa_reaction_wheel_real gamma[420]; /* step responses Gamma_j, j = 0..N-1 */
-    vsa_reaction_wheel_real xfree[140]; /* free response x_{k+1..k+N} */
     vsa_reaction_wheel_real ybl[120]; /* output blocks Y_j = C Gamma_j + D */
     vsa_reaction_wheel_real yerr[40]; /* free output errors y_free - r */
     vsa_reaction_wheel_real gbl[300]; /* constraint blocks G Gamma_j + H */
     vsa_reaction_wheel_real gfree[100]; /* free constraint functions */
-    vsa_reaction_wheel_real P_x[1830]; /* QP Hessian, CSC values of its upper triangle */
     vsa_reaction_wheel_real q[60]; /* QP gradient */
-    vsa_reaction_wheel_real A_x[3780]; /* QP constraint matrix, CSC values */
     vsa_reaction_wheel_real l[160]; /* QP lower bounds */
     vsa_reaction_wheel_real u[160]; /* QP upper bounds */
     vsa_reaction_wheel_real du[60]; /* solution: input increments */
+    vsa_reaction_wheel_real P_x[1830]; /* QP Hessian, CSC values of its upper triangle */
+    vsa_reaction_wheel_real A_x[3780]; /* QP constraint matrix, CSC values */
+    /* slmpcgen:opaque-begin: scratch of one stage each, sharing their memory */
+    union {
+        struct {
+            vsa_reaction_wheel_real aug[121]; /* [[A_c, B_c, K_c], [0, 0, 0]] Ts */
+            vsa_reaction_wheel_real expm[121]; /* its exponential */
+            vsa_reaction_wheel_real expm_work[847]; /* expm work array */
+        } discretize;
+        struct {
+            vsa_reaction_wheel_real gamma[420]; /* step responses Gamma_j, j = 0..N-1 */
+            vsa_reaction_wheel_real xfree[140]; /* free response x_{k+1..k+N} */
+        } condense;
+    } scratch;
+    /* slmpcgen:opaque-end */
     int solver_status;   /* OSQP's status value of the last solve (1 = solved) */
     int iterations;      /* ADMM iterations of the last solve */
 } vsa_reaction_wheel_workspace;

@@ -23,7 +23,8 @@ void vsa_reaction_wheel_condense(vsa_reaction_wheel_workspace *ws, const vsa_rea
 {
     const vsa_reaction_wheel_real *A = ws->A_d;
     const vsa_reaction_wheel_real *B = ws->B_d;
-    vsa_reaction_wheel_real *gamma = ws->gamma;
+    vsa_reaction_wheel_real *gamma = ws->scratch.condense.gamma;
+    vsa_reaction_wheel_real *xfree = ws->scratch.condense.xfree;
     int i, j, a, b, o, l, m, d, idx;
     int c;
 
@@ -45,7 +46,7 @@ void vsa_reaction_wheel_condense(vsa_reaction_wheel_workspace *ws, const vsa_rea
         }
     }
     for (j = 0; j < VSA_REACTION_WHEEL_N; ++j) {
-        const vsa_reaction_wheel_real *prev = j == 0 ? x : ws->xfree + (j - 1) * VSA_REACTION_WHEEL_NX;
+        const vsa_reaction_wheel_real *prev = j == 0 ? x : xfree + (j - 1) * VSA_REACTION_WHEEL_NX;
         for (i = 0; i < VSA_REACTION_WHEEL_NX; ++i) {
             vsa_reaction_wheel_real acc = ws->K_d[i];
             for (a = 0; a < VSA_REACTION_WHEEL_NX; ++a) {
@@ -54,14 +55,14 @@ void vsa_reaction_wheel_condense(vsa_reaction_wheel_workspace *ws, const vsa_rea
             for (b = 0; b < VSA_REACTION_WHEEL_NU; ++b) {
                 acc += B[i * VSA_REACTION_WHEEL_NU + b] * ws->u_prev[b];
             }
-            ws->xfree[j * VSA_REACTION_WHEEL_NX + i] = acc;
+            xfree[j * VSA_REACTION_WHEEL_NX + i] = acc;
         }
     }
 
     /* Output blocks Y_j and the free output errors yf_i - r_i (i = 1..N, stored at i - 1). */
     for (j = 0; j < VSA_REACTION_WHEEL_N; ++j) {
         const vsa_reaction_wheel_real *gj = gamma + j * VSA_REACTION_WHEEL_BLOCK;
-        const vsa_reaction_wheel_real *xf = ws->xfree + j * VSA_REACTION_WHEEL_NX;
+        const vsa_reaction_wheel_real *xf = xfree + j * VSA_REACTION_WHEEL_NX;
         for (o = 0; o < VSA_REACTION_WHEEL_NY; ++o) {
             vsa_reaction_wheel_real acc = ws->y_c[o] - r[j * VSA_REACTION_WHEEL_NY + o];
             for (b = 0; b < VSA_REACTION_WHEEL_NU; ++b) {

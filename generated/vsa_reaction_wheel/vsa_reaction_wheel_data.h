@@ -28,6 +28,6 @@ static const vsa_reaction_wheel_real vsa_reaction_wheel_g_upper[5] = { 260.0, 5.
 static const int vsa_reaction_wheel_mass_rows[2] = { 1, 2 };
 
 /* The solver backend's reset (cold start), called by vsa_reaction_wheel_init. */
-int vsa_reaction_wheel_solver_reset(void);
+int vsa_reaction_wheel_solver_reset(vsa_reaction_wheel_workspace *ws);
 
 #endif /* VSA_REACTION_WHEEL_DATA_H */

@@ -9,8 +9,9 @@
 #include "vsa_reaction_wheel.h"
 #include "vsa_reaction_wheel_data.h"
 
-int vsa_reaction_wheel_solver_reset(void)
+int vsa_reaction_wheel_solver_reset(vsa_reaction_wheel_workspace *ws)
 {
+    (void)ws;  /* OSQP's state is its own static object */
     osqp_cold_start(&vsa_reaction_wheel_osqp_solver);
     return VSA_REACTION_WHEEL_OK;
 }

@@ -1,0 +1,173 @@
+"""pytest plugin: validate generated controllers as part of a test run.
+
+``pytest --slmpcgen MODEL.yaml`` (repeatable) builds the model's C controller into a temporary
+folder, compiles it and adds one test item per stage and class of points, named
+``MODEL.yaml::<stage>[<class>]`` (``-k qp``, ``-k near`` select), each running the check of
+:mod:`slmpcgen.validate` that ``slmpcgen validate`` runs. ``--slmpcgen-points``,
+``--slmpcgen-seed`` and ``--slmpcgen-tol STAGE=VALUE`` (repeatable) are those of the command.
+
+Registered through the ``pytest11`` entry point, so it is active wherever slmpcgen is
+installed; without ``--slmpcgen`` it adds nothing and imports nothing of slmpcgen's.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import pytest
+
+if TYPE_CHECKING:
+    from .validate import StageCheck, Subject
+
+
+@dataclass
+class _Settings:
+    models: dict[Path, str]  # resolved path -> as given (named so in messages)
+    points: int
+    seed: int
+    tolerances: dict[str, float]
+    subjects: dict[Path, Subject | Exception] = field(default_factory=dict)
+
+
+_SETTINGS = pytest.StashKey[_Settings]()
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    group = parser.getgroup("slmpcgen", "validate generated slmpcgen controllers")
+    group.addoption("--slmpcgen", action="append", default=[], metavar="MODEL.yaml",
+                    help="Validate the generated C controller of this model file, one test item "
+                    "per stage and class of points (repeatable).")
+    group.addoption("--slmpcgen-points", type=int, default=20, metavar="N",
+                    help="Seeded points per class of points (default: 20).")
+    group.addoption("--slmpcgen-seed", type=int, default=0, metavar="S",
+                    help="Seed of the points (default: 0).")
+    group.addoption("--slmpcgen-tol", action="append", default=[], metavar="STAGE=VALUE",
+                    help="Override a stage's tolerance (repeatable).")
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    models: list[str] = config.getoption("slmpcgen")
+    if not models:
+        return
+    from .validate import ValidationUsageError, parse_tolerances
+
+    try:
+        tol = parse_tolerances(config.getoption("slmpcgen_tol"), "--slmpcgen-tol")
+    except ValidationUsageError as exc:
+        raise pytest.UsageError(str(exc)) from None
+    points: int = config.getoption("slmpcgen_points")
+    if points < 1:
+        raise pytest.UsageError(f"--slmpcgen-points must be at least 1, got {points}")
+    paths: dict[Path, str] = {}
+    for model in models:
+        path = Path(model).resolve()
+        if not path.is_file():
+            raise pytest.UsageError(f"--slmpcgen {model}: no such model file")
+        paths.setdefault(path, model)
+    config.stash[_SETTINGS] = _Settings(paths, points, config.getoption("slmpcgen_seed"), tol)
+    # collected like a test file given on the command line (see pytest_collect_file)
+    config.args.extend(str(p) for p in paths if str(p) not in config.args)
+
+
+def pytest_collect_file(file_path: Path, parent: pytest.Collector) -> pytest.Collector | None:
+    settings = parent.config.stash.get(_SETTINGS, None)
+    if settings is None or file_path.resolve() not in settings.models:
+        return None
+    # pytest names a file outside the rootdir "" (then two models' items would clash)
+    nodeid = os.path.relpath(file_path, parent.config.rootpath).replace(os.sep, "/")
+    collector: ModelFile = ModelFile.from_parent(parent, path=file_path, nodeid=nodeid)
+    return collector
+
+
+class ModelFile(pytest.File):
+    """A model file given with ``--slmpcgen``: its checks, built and compiled on first use."""
+
+    def collect(self) -> Iterable[pytest.Item]:
+        from .validate import POINT_CLASSES, STAGES
+
+        for stage in STAGES:
+            for point_class in POINT_CLASSES:
+                yield CheckItem.from_parent(self, name=f"{stage}[{point_class}]", stage=stage,
+                                            point_class=point_class)
+
+    def subject(self) -> Subject:
+        """The compiled controller of this model (built once per session)."""
+        settings = self.config.stash[_SETTINGS]
+        key = self.path.resolve()
+        if key not in settings.subjects:
+            try:
+                settings.subjects[key] = self._build()
+            except Exception as exc:  # reported by every item of the model, built once
+                settings.subjects[key] = exc
+        found = settings.subjects[key]
+        if isinstance(found, Exception):
+            raise found
+        return found
+
+    def _build(self) -> Subject:
+        from .emit import generate
+        from .loader import GeneratedController
+        from .spec import load_spec
+        from .validate import Subject
+
+        spec = load_spec(self.config.stash[_SETTINGS].models[self.path.resolve()])
+        tmp = Path(tempfile.mkdtemp(prefix="slmpcgen-pytest-"))
+        self.config.add_cleanup(lambda: shutil.rmtree(tmp, ignore_errors=True))
+        generate(spec, tmp / spec.name)
+        return Subject(spec, GeneratedController(tmp / spec.name, tmp / "build"))
+
+
+class CheckFailed(Exception):
+    """A stage check did not pass."""
+
+    def __init__(self, check: StageCheck) -> None:
+        super().__init__(check.stage)
+        self.check = check
+
+
+class CheckItem(pytest.Item):
+    """One stage of one model at one class of points."""
+
+    def __init__(self, *, stage: str, point_class: str, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.stage = stage
+        self.point_class = point_class
+
+    def runtest(self) -> None:
+        from .validate import run_check, tolerances
+
+        assert isinstance(self.parent, ModelFile)
+        settings = self.config.stash[_SETTINGS]
+        check = run_check(self.parent.subject(), self.stage, self.point_class, settings.points,
+                          settings.seed, tolerances(settings.tolerances)[self.stage])
+        if check.skipped:
+            pytest.skip(check.skipped)
+        self.user_properties.append(("max_rel", check.max_rel))
+        if not check.passed:
+            raise CheckFailed(check)
+
+    def repr_failure(self, excinfo: pytest.ExceptionInfo[BaseException],
+                     style: Any = None) -> str | Any:
+        from .errors import SlmpcgenError
+
+        if isinstance(excinfo.value, CheckFailed):
+            c = excinfo.value.check
+            lines = [f"{c.stage} at {c.points} {c.point_class} points: worst relative error "
+                     f"{c.max_rel:.3g} > tolerance {c.tolerance:g} (worst absolute "
+                     f"{c.max_abs:.3g}) at {c.where}" if c.max_rel > c.tolerance else
+                     f"{c.stage} at {c.points} {c.point_class} points: worst relative error "
+                     f"{c.max_rel:.3g} (tolerance {c.tolerance:g}) at {c.where}"]
+            lines += [f"  {problem}" for problem in c.problems]
+            return "\n".join(lines)
+        if isinstance(excinfo.value, SlmpcgenError):
+            return f"error: {excinfo.value}"
+        return super().repr_failure(excinfo)
+
+    def reportinfo(self) -> tuple[Path, int | None, str]:
+        return self.path, None, self.name

@@ -1,0 +1,846 @@
+"""Validate a generated controller against the numpy reference, stage by stage.
+
+This module holds the one implementation of every check: ``slmpcgen validate``, the pytest
+plugin (:mod:`slmpcgen.pytest_plugin`) and slmpcgen's own test suite all call it.
+
+The generated folder is compiled through :class:`~slmpcgen.loader.GeneratedController` and each
+stage of the C is compared with the reference (:mod:`slmpcgen.reference`) at seeded points:
+
+============== ======================================================= =========
+stage          compared                                                tolerance
+============== ======================================================= =========
+dynamics       ``xdot = F(x, u)``                                      1e-12
+linearization  ``xdot, A_c, B_c, K_c, C_c, D_c, y_c, G_c, H_c, g_c``   1e-12
+discretization ``A_d, B_d, K_d``                                       1e-11
+qp             ``P, q, A, l, u`` (infinite bounds as +-1e30)           1e-10
+solver         the C step's status, iterations and first input ``u_k`` 1e-6
+============== ======================================================= =========
+
+The solver stage gives the C's own QP to an OSQP Python solver set up like the generated one
+(:func:`check_solver` says why); the qp stage ties that QP to the reference's.
+
+Errors
+    The error of an array is ``||c - r|| / ||r||`` (Frobenius norms; ``c`` the C's array, ``r``
+    the reference's); a stage passes when its worst error over arrays and points is at most its
+    tolerance (:data:`TOLERANCES` gives each value's reason) and nothing else went wrong. Two
+    refinements keep that meaningful:
+
+    * an array computed as a difference is measured relative to the largest norm of it and of
+      the terms it is the difference of, the size of what rounding acts on: the affine
+      constants ``K_c, y_c, g_c = h - J_x x - J_u u`` (and ``K_d`` of ``A_d x + B_d u + K_d``),
+      which cancel at an equilibrium or for a linear function (a linear constraint has
+      ``g_c = 0`` exactly, and both sides round to a few 1e-17), ``q = Sy'Q y_free - Sy'Q r``
+      (the references near the predicted outputs) and ``l, u = bounds - (g_free; u_prev)``
+      (an active constraint). ``own_norms=True`` measures them against their own norms alone:
+      stricter, and spurious wherever the terms cancel;
+    * in ``l`` and ``u`` the infinite bounds (``+-1e30``, OSQP's infinity) must be equal
+      exactly, and the norms are those of the finite bounds, so 1e30 cannot hide an error.
+
+    The solver stage compares each entry of the first input relative to ``max(|u|, 1)``.
+
+    An entry that is NaN in one array only counts as an infinite error; a C stage returning an
+    error code, or a solver status or iteration count that differs, fails the check.
+
+Points (:func:`sample_points`)
+    Two classes, each drawn from its own stream seeded by ``(seed, class)``, so point ``i`` is
+    the same whatever the number of points:
+
+    ``box``
+        States uniform in a box around the ``simulation`` initial state ``x0``: a state with a
+        bound in ``constraints`` is drawn inside that bound (on the sides it has); any other
+        side lies ``0.6 + 0.2 |x0_i|`` from ``x0_i`` (the central 95 % of the earlier test
+        rule, normal perturbations of standard deviation ``0.3 + 0.1 |x0_i|``). Inputs are
+        uniform inside their ``input_bounds``; an unbounded side lies ``1 + 0.1 |u0_j|`` from
+        the initial input. The references are the outputs at the point plus normal noise of
+        standard deviation 0.1.
+    ``near``
+        The operating region: the same draws pulled to 2 % of their distance from
+        ``(x0, u0)``, the references being the outputs at ``(x0, u0)`` plus noise of 0.05:
+        realistic, feasible QPs (at ``box`` points many QPs are infeasible: the solver stage
+        then checks that the C reports it as OSQP does).
+"""
+
+from __future__ import annotations
+
+import re
+import tempfile
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TypeVar
+
+import numpy as np
+import osqp
+
+from .emit import generate
+from .errors import SlmpcgenError
+from .layout import Array, QpLayout, make_layout
+from .loader import GeneratedController
+from .numeric import NumericModel
+from .osqp_backend import seeded_solver
+from .reference import (
+    OSQP_INFTY,
+    CondensedQP,
+    Discretization,
+    ReferenceController,
+    csc_values,
+    discretize,
+    linearize,
+)
+from .simulate import initial_conditions
+from .spec import ModelSpec, load_spec
+from .symbolic import build_symbolic
+
+STAGES: tuple[str, ...] = ("dynamics", "linearization", "discretization", "qp", "solver")
+POINT_CLASSES: tuple[str, ...] = ("box", "near")
+#: Points per class and seed when nothing is asked for.
+DEFAULT_POINTS = 20
+DEFAULT_SEED = 0
+
+LINEARIZATION_FIELDS = ("xdot", "A_c", "B_c", "K_c", "C_c", "D_c", "y_c", "G_c", "H_c", "g_c")
+DISCRETIZATION_FIELDS = ("A_d", "B_d", "K_d")
+QP_FIELDS = ("P", "q", "A", "l", "u")
+
+
+@dataclass(frozen=True)
+class Tolerance:
+    """The default tolerance of one stage and why it is that value."""
+
+    stage: str
+    value: float
+    reason: str
+
+
+#: Default tolerance of each stage (``--tol STAGE=VALUE`` overrides it) and its reason.
+TOLERANCES: Mapping[str, Tolerance] = {t.stage: t for t in (
+    Tolerance("dynamics", 1e-12,
+              "the same sympy expressions evaluated in another order (CSE) and one LU of the "
+              "mass matrix instead of LAPACK's: a few ulps relative to the array norm"),
+    Tolerance("linearization", 1e-12,
+              "the Jacobians are model functions too: the same expressions and LU in another "
+              "order"),
+    Tolerance("discretization", 1e-11,
+              "expm by Pade 13 and squarings in C against scipy's Al-Mohy-Higham, both backward "
+              "stable; the examples' augmented matrices are well conditioned (kappa < 2e3, "
+              "measured): a stiffer model may need more"),
+    Tolerance("qp", 1e-10,
+              "sums of products of the discretization over the horizon (measured on horizons up "
+              "to 40 steps)"),
+    Tolerance("solver", 1e-6,
+              "the same OSQP code on the same QP: bitwise equal here (measured on x86-64 with "
+              "gcc: 0 over 50 successive QPs of each example); the margin is for a compiler "
+              "that rounds differently from the osqp wheel (FMA, vectorization), which hundreds "
+              "of ADMM iterations amplify (measured: 7e-8 from QP data 1e-14 apart)"),
+)}
+
+
+class ValidationUsageError(SlmpcgenError):
+    """A bad validation request: unknown stage, bad tolerance, no points, not a folder."""
+
+
+@dataclass(frozen=True)
+class Point:
+    """One point a stage is checked at: the state, the input applied last (the linearization
+    input) and the references at ``k+1..k+N`` (``N x n_y``)."""
+
+    index: int
+    x: Array
+    u: Array
+    preview: Array
+
+
+@dataclass(frozen=True)
+class StageCheck:
+    """One stage checked at one class of points.
+
+    ``max_abs`` is the largest absolute difference of any entry, ``max_rel`` the largest error
+    as defined in the module docstring (the quantity judged against ``tolerance``);
+    ``worst_point`` (the point's index, -1 when nothing was compared) and ``worst_entry`` (the
+    array and entry, e.g. ``A_c[dpsi, psi]``) locate the largest ``max_rel``. ``problems`` lists
+    what is wrong other than a number (a C stage that returned an error, a solver status or
+    iteration count that differs); any problem fails the check. ``statuses`` holds the status of
+    the C step per point (solver stage only). ``skipped`` says why nothing was checked (the
+    solver stage of a backend without a reference here); a skipped check counts as passed.
+    """
+
+    stage: str
+    point_class: str
+    points: int
+    max_abs: float
+    max_rel: float
+    tolerance: float
+    passed: bool
+    worst_point: int
+    worst_entry: str
+    problems: tuple[str, ...] = ()
+    statuses: tuple[str, ...] = ()
+    skipped: str = ""
+
+    @property
+    def where(self) -> str:
+        """``point 3, A_c[dpsi, psi]``, or ``-`` when nothing was compared."""
+        if self.worst_point < 0:
+            return "-"
+        return f"point {self.worst_point}, {self.worst_entry}"
+
+
+# --------------------------------------------------------------------------- tolerances
+
+
+def parse_tolerances(items: Iterable[str], option: str = "--tol") -> dict[str, float]:
+    """``["qp=1e-9", ...]`` -> ``{"qp": 1e-9}`` (``option`` names the items in messages).
+
+    Raises
+    ------
+    ValidationUsageError
+        On an item without ``=``, an unknown stage or a value that is not a finite
+        non-negative number.
+    """
+    out: dict[str, float] = {}
+    for item in items:
+        stage, sep, text = item.partition("=")
+        stage = stage.strip()
+        if not sep:
+            raise ValidationUsageError(f"{option} {item!r}: expected STAGE=VALUE "
+                                       f"(stages: {', '.join(STAGES)})")
+        if stage not in TOLERANCES:
+            raise ValidationUsageError(f"{option} {item!r}: unknown stage {stage!r} "
+                                       f"(stages: {', '.join(STAGES)})")
+        try:
+            value = float(text)
+        except ValueError:
+            raise ValidationUsageError(f"{option} {item!r}: {text.strip()!r} is not a number") \
+                from None
+        if not 0.0 <= value < float("inf"):
+            raise ValidationUsageError(f"{option} {item!r}: a tolerance is a finite "
+                                       "non-negative number")
+        out[stage] = value
+    return out
+
+
+def tolerances(overrides: Mapping[str, float] | None = None) -> dict[str, float]:
+    """Every stage's tolerance: the defaults of :data:`TOLERANCES` with ``overrides``."""
+    values = {stage: t.value for stage, t in TOLERANCES.items()}
+    for stage, value in (overrides or {}).items():
+        if stage not in values:
+            raise ValidationUsageError(f"unknown stage {stage!r} (stages: {', '.join(STAGES)})")
+        values[stage] = value
+    return values
+
+
+# --------------------------------------------------------------------------- points
+
+
+@dataclass(frozen=True)
+class Box:
+    """Where ``box`` points are drawn: ``x_lower <= x <= x_upper``, ``u_lower <= u <= u_upper``."""
+
+    x_lower: Array
+    x_upper: Array
+    u_lower: Array
+    u_upper: Array
+
+
+def _interval(centre: float, lower: float | None, upper: float | None,
+              half_width: float) -> tuple[float, float]:
+    """``[lower, upper]``; a missing side ``half_width`` from ``centre`` (clipped inside)."""
+    c = min(max(centre, -np.inf if lower is None else lower), np.inf if upper is None else upper)
+    return (c - half_width if lower is None else lower,
+            c + half_width if upper is None else upper)
+
+
+def model_box(spec: ModelSpec) -> Box:
+    """The box of the ``box`` points (the rule is in the module docstring)."""
+    x0, u0 = initial_conditions(spec)
+    bounds = {c.name: c.bound for c in spec.constraints if c.kind == "state"}
+    xs = [_interval(float(x0[i]), b.lower if b else None, b.upper if b else None,
+                    0.6 + 0.2 * abs(float(x0[i])))
+          for i, b in enumerate(bounds.get(name) for name in spec.states)]
+    us = [_interval(float(u0[j]), b.lower, b.upper, 1.0 + 0.1 * abs(float(u0[j])))
+          for j, b in enumerate(spec.input_bounds)]
+    return Box(np.array([lo for lo, _ in xs]), np.array([hi for _, hi in xs]),
+               np.array([lo for lo, _ in us]), np.array([hi for _, hi in us]))
+
+
+def sample_points(spec: ModelSpec, model: NumericModel, count: int, seed: int,
+                  point_class: str) -> tuple[Point, ...]:
+    """``count`` seeded points of one class, ``box`` or ``near`` (see the module docstring)."""
+    if point_class not in POINT_CLASSES:
+        raise ValidationUsageError(f"unknown point class {point_class!r} "
+                                   f"(classes: {', '.join(POINT_CLASSES)})")
+    if count < 1:
+        raise ValidationUsageError(f"the number of points must be at least 1, got {count}")
+    box = model_box(spec)
+    x0, u0 = initial_conditions(spec)
+    y0 = model.outputs(x0, u0)
+    n, ny = spec.mpc.horizon, spec.ny
+    rng = np.random.default_rng([seed, POINT_CLASSES.index(point_class)])
+    points = []
+    for i in range(count):
+        x = rng.uniform(box.x_lower, box.x_upper)
+        u = rng.uniform(box.u_lower, box.u_upper)
+        noise = rng.normal(size=(n, ny))
+        if point_class == "near":
+            x, u = x0 + 0.02 * (x - x0), u0 + 0.02 * (u - u0)
+            preview = np.tile(y0, (n, 1)) + 0.05 * noise
+        else:
+            preview = np.tile(model.outputs(x, u), (n, 1)) + 0.1 * noise
+        points.append(Point(i, x, u, preview))
+    return tuple(points)
+
+
+# --------------------------------------------------------------------------- the subject
+
+
+class Subject:
+    """A compiled generated controller and the reference of the model it was built from.
+
+    Parameters
+    ----------
+    spec
+        The model the folder was generated from (:func:`folder_mismatch` tells).
+    controller
+        The generated folder, compiled.
+    model
+        The reference model of ``spec`` (built when omitted).
+    """
+
+    def __init__(self, spec: ModelSpec, controller: GeneratedController,
+                 model: NumericModel | None = None) -> None:
+        self.spec = spec
+        self.c = controller
+        self.model = model if model is not None else NumericModel(build_symbolic(spec))
+        self.layout: QpLayout = make_layout(spec)
+        self.p_mask = self.layout.p_pattern()
+        self.a_mask = self.layout.a_pattern()
+        self.reference = ReferenceController(spec, model=self.model)
+        sizes = (controller.nx, controller.nu, controller.ny, controller.ng, controller.horizon)
+        wanted = (spec.nx, spec.nu, spec.ny, len(spec.constraints), spec.mpc.horizon)
+        if controller.prefix != spec.name or sizes != wanted:
+            raise ValidationUsageError(
+                f"the generated controller {controller.prefix} (nx, nu, ny, ng, N = {sizes}) is "
+                f"not that of the model {spec.name} ({wanted})")
+
+    def mirror(self) -> osqp.OSQP:
+        """The Python OSQP that follows this library's C solver (see :func:`check_solver`)."""
+        key = self.c.c.module_name
+        solver = _MIRRORS.get(key)
+        if solver is None:
+            solver = _MIRRORS[key] = seeded_solver(self.spec, self.model.model, self.layout)
+        return solver
+
+
+#: One mirror per compiled library: its C solver is one static object per loaded library,
+#: whatever the number of GeneratedController objects wrapping it.
+_MIRRORS: dict[str, osqp.OSQP] = {}
+
+Labels = Callable[[tuple[int, ...]], str]
+T = TypeVar("T")
+
+
+def _labeller(*axes: Sequence[str]) -> Labels:
+    def label(index: tuple[int, ...]) -> str:
+        return ", ".join(axis[i] for axis, i in zip(axes, index))
+    return label
+
+
+def entry_labels(spec: ModelSpec, layout: QpLayout) -> dict[str, Labels]:
+    """How entries are named: by state, input, output and constraint names; a QP variable as
+    ``7 (du_2.F)``, a QP row as ``41 (dp@k+21)`` (the constraint or the input it bounds, and
+    the predicted step)."""
+    xs, us, ys = spec.states, spec.inputs, spec.output_names
+    gs = tuple(c.name for c in spec.constraints)
+    nu, ng, nb = layout.nu, layout.ng, len(layout.bounded_inputs)
+    variables = tuple(f"{i} (du_{i // nu}.{us[i % nu]})" for i in range(layout.n_var))
+    rows = tuple(
+        f"{r} ({gs[r % ng]}@k+{r // ng + 1})" if r < layout.n_g_rows else
+        f"{r} ({us[layout.bounded_inputs[(r - layout.n_g_rows) % nb]]}"
+        f"@k+{(r - layout.n_g_rows) // nb})" for r in range(layout.n_con))
+    return {
+        "xdot": _labeller(xs), "A_c": _labeller(xs, xs), "B_c": _labeller(xs, us),
+        "K_c": _labeller(xs), "C_c": _labeller(ys, xs), "D_c": _labeller(ys, us),
+        "y_c": _labeller(ys), "G_c": _labeller(gs, xs), "H_c": _labeller(gs, us),
+        "g_c": _labeller(gs), "A_d": _labeller(xs, xs), "B_d": _labeller(xs, us),
+        "K_d": _labeller(xs), "P": _labeller(variables, variables), "q": _labeller(variables),
+        "A": _labeller(rows, variables), "l": _labeller(rows), "u": _labeller(rows),
+        "u_k": _labeller(us),
+    }
+
+
+# --------------------------------------------------------------------------- comparisons
+
+
+@dataclass
+class _Worst:
+    """The running maxima of one check."""
+
+    stage: str
+    point_class: str
+    tolerance: float
+    labels: Mapping[str, Labels]
+    points: int = 0
+    max_abs: float = 0.0
+    max_rel: float = 0.0
+    worst_point: int = -1
+    worst_entry: str = ""
+    problems: list[str] = field(default_factory=list)
+    statuses: list[str] = field(default_factory=list)
+
+    def _record(self, point: int, worst_abs: float, rel: float, entry: str) -> None:
+        self.max_abs = max(self.max_abs, worst_abs)
+        if self.worst_point < 0 or rel > self.max_rel:
+            self.max_rel, self.worst_point, self.worst_entry = rel, point, entry
+
+    def _entry(self, name: str, flat: int, shape: tuple[int, ...]) -> str:
+        index = tuple(int(i) for i in np.unravel_index(flat, shape))
+        return f"{name}[{self.labels[name](index)}]"
+
+    def array(self, point: int, name: str, ours: Any, expected: Any,
+              terms: Sequence[Array] = (), infinite_bounds: bool = False) -> None:
+        """Compare one array of the C (``ours``) with the reference's: ``||c - r||`` relative
+        to the largest norm of ``r`` and ``terms``; with ``infinite_bounds``, entries at
+        ``+-1e30`` must be equal and are left out of the norm."""
+        c, e = np.asarray(ours, dtype=float), np.asarray(expected, dtype=float)
+        if c.shape != e.shape:
+            self.problems.append(f"point {point}: {name} has the shape {c.shape}, the "
+                                 f"reference's {e.shape}")
+            self._record(point, float("inf"), float("inf"), name)
+            return
+        if e.size == 0:
+            return
+        same = (c == e) | (np.isnan(c) & np.isnan(e))
+        diff = np.where(same, 0.0, np.abs(c - e))
+        diff = np.where(np.isnan(diff), np.inf, diff)
+        counted = np.abs(e) < OSQP_INFTY if infinite_bounds else np.isfinite(e)
+        scale = max(float(np.linalg.norm(np.where(counted, t, 0.0))) for t in (e, *terms))
+        norm = float(np.linalg.norm(diff)) if np.all(np.isfinite(diff)) else float("inf")
+        rel = 0.0 if norm == 0.0 else norm / max(scale, 1e-300)
+        flat = int(np.argmax(diff))
+        self._record(point, float(diff.reshape(-1)[flat]), rel,
+                     self._entry(name, flat, e.shape))
+
+    def entrywise(self, point: int, name: str, ours: Array, expected: Array,
+                  width: Array) -> None:
+        """Compare a vector entry by entry, each relative to its ``width``."""
+        diff = np.abs(np.asarray(ours, dtype=float) - expected)
+        diff = np.where(np.isnan(diff), np.inf, diff)
+        rel = diff / width
+        k = int(np.argmax(rel))
+        self._record(point, float(np.max(diff)), float(rel[k]), self._entry(name, k, rel.shape))
+
+    def c_call(self, point: Point, action: Callable[..., T], *args: Any) -> T | None:
+        """``action(*args)`` on the C; an error code returned is a problem (``None`` returned)."""
+        try:
+            return action(*args)
+        except RuntimeError as exc:
+            self.problems.append(f"point {point.index}: {exc}")
+            self._record(point.index, float("inf"), float("inf"), "C error")
+            return None
+
+    def reference_call(self, point: Point, action: Callable[..., T], *args: Any) -> T | None:
+        """``action(*args)`` on the reference; a singular mass matrix is a problem."""
+        try:
+            return action(*args)
+        except np.linalg.LinAlgError:
+            self.problems.append(f"point {point.index}: the reference cannot evaluate the "
+                                 "model there (singular mass matrix)")
+            return None
+
+    def result(self) -> StageCheck:
+        passed = self.max_rel <= self.tolerance and not self.problems
+        return StageCheck(self.stage, self.point_class, self.points, self.max_abs,
+                          self.max_rel, self.tolerance, passed, self.worst_point,
+                          self.worst_entry, tuple(self.problems), tuple(self.statuses))
+
+
+def _start(subject: Subject, stage: str, tolerance: float | None, point_class: str) -> _Worst:
+    value = TOLERANCES[stage].value if tolerance is None else tolerance
+    return _Worst(stage, point_class, value, entry_labels(subject.spec, subject.layout))
+
+
+# --------------------------------------------------------------------------- the checks
+
+
+def check_dynamics(subject: Subject, points: Sequence[Point], tolerance: float | None = None,
+                   point_class: str = "given") -> StageCheck:
+    """``<name>_dynamics`` against the reference ``F(x, u)``."""
+    worst = _start(subject, "dynamics", tolerance, point_class)
+    for p in points:
+        expected = worst.reference_call(p, subject.model.dynamics, p.x, p.u)
+        ours = worst.c_call(p, subject.c.dynamics, p.x, p.u)
+        if expected is not None and ours is not None:
+            worst.points += 1
+            worst.array(p.index, "xdot", ours, expected)
+    return worst.result()
+
+
+def _affine_terms(name: str, ref: Any, x: Array, u: Array) -> tuple[Array, ...]:
+    """``h, J_x x, J_u u`` of the affine constant ``name`` (``K_c``, ``y_c``, ``g_c``, ``K_d``)
+    of the reference's ``ref`` at ``(x, u)``."""
+    jx, ju, c = {"K_c": ("A_c", "B_c", "K_c"), "y_c": ("C_c", "D_c", "y_c"),
+                 "g_c": ("G_c", "H_c", "g_c"), "K_d": ("A_d", "B_d", "K_d")}[name]
+    tx, tu = getattr(ref, jx) @ x, getattr(ref, ju) @ u
+    return tx + tu + getattr(ref, c), tx, tu
+
+
+def check_linearization(subject: Subject, points: Sequence[Point],
+                        tolerance: float | None = None, point_class: str = "given",
+                        own_norms: bool = False) -> StageCheck:
+    """``<name>_linearize`` at ``(x, u)`` against :func:`~slmpcgen.reference.linearize`
+    (the affine constants relative to their terms too unless ``own_norms``)."""
+    worst = _start(subject, "linearization", tolerance, point_class)
+    for p in points:
+        expected = worst.reference_call(p, linearize, subject.model, p.x, p.u)
+        ours = worst.c_call(p, subject.c.linearize, p.x, p.u)
+        if expected is None or ours is None:
+            continue
+        worst.points += 1
+        for name in LINEARIZATION_FIELDS:
+            terms = () if own_norms or name not in ("K_c", "y_c", "g_c") else \
+                _affine_terms(name, expected, p.x, p.u)
+            worst.array(p.index, name, getattr(ours, name), getattr(expected, name), terms)
+    return worst.result()
+
+
+def check_discretization(subject: Subject, points: Sequence[Point],
+                         tolerance: float | None = None, point_class: str = "given",
+                         own_norms: bool = False) -> StageCheck:
+    """``<name>_discretize`` of the C linearization at ``(x, u)`` against
+    :func:`~slmpcgen.reference.discretize` of the reference's."""
+    worst = _start(subject, "discretization", tolerance, point_class)
+    ts = subject.spec.mpc.sample_time
+
+    def reference_of(p: Point) -> Discretization:
+        return discretize(linearize(subject.model, p.x, p.u), ts)
+
+    def ours_of(p: Point) -> Discretization:
+        subject.c.linearize(p.x, p.u)
+        return subject.c.discretize()
+
+    for p in points:
+        expected = worst.reference_call(p, reference_of, p)
+        ours = worst.c_call(p, ours_of, p)
+        if expected is None or ours is None:
+            continue
+        worst.points += 1
+        for name in DISCRETIZATION_FIELDS:
+            terms = () if own_norms or name != "K_d" else \
+                _affine_terms(name, expected, p.x, p.u)
+            worst.array(p.index, name, getattr(ours, name), getattr(expected, name), terms)
+    return worst.result()
+
+
+def _c_qp(subject: Subject, p: Point) -> CondensedQP:
+    """The C's QP at the point: linearize, discretize and condense, as the step does."""
+    subject.c.linearize(p.x, p.u)
+    subject.c.discretize()
+    return subject.c.condense(p.x, p.preview, subject.p_mask, subject.a_mask)
+
+
+def _qp_terms(subject: Subject, p: Point) -> tuple[CondensedQP, dict[str, tuple[Array, ...]]]:
+    """The reference's QP at the point and the terms ``q``, ``l`` and ``u`` are differences of:
+    ``q = Sy' Q y_free - Sy' Q r``, ``l = lower - (g_free; u_prev)``, ``u = upper - (...)``."""
+    layout = subject.layout
+    subject.reference.reset(p.u)
+    _, _, pred, qp = subject.reference.build_qp(p.x, p.preview)
+    weights = np.tile(layout.output_weights, layout.horizon)
+    bounded = list(layout.bounded_inputs)
+    taken = np.concatenate([pred.g_free, np.tile(p.u[bounded], layout.horizon)])
+    return qp, {
+        "q": (pred.Sy.T @ (weights * pred.y_free), pred.Sy.T @ (weights * p.preview.reshape(-1))),
+        "l": (qp.l + taken, taken), "u": (qp.u + taken, taken),
+    }
+
+
+def check_qp(subject: Subject, points: Sequence[Point], tolerance: float | None = None,
+             point_class: str = "given", own_norms: bool = False) -> StageCheck:
+    """``<name>_condense`` after linearize and discretize at ``(x, u)`` with the point's
+    references, against the reference's QP (infinite bounds compared as ``+-1e30``); ``q``,
+    ``l`` and ``u`` relative to their terms too unless ``own_norms``."""
+    worst = _start(subject, "qp", tolerance, point_class)
+    for p in points:
+        found = worst.reference_call(p, _qp_terms, subject, p)
+        ours = worst.c_call(p, _c_qp, subject, p)
+        if found is None or ours is None:
+            continue
+        expected, terms = found
+        worst.points += 1
+        for name in QP_FIELDS:
+            target = np.clip(getattr(expected, name), -OSQP_INFTY, OSQP_INFTY)
+            worst.array(p.index, name, getattr(ours, name), target,
+                        () if own_norms else terms.get(name, ()),
+                        infinite_bounds=name in ("l", "u"))
+    return worst.result()
+
+
+def c_status(osqp_status: str) -> str:
+    """The C step's status for an OSQP status (what the generated ``<name>_solve`` returns)."""
+    if osqp_status == "solved":
+        return "solved"
+    if osqp_status in ("solved inaccurate", "maximum iterations reached"):
+        return "warn_not_solved"
+    return "err_solver"
+
+
+def check_solver(subject: Subject, points: Sequence[Point], tolerance: float | None = None,
+                 point_class: str = "given") -> StageCheck:
+    """``<name>_step`` from ``u_prev = u`` against the same QP solved by the mirror.
+
+    The mirror is an OSQP Python solver set up exactly like the generated one (same structure,
+    seed data and settings, :func:`~slmpcgen.osqp_backend.seeded_solver`) and then updated
+    with the QP the C step solves (``<name>_condense`` after linearize and discretize, the
+    code path of the step): the same library code on the same data sequence, so both must
+    report the same status after the same number of iterations, and the first inputs
+    ``clip(u + du_0)`` agree to ``tolerance`` relative to ``max(|u|, 1)``. The qp stage ties
+    that QP to the reference's.
+
+    Why not the reference's QP, or an independent solver: an independently started OSQP would
+    only show that ADMM stopped at eps 1e-5 on an ill-conditioned QP (a few 1e-3 apart). The
+    reference's QP differs from the C's by rounding (~1e-14), which hundreds of ADMM iterations
+    amplify, and both solvers carry the step size (rho) they adapted over to the next QP, so the
+    gap grows along the sequence: measured on the two-link arm, 1e-10 at the first point,
+    1e-5 at the 12th and different iteration counts by the 47th. Given the C's QP, the two agree
+    bitwise (measured: 50 successive QPs of every example, at both classes of points).
+
+    Both start each point from zero iterates and keep their adapted rho. The C solver is one
+    static object per compiled library, so there is one mirror per library
+    (:meth:`Subject.mirror`), given every QP validate solves with that library, in order. A C
+    step run outside this module (a closed loop, say) moves the C solver on without its
+    mirror: validate a library before using it for anything else.
+    """
+    worst = _start(subject, "solver", tolerance, point_class)
+    if subject.c.backend != "osqp":
+        return StageCheck("solver", point_class, 0, 0.0, 0.0, worst.tolerance, True, -1, "",
+                          skipped=f"the {subject.c.backend!r} backend has no reference here "
+                          "(the solver stage compares with OSQP, the 'osqp' backend)")
+    layout = subject.layout
+    solver = subject.mirror()
+    u_lower, u_upper = np.asarray(layout.u_lower), np.asarray(layout.u_upper)
+    for p in points:
+        before = len(worst.problems)
+        qp = worst.c_call(p, _c_qp, subject, p)
+        worst.c_call(p, subject.c.reset, p.u)
+        if qp is None or len(worst.problems) > before:
+            continue
+        if not all(np.all(np.isfinite(getattr(qp, k))) for k in QP_FIELDS):
+            worst.problems.append(f"point {p.index}: the C's QP is not finite there")
+            continue
+        solver.warm_start(x=np.zeros(layout.n_var), y=np.zeros(layout.n_con))
+        solver.update(q=qp.q, l=np.maximum(qp.l, -OSQP_INFTY), u=np.minimum(qp.u, OSQP_INFTY),
+                      Px=csc_values(qp.P, subject.p_mask), Ax=csc_values(qp.A, subject.a_mask))
+        solution = solver.solve(raise_error=False)
+        status, iterations = str(solution.info.status), int(solution.info.iter)
+        ours = subject.c.step(p.x, p.preview)
+        worst.points += 1
+        worst.statuses.append(ours.status)
+        wanted = c_status(status)
+        if ours.status != wanted:
+            worst.problems.append(f"point {p.index}: the C step returned {ours.status}, "
+                                  f"OSQP says {status} ({wanted})")
+        if ours.iterations != iterations:
+            worst.problems.append(f"point {p.index}: {ours.iterations} iterations in C, "
+                                  f"{iterations} in OSQP")
+        if wanted == "err_solver" or solution.x is None:
+            expected = np.clip(p.u, u_lower, u_upper)  # nothing usable: the previous input
+        else:
+            expected = np.clip(p.u + np.asarray(solution.x)[: layout.nu], u_lower, u_upper)
+        worst.entrywise(p.index, "u_k", ours.u, expected, np.maximum(np.abs(expected), 1.0))
+    return worst.result()
+
+
+#: The check of each stage.
+CHECKS: Mapping[str, Callable[[Subject, Sequence[Point], float | None, str], StageCheck]] = {
+    "dynamics": check_dynamics,
+    "linearization": check_linearization,
+    "discretization": check_discretization,
+    "qp": check_qp,
+    "solver": check_solver,
+}
+
+
+def run_check(subject: Subject, stage: str, point_class: str, count: int = DEFAULT_POINTS,
+              seed: int = DEFAULT_SEED, tolerance: float | None = None) -> StageCheck:
+    """One stage at ``count`` seeded points of one class (what one pytest item runs)."""
+    if stage not in CHECKS:
+        raise ValidationUsageError(f"unknown stage {stage!r} (stages: {', '.join(STAGES)})")
+    points = sample_points(subject.spec, subject.model, count, seed, point_class)
+    return CHECKS[stage](subject, points, tolerance, point_class)
+
+
+def run_all(subject: Subject, count: int = DEFAULT_POINTS, seed: int = DEFAULT_SEED,
+            tol: Mapping[str, float] | None = None) -> tuple[StageCheck, ...]:
+    """Every stage at both classes of points, in pipeline order."""
+    values = tolerances(tol)
+    return tuple(run_check(subject, stage, point_class, count, seed, values[stage])
+                 for stage in STAGES for point_class in POINT_CLASSES)
+
+
+# --------------------------------------------------------------------------- the folder
+
+
+_STAMP = re.compile(r"Generated by slmpcgen (\S+) from (.+?) \(sha256 ([0-9a-f]{64})\)")
+
+
+@dataclass(frozen=True)
+class Stamp:
+    """The model file a generated file says it was generated from."""
+
+    file: str  # the generated file, relative to its folder
+    version: str  # slmpcgen's version
+    model: str  # the model file's name
+    sha256: str
+
+
+def folder_stamps(folder: Path) -> tuple[Stamp, ...]:
+    """The stamps of the generated files at the top of ``folder`` (OSQP's carry none)."""
+    stamps = []
+    for path in sorted(p for p in folder.iterdir() if p.is_file()):
+        with open(path, encoding="utf-8", errors="replace") as handle:
+            match = _STAMP.search(handle.read(2000))
+        if match is not None:
+            stamps.append(Stamp(path.name, *match.groups()))
+    return tuple(stamps)
+
+
+@dataclass(frozen=True)
+class Mismatch:
+    """Why a generated folder is not the build of a model file as it is now."""
+
+    stale: bool  # the model's own controller, generated from an earlier version of the file
+    message: str
+
+
+def folder_mismatch(spec: ModelSpec, folder: Path) -> Mismatch | None:
+    """Why the generated ``folder`` is not the build of ``spec``'s model file as it is now, or
+    ``None`` when every stamped file carries the file's sha256.
+
+    Raises
+    ------
+    ValidationUsageError
+        ``folder`` is missing, or holds no controller stamped by ``slmpcgen build``.
+    """
+    if not folder.is_dir():
+        raise ValidationUsageError(f"{folder}: no such folder")
+    stamps = folder_stamps(folder)
+    if not any(s.file == f"{spec.name}.h" for s in stamps):
+        others = sorted(s.file[:-2] for s in stamps
+                        if s.file.endswith(".h") and (folder / f"{s.file[:-2]}_data.h").is_file())
+        if others:
+            return Mismatch(False, f"{folder} holds the controller of another model "
+                            f"({', '.join(others)}), not that of {spec.name} ({spec.file})")
+        raise ValidationUsageError(f"{folder}: not a folder written by slmpcgen build (no "
+                                   f"{spec.name}.h stamped with a model file's sha256)")
+    stale = [s for s in stamps if s.sha256 != spec.sha256]
+    if not stale:
+        return None
+    built = ", ".join(sorted({s.sha256 for s in stale}))
+    which = ("it was" if len(stale) == len(stamps) else
+             f"{', '.join(s.file for s in stale)} {'was' if len(stale) == 1 else 'were'}")
+    return Mismatch(True, f"{folder} is stale: {which} generated from a model file with sha256 "
+                    f"{built}, but {spec.file} has sha256 {spec.sha256} now: regenerate with "
+                    f"slmpcgen build {spec.file} -o {folder}")
+
+
+# --------------------------------------------------------------------------- the command
+
+
+@dataclass(frozen=True)
+class Report:
+    """What ``slmpcgen validate`` found."""
+
+    spec: ModelSpec
+    folder: str  # the folder validated, or "" when built into a temporary one
+    count: int
+    seed: int
+    tolerances: Mapping[str, float]
+    checks: tuple[StageCheck, ...]
+    mismatch: Mismatch | None  # why the folder is not the model's build (nothing checked)
+
+    @property
+    def passed(self) -> bool:
+        return self.mismatch is None and all(c.passed for c in self.checks)
+
+
+def validate_model(model: str | Path, count: int = DEFAULT_POINTS, seed: int = DEFAULT_SEED,
+                   generated: str | Path | None = None, tol: Sequence[str] = ()) -> Report:
+    """``slmpcgen validate``: build ``model`` into a temporary folder (or take the
+    ``generated`` folder, which must be the build of the model file as it is now), compile it
+    and run every check.
+
+    Raises
+    ------
+    SlmpcgenError
+        On an input error: the model file, the folder, ``tol``, the compiler.
+    """
+    values = tolerances(parse_tolerances(tol))
+    if count < 1:
+        raise ValidationUsageError(f"--points must be at least 1, got {count}")
+    spec = load_spec(model)
+    numeric = NumericModel(build_symbolic(spec))
+    with tempfile.TemporaryDirectory(prefix="slmpcgen-validate-") as tmp:
+        if generated is None:
+            folder = Path(tmp) / spec.name
+            generate(spec, folder)
+        else:
+            folder = Path(generated)
+            mismatch = folder_mismatch(spec, folder)
+            if mismatch is not None:
+                return Report(spec, str(folder), count, seed, values, (), mismatch)
+        subject = Subject(spec, GeneratedController(folder, Path(tmp) / "build"), numeric)
+        checks = run_all(subject, count, seed, values)
+    return Report(spec, "" if generated is None else str(generated), count, seed, values,
+                  checks, None)
+
+
+def _number(value: float) -> str:
+    return f"{value:.2e}" if value != float("inf") else "inf"
+
+
+def format_report(report: Report) -> str:
+    """The text ``slmpcgen validate`` prints: a table of the checks, one row per stage and
+    point class; a failed row names the point and the entry of its worst error, and lists its
+    problems below."""
+    spec = report.spec
+    where = ("built into a temporary folder" if not report.folder else
+             f"{report.folder}/" if report.mismatch is not None else
+             f"{report.folder}/ (stamped with the model file's sha256)")
+    lines = [f"validate {spec.name}: {spec.file} (sha256 {spec.sha256[:16]})",
+             f"generated C: {where}"]
+    if report.mismatch is not None:
+        label = "STALE" if report.mismatch.stale else "WRONG FOLDER"
+        return "\n".join([*lines, "", f"{label}: {report.mismatch.message}", "",
+                          "FAILED: the folder is not the build of this model file (nothing "
+                          "checked)"])
+    lines += [f"points: {report.count} per class, seed {report.seed} (box: the model's box, "
+              "near: the operating region)", "",
+              f"{'stage':<16}{'class':<7}{'points':>6}{'worst abs':>11}{'worst rel':>11}"
+              f"{'tolerance':>11}  result"]
+    for c in report.checks:
+        note = "" if c.passed else c.where
+        if c.stage == "solver" and c.statuses:
+            counts = ", ".join(f"{s} {c.statuses.count(s)}" for s in sorted(set(c.statuses)))
+            note = f"{note}; C step: {counts}" if note else f"C step: {counts}"
+        if c.skipped:
+            lines.append(f"{c.stage:<16}{c.point_class:<7}{'-':>6}{'-':>11}{'-':>11}"
+                         f"{c.tolerance:>11g}  skip   {c.skipped}")
+            continue
+        lines.append(f"{c.stage:<16}{c.point_class:<7}{c.points:>6}{_number(c.max_abs):>11}"
+                     f"{_number(c.max_rel):>11}{c.tolerance:>11g}  "
+                     f"{'pass' if c.passed else 'FAIL':<6} {note}".rstrip())
+        shown = c.problems[:5]
+        lines += [f"    {problem}" for problem in shown]
+        if len(c.problems) > len(shown):
+            lines.append(f"    ... and {len(c.problems) - len(shown)} more")
+    changed = [f"{s}={v:g}" for s, v in report.tolerances.items() if v != TOLERANCES[s].value]
+    if changed:
+        lines.append(f"tolerances changed: {', '.join(changed)}")
+    failed = [c for c in report.checks if not c.passed]
+    lines.append("")
+    if failed:
+        lines.append(f"FAILED: {len(failed)} of {len(report.checks)} checks: "
+                     + ", ".join(f"{c.stage} ({c.point_class})" for c in failed))
+    else:
+        skipped = [c for c in report.checks if c.skipped]
+        lines.append(f"all {len(report.checks) - len(skipped)} checks passed"
+                     + (f", {len(skipped)} skipped" if skipped else ""))
+    return "\n".join(lines)
