@@ -1,0 +1,126 @@
+"""The active-set backend of the generated controller against the reference and the numpy twin
+of its solver."""
+
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import osqp
+import pytest
+import scipy.sparse as sparse
+from conftest import EXAMPLES, example, random_points
+
+from slmpcgen.emit import generate
+from slmpcgen.layout import make_layout
+from slmpcgen.loader import GeneratedController
+from slmpcgen.qp_dense import QpStatus, kkt, solve_qp_dual
+from slmpcgen.reference import OSQP_INFTY, ReferenceController
+from slmpcgen.simulate import initial_conditions, load_reference, simulate
+
+NAMES = ("vsa_reaction_wheel", "cartpole", "sea_arm")
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory: pytest.TempPathFactory) -> dict[str, GeneratedController]:
+    out = {}
+    for name in NAMES:
+        spec, _ = example(name)
+        folder = tmp_path_factory.mktemp(name) / spec.name
+        generate(spec, folder, backend="active_set")
+        out[name] = GeneratedController(folder, folder.parent / "build")
+    return out
+
+
+def exact_solution(P: np.ndarray, q: np.ndarray, A: np.ndarray, l: np.ndarray,
+                   u: np.ndarray) -> np.ndarray:
+    """A second solver at tight tolerance with polishing: OSQP to 1e-11."""
+    solver = osqp.OSQP()
+    solver.setup(sparse.csc_matrix(np.triu(P)), q, sparse.csc_matrix(A),
+                 np.maximum(l, -OSQP_INFTY), np.minimum(u, OSQP_INFTY), eps_abs=1e-11,
+                 eps_rel=1e-11, max_iter=200_000, polishing=True, verbose=False)
+    result = solver.solve(raise_error=False)
+    assert result.info.status == "solved"
+    return np.asarray(result.x)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_first_input_is_the_qp_minimizer(built: dict[str, GeneratedController],
+                                         name: str) -> None:
+    """The C step's first input is that of the exact minimizer of the reference QP.
+
+    Against the numpy twin (same algorithm, same active-set decisions, data equal to 1e-10):
+    1e-8 relative. Independently: the twin's solution satisfies the KKT conditions to 1e-9 and
+    its objective is not above that of OSQP at 1e-11 (by more than 1e-9 relative). The
+    solutions themselves are not compared: these QPs are so flat along some directions
+    (cart-pole: objectives equal to 6e-10 with solutions 1e-3 apart) that OSQP stops far from
+    the minimizer in x while being optimal in value."""
+    spec, model = example(name)
+    c = built[name]
+    layout = make_layout(spec)
+    x0, u0 = initial_conditions(spec)
+    rng = np.random.default_rng(40)
+    active_counts = []
+    for x, _ in random_points(name, 20, seed=41):
+        x = x0 + 0.02 * (x - x0)
+        preview = np.tile(model.outputs(x0, u0), (spec.mpc.horizon, 1)) + 0.05 * rng.normal(
+            size=(spec.mpc.horizon, spec.ny))
+        reference = ReferenceController(spec, model=model)
+        reference.reset(u0)
+        *_, qp = reference.build_qp(x, preview)
+        twin = solve_qp_dual(qp.P, qp.q, qp.A, qp.l, qp.u)
+        assert twin.status == QpStatus.OK
+        active_counts.append(len(twin.active))
+        c.reset(u0)  # cold start, as the twin
+        ours = c.step(x, preview)
+        assert ours.status == "solved", ours
+        assert ours.iterations == twin.iterations
+        expected = np.clip(u0 + twin.x[: spec.nu], layout.u_lower, layout.u_upper)
+        width = np.maximum(np.abs(expected), 1.0)
+        assert np.all(np.abs(ours.u - expected) <= 1e-8 * width), (ours.u, expected)
+        residuals = kkt(qp.P, qp.q, qp.A, qp.l, qp.u, twin.x, twin.y)
+        assert max(residuals.primal, residuals.dual_sign, residuals.complementarity,
+                   residuals.stationarity) <= 1e-9, residuals
+        exact = exact_solution(qp.P, qp.q, qp.A, qp.l, qp.u)
+
+        def objective(z: np.ndarray) -> float:
+            return float(0.5 * z @ qp.P @ z + qp.q @ z)
+
+        assert objective(twin.x) <= objective(exact) + 1e-9 * max(1.0, abs(objective(exact)))
+    # the points exercise the active set, not only unconstrained QPs
+    assert max(active_counts) > 0
+
+
+def test_vsa_closed_loop_matches_the_reference(built: dict[str, GeneratedController]) -> None:
+    """Exact QP solutions instead of OSQP's eps-1e-5 ones: the same tracking within 0.01 deg."""
+    spec, model = example("vsa_reaction_wheel")
+    reference = load_reference(EXAMPLES / "vsa_reference_16s.csv", spec, None)
+    x0, u0 = initial_conditions(spec)
+    ours = simulate(spec, model, built["vsa_reaction_wheel"], reference, x0, u0)
+    theirs = simulate(spec, model, ReferenceController(spec, model=model), reference, x0, u0)
+    gap = abs(np.degrees(ours.metrics.rmse[0]) - np.degrees(theirs.metrics.rmse[0]))
+    assert gap <= 0.01, gap
+    assert dict(ours.metrics.status_counts) == {"solved": 1601}
+    assert ours.metrics.max_input_violation == (0.0, 0.0, 0.0)
+    assert max(ours.metrics.max_violation) <= 5e-3
+
+
+@pytest.mark.parametrize("backend", ["osqp", "active_set"])
+def test_reported_ram_is_the_workspace_size(tmp_path: Path, backend: str) -> None:
+    """The static RAM `build` reports for our workspace is what the compiler allocates."""
+    spec, _ = example("vsa_reaction_wheel")
+    folder = tmp_path / spec.name
+    made = generate(spec, folder, backend=backend)  # type: ignore[arg-type]
+    probe = tmp_path / "size.c"
+    probe.write_text(f'#include <stdio.h>\n#include "{spec.name}.h"\n'
+                     f"int main(void) {{ printf(\"%lu\", (unsigned long)sizeof("
+                     f"{spec.name}_workspace)); return 0; }}\n")
+    exe = tmp_path / "size"
+    subprocess.run(["gcc", "-std=c99", f"-I{folder}", *(f"-I{folder / d}" for d in
+                    ("osqp", "osqp/inc/public", "osqp/inc/private")), str(probe), "-o",
+                    str(exe)], check=True)
+    assert int(subprocess.run([str(exe)], capture_output=True, text=True,
+                              check=True).stdout) == made.workspace_bytes
+    if backend == "active_set":
+        assert made.workspace_bytes <= 64 * 1024 and made.solver_bytes == 0
