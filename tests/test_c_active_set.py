@@ -84,10 +84,8 @@ def test_first_input_is_the_qp_minimizer(built: dict[str, GeneratedController],
                    residuals.stationarity) <= 1e-9, residuals
         exact = exact_solution(qp.P, qp.q, qp.A, qp.l, qp.u)
 
-        def objective(z: np.ndarray) -> float:
-            return float(0.5 * z @ qp.P @ z + qp.q @ z)
-
-        assert objective(twin.x) <= objective(exact) + 1e-9 * max(1.0, abs(objective(exact)))
+        ours_f, theirs_f = (float(0.5 * z @ qp.P @ z + qp.q @ z) for z in (twin.x, exact))
+        assert ours_f <= theirs_f + 1e-9 * max(1.0, abs(theirs_f))
     # the points exercise the active set, not only unconstrained QPs
     assert max(active_counts) > 0
 
