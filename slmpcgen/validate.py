@@ -16,8 +16,9 @@ qp             ``P, q, A, l, u`` (infinite bounds as +-1e30)           1e-10
 solver         the C step's status, iterations and first input ``u_k`` 1e-6
 ============== ======================================================= =========
 
-The solver stage gives the C's own QP to an OSQP Python solver set up like the generated one
-(:func:`check_solver` says why); the qp stage ties that QP to the reference's.
+The solver stage gives the C's own QP to a solver running the generated one's algorithm (for
+the ``osqp`` backend an OSQP Python solver set up like the generated one, for ``active_set``
+the numpy twin; :func:`check_solver` says why); the qp stage ties that QP to the reference's.
 
 Errors
     The error of an array is ``||c - r|| / ||r||`` (Frobenius norms; ``c`` the C's array, ``r``
@@ -78,6 +79,7 @@ from .layout import Array, QpLayout, make_layout
 from .loader import GeneratedController
 from .numeric import NumericModel
 from .osqp_backend import seeded_solver
+from .qp_dense import QpStatus, solve_qp_dual
 from .reference import (
     OSQP_INFTY,
     CondensedQP,
@@ -127,10 +129,11 @@ TOLERANCES: Mapping[str, Tolerance] = {t.stage: t for t in (
               "sums of products of the discretization over the horizon (measured on horizons up "
               "to 40 steps)"),
     Tolerance("solver", 1e-6,
-              "the same OSQP code on the same QP: bitwise equal here (measured on x86-64 with "
-              "gcc: 0 over 50 successive QPs of each example); the margin is for a compiler "
-              "that rounds differently from the osqp wheel (FMA, vectorization), which hundreds "
-              "of ADMM iterations amplify (measured: 7e-8 from QP data 1e-14 apart)"),
+              "the same algorithm on the same QP: OSQP bitwise equal here (measured on x86-64 "
+              "with gcc: 0 over 50 successive QPs of each example), the active-set C and its "
+              "numpy twin to 5e-11 (another summation order); the margin is for a compiler that "
+              "rounds differently from the osqp wheel (FMA, vectorization), which hundreds of "
+              "ADMM iterations amplify (measured: 7e-8 from QP data 1e-14 apart)"),
 )}
 
 
@@ -160,7 +163,8 @@ class StageCheck:
     what is wrong other than a number (a C stage that returned an error, a solver status or
     iteration count that differs); any problem fails the check. ``statuses`` holds the status of
     the C step per point (solver stage only). ``skipped`` says why nothing was checked (the
-    solver stage of a backend without a reference here); a skipped check counts as passed.
+    solver stage of a backend without a reference solver here); a skipped check counts as
+    passed.
     """
 
     stage: str
@@ -582,39 +586,74 @@ def c_status(osqp_status: str) -> str:
     return "err_solver"
 
 
+def _osqp_solve(subject: Subject, qp: CondensedQP) -> tuple[str, str, int, Array | None]:
+    """The mirror on ``qp``: OSQP's status, the C status it implies, iterations, solution."""
+    layout = subject.layout
+    solver = subject.mirror()
+    solver.warm_start(x=np.zeros(layout.n_var), y=np.zeros(layout.n_con))
+    solver.update(q=qp.q, l=np.maximum(qp.l, -OSQP_INFTY), u=np.minimum(qp.u, OSQP_INFTY),
+                  Px=csc_values(qp.P, subject.p_mask), Ax=csc_values(qp.A, subject.a_mask))
+    solution = solver.solve(raise_error=False)
+    status = str(solution.info.status)
+    x = None if solution.x is None else np.asarray(solution.x, dtype=float)
+    return f"OSQP: {status}", c_status(status), int(solution.info.iter), x
+
+
+def _active_set_solve(subject: Subject, qp: CondensedQP) -> tuple[str, str, int, Array | None]:
+    """The numpy twin of the active-set solver on ``qp``, from a cold start (as after init)."""
+    twin = solve_qp_dual(qp.P, qp.q, qp.A, qp.l, qp.u, max_iter=subject.spec.solver.max_iter)
+    wanted = {QpStatus.OK: "solved", QpStatus.MAX_ITER: "warn_not_solved"}.get(twin.status,
+                                                                              "err_solver")
+    return f"the numpy twin: {twin.status.name.lower()}", wanted, twin.iterations, twin.x
+
+
+#: The reference solver of each backend the solver stage knows.
+SOLVER_REFERENCES: Mapping[str, Callable[[Subject, CondensedQP],
+                                         tuple[str, str, int, Array | None]]] = {
+    "osqp": _osqp_solve,
+    "active_set": _active_set_solve,
+}
+
+
 def check_solver(subject: Subject, points: Sequence[Point], tolerance: float | None = None,
                  point_class: str = "given") -> StageCheck:
-    """``<name>_step`` from ``u_prev = u`` against the same QP solved by the mirror.
+    """``<name>_step`` from ``u_prev = u`` against the same QP solved by a reference solver
+    that runs the same algorithm as the generated one.
 
-    The mirror is an OSQP Python solver set up exactly like the generated one (same structure,
-    seed data and settings, :func:`~slmpcgen.osqp_backend.seeded_solver`) and then updated
-    with the QP the C step solves (``<name>_condense`` after linearize and discretize, the
-    code path of the step): the same library code on the same data sequence, so both must
-    report the same status after the same number of iterations, and the first inputs
-    ``clip(u + du_0)`` agree to ``tolerance`` relative to ``max(|u|, 1)``. The qp stage ties
-    that QP to the reference's.
+    For the ``osqp`` backend that is the mirror, an OSQP Python solver set up exactly like the
+    generated one (same structure, seed data and settings,
+    :func:`~slmpcgen.osqp_backend.seeded_solver`); for ``active_set`` the numpy twin of the C
+    solver (:func:`~slmpcgen.qp_dense.solve_qp_dual`, cold-started as after ``<name>_init``).
+    Either is given the QP the C step solves (``<name>_condense`` after linearize and
+    discretize, the code path of the step), so both must report the same status after the same
+    number of iterations, and the first inputs ``clip(u + du_0)`` agree to ``tolerance``
+    relative to ``max(|u|, 1)``. When both fail (an infeasible QP) the C discards the iterate
+    and keeps the previous input, so the iterations are not compared (the active-set C and its
+    twin may declare infeasibility a few iterations apart: measured on the two-link arm). The
+    qp stage ties the QP to the reference's.
 
     Why not the reference's QP, or an independent solver: an independently started OSQP would
     only show that ADMM stopped at eps 1e-5 on an ill-conditioned QP (a few 1e-3 apart). The
     reference's QP differs from the C's by rounding (~1e-14), which hundreds of ADMM iterations
-    amplify, and both solvers carry the step size (rho) they adapted over to the next QP, so the
+    amplify, and both OSQPs carry the step size (rho) they adapted over to the next QP, so the
     gap grows along the sequence: measured on the two-link arm, 1e-10 at the first point,
     1e-5 at the 12th and different iteration counts by the 47th. Given the C's QP, the two agree
     bitwise (measured: 50 successive QPs of every example, at both classes of points).
 
-    Both start each point from zero iterates and keep their adapted rho. The C solver is one
-    static object per compiled library, so there is one mirror per library
+    Both OSQPs start each point from zero iterates and keep their adapted rho. The C solver is
+    one static object per compiled library, so there is one mirror per library
     (:meth:`Subject.mirror`), given every QP validate solves with that library, in order. A C
     step run outside this module (a closed loop, say) moves the C solver on without its
-    mirror: validate a library before using it for anything else.
+    mirror: validate a library before using it for anything else. A backend without a
+    reference solver here is skipped, with the reason.
     """
     worst = _start(subject, "solver", tolerance, point_class)
-    if subject.c.backend != "osqp":
+    reference = SOLVER_REFERENCES.get(subject.c.backend)
+    if reference is None:
         return StageCheck("solver", point_class, 0, 0.0, 0.0, worst.tolerance, True, -1, "",
-                          skipped=f"the {subject.c.backend!r} backend has no reference here "
-                          "(the solver stage compares with OSQP, the 'osqp' backend)")
+                          skipped=f"the {subject.c.backend!r} backend has no reference solver "
+                          f"here (known: {', '.join(SOLVER_REFERENCES)})")
     layout = subject.layout
-    solver = subject.mirror()
     u_lower, u_upper = np.asarray(layout.u_lower), np.asarray(layout.u_upper)
     for p in points:
         before = len(worst.problems)
@@ -625,25 +664,20 @@ def check_solver(subject: Subject, points: Sequence[Point], tolerance: float | N
         if not all(np.all(np.isfinite(getattr(qp, k))) for k in QP_FIELDS):
             worst.problems.append(f"point {p.index}: the C's QP is not finite there")
             continue
-        solver.warm_start(x=np.zeros(layout.n_var), y=np.zeros(layout.n_con))
-        solver.update(q=qp.q, l=np.maximum(qp.l, -OSQP_INFTY), u=np.minimum(qp.u, OSQP_INFTY),
-                      Px=csc_values(qp.P, subject.p_mask), Ax=csc_values(qp.A, subject.a_mask))
-        solution = solver.solve(raise_error=False)
-        status, iterations = str(solution.info.status), int(solution.info.iter)
+        said, wanted, iterations, du = reference(subject, qp)
         ours = subject.c.step(p.x, p.preview)
         worst.points += 1
         worst.statuses.append(ours.status)
-        wanted = c_status(status)
         if ours.status != wanted:
             worst.problems.append(f"point {p.index}: the C step returned {ours.status}, "
-                                  f"OSQP says {status} ({wanted})")
-        if ours.iterations != iterations:
+                                  f"{said} ({wanted})")
+        if ours.iterations != iterations and not ours.status == wanted == "err_solver":
             worst.problems.append(f"point {p.index}: {ours.iterations} iterations in C, "
-                                  f"{iterations} in OSQP")
-        if wanted == "err_solver" or solution.x is None:
+                                  f"{iterations} in {said.split(':')[0]}")
+        if wanted == "err_solver" or du is None:
             expected = np.clip(p.u, u_lower, u_upper)  # nothing usable: the previous input
         else:
-            expected = np.clip(p.u + np.asarray(solution.x)[: layout.nu], u_lower, u_upper)
+            expected = np.clip(p.u + du[: layout.nu], u_lower, u_upper)
         worst.entrywise(p.index, "u_k", ours.u, expected, np.maximum(np.abs(expected), 1.0))
     return worst.result()
 

@@ -20,9 +20,12 @@ from slmpcgen.validate import (
     POINT_CLASSES,
     STAGES,
     TOLERANCES,
+    Report,
+    StageCheck,
     Subject,
     ValidationUsageError,
     check_solver,
+    format_report,
     model_box,
     parse_tolerances,
     sample_points,
@@ -204,16 +207,42 @@ def test_vsa_box_uses_the_state_bounds() -> None:
     assert box.x_upper[j] - x0[j] == pytest.approx(0.6 + 0.2 * abs(x0[j]))
 
 
-def test_solver_stage_is_skipped_for_a_backend_without_a_reference(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.fixture(scope="module")
+def active_set_cartpole(tmp_path_factory: pytest.TempPathFactory) -> Subject:
     spec, model = example("cartpole")
-    generate(spec, tmp_path / "cartpole")
-    subject = Subject(spec, GeneratedController(tmp_path / "cartpole", tmp_path / "build"),
-                      model)
-    monkeypatch.setattr(subject.c, "backend", "another")
-    check = check_solver(subject, sample_points(spec, model, 3, 0, "near"))
+    folder = tmp_path_factory.mktemp("active_set") / spec.name
+    generate(spec, folder, backend="active_set")
+    return Subject(spec, GeneratedController(folder, folder.parent / "build"), model)
+
+
+def test_solver_stage_of_the_active_set_backend(active_set_cartpole: Subject) -> None:
+    """Against the numpy twin of the C solver, given the C's QP."""
+    assert active_set_cartpole.c.backend == "active_set"
+    spec, model = example("cartpole")
+    for point_class in POINT_CLASSES:
+        check = check_solver(active_set_cartpole,
+                             sample_points(spec, model, 10, 0, point_class))
+        assert check.passed and check.points == 10 and not check.skipped, check
+
+
+def test_solver_stage_is_skipped_for_a_backend_without_a_reference(
+        active_set_cartpole: Subject, monkeypatch: pytest.MonkeyPatch) -> None:
+    spec, model = example("cartpole")
+    monkeypatch.setattr(active_set_cartpole.c, "backend", "another")
+    check = check_solver(active_set_cartpole, sample_points(spec, model, 3, 0, "near"))
     assert check.passed and check.points == 0
-    assert check.skipped.startswith("the 'another' backend has no reference here")
+    assert check.skipped == ("the 'another' backend has no reference solver here (known: osqp, "
+                             "active_set)")
+
+
+def test_report_shows_a_skipped_check() -> None:
+    spec, _ = example("cartpole")
+    skipped = StageCheck("solver", "near", 0, 0.0, 0.0, 1e-6, True, -1, "", skipped="why")
+    passed = StageCheck("qp", "near", 3, 1e-12, 1e-14, 1e-10, True, 1, "q[0 (du_0.F)]")
+    text = format_report(Report(spec, "", 3, 0, tolerances(), (passed, skipped), None))
+    assert re.search(r"^solver +near +- +- +- +1e-06  skip   why$", text, re.M), text
+    assert re.search(r"^qp +near +3 .* pass$", text, re.M), text
+    assert text.endswith("all 1 checks passed, 1 skipped")
 
 
 # --------------------------------------------------------------------------- the plugin
