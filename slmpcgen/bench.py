@@ -239,6 +239,7 @@ class BenchResult:
     model: str
     model_file: str
     reference_file: str
+    backend: str
     steps: int
     repeat: int
     sample_time: float
@@ -679,13 +680,14 @@ def run_bench(model_file: str | Path, reference_file: str | Path | None = None,
         data = Path(tmp) / "recording.bin"
         write_recording(data, recording)
         replay = replay_c(exe, data, recording.steps, spec.nu, repeat)
+        used = folder_backend(folder, spec.name)
     return summarize(spec, str(model_file), str(reference_path), recording, replay, machine,
-                     ws_bytes, solver_bytes)
+                     ws_bytes, solver_bytes, used)
 
 
 def summarize(spec: ModelSpec, model_file: str, reference_file: str, recording: Recording,
               replay: CReplay, machine: Machine, workspace_bytes: int,
-              solver_bytes: int) -> BenchResult:
+              solver_bytes: int, backend: str) -> BenchResult:
     """Per-step minima over the replays, then their statistics, into a :class:`BenchResult`."""
     stages = replay.stage_ns.min(axis=0) * 1e-9  # (steps, 4)
     total = replay.stage_ns.sum(axis=2).min(axis=0) * 1e-9
@@ -702,6 +704,7 @@ def summarize(spec: ModelSpec, model_file: str, reference_file: str, recording: 
     step_median = Percentiles.of(step).median
     return BenchResult(
         model=spec.name, model_file=model_file, reference_file=reference_file,
+        backend=backend,
         steps=recording.steps, repeat=int(recording.seconds.shape[0]),
         sample_time=spec.mpc.sample_time, n_var=layout.n_var, n_con=layout.n_con,
         workspace_bytes=workspace_bytes, solver_bytes=solver_bytes, machine=machine,
@@ -756,7 +759,7 @@ def format_table(result: BenchResult) -> str:
         "",
         f"{'solver iterations':<22}{'median':>10}{'p99':>10}{'max':>10}",
     ]
-    for label, its in (("C (OSQP embedded)", result.c_iterations),
+    for label, its in ((f"C ({result.backend})", result.c_iterations),
                        ("reference (osqp)", result.reference_iterations)):
         lines.append(f"{label:<22}{its.median:>10g}{its.p99:>10.1f}{its.max:>10g}")
     lines += [

@@ -102,7 +102,8 @@ def build(model: str, output: str | None, backend: Backend | None) -> None:
     click.echo(f"wrote {len(result.files)} files to {result.folder}/")
     for f in ours:
         click.echo(f"  {f.name}")
-    click.echo(f"  osqp/ ({len(solver)} files: OSQP's embedded solver and its LICENSE)")
+    if solver:
+        click.echo(f"  osqp/ ({len(solver)} files: OSQP's embedded solver and its LICENSE)")
     total = result.workspace_bytes + result.solver_bytes
     click.echo(f"static RAM: workspace {result.workspace_bytes} B + solver data "
                f"{result.solver_bytes} B = {total} B ({total / 1024:.1f} KiB)")

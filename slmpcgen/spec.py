@@ -54,7 +54,7 @@ SOLVER_KEYS = ("backend", "max_iter", "eps_abs", "eps_rel")
 #: QP solvers the generated controller can use (see slmpcgen.emit.BACKENDS).
 Backend = Literal["osqp", "active_set"]
 BACKEND_NAMES: tuple[Backend, ...] = ("osqp", "active_set")
-DEFAULT_BACKEND: Backend = "osqp"
+DEFAULT_BACKEND: Backend = "active_set"
 SIMULATION_KEYS = ("initial_state", "initial_input")
 MASS_KEYS = ("states", "matrix")
 

@@ -39,9 +39,18 @@ def _invoke(*args: str) -> tuple[int, str, str]:
 
 @pytest.fixture(scope="module")
 def table() -> str:
-    code, out, err = _invoke(CARTPOLE, "--steps", str(STEPS), "--repeat", "1")
+    code, out, err = _invoke(CARTPOLE, "--steps", str(STEPS), "--repeat", "1",
+                             "--backend", "osqp")
     assert code == 0, out + err
     return out
+
+
+def test_active_set_backend_is_timed_without_solver_data() -> None:
+    code, out, err = _invoke(CARTPOLE, "--steps", "10", "--repeat", "1", "--backend",
+                             "active_set")
+    assert code == 0, out + err
+    assert "solver data 0 B" in out and "C (active_set)" in out
+    assert "C status: solved 10;" in out
 
 
 @pytest.fixture(scope="module")
@@ -73,7 +82,7 @@ def test_ratio_iterations_ram_and_machine_are_reported(table: str) -> None:
     ratio = re.search(r"^reference / C step\s+([\d.]+)x", table, re.M)
     assert ratio is not None and math.isfinite(float(ratio.group(1)))
     assert float(ratio.group(1)) > 0
-    for label in ("C (OSQP embedded)", "reference (osqp)"):
+    for label in ("C (osqp)", "reference (osqp)"):
         median, p99, worst = _row(table, label)
         assert 1 <= median <= p99 <= worst, label
     ram = re.search(r"static RAM: workspace (\d+) B \+ solver data (\d+) B = (\d+) B", table)

@@ -191,7 +191,7 @@ def test_makefile_builds_and_example_runs(tmp_path: Path, compiler: str) -> None
 
 def test_build_cli_reports_files_ram_and_time(tmp_path: Path) -> None:
     result = CliRunner().invoke(main, ["build", str(EXAMPLES / "cartpole.yaml"), "-o",
-                                       str(tmp_path / "out")])
+                                       str(tmp_path / "out"), "--backend", "osqp"])
     assert result.exit_code == 0, result.output
     assert "cartpole.h" in result.output and "osqp/ (" in result.output
     assert "static RAM: workspace" in result.output and "generated in" in result.output
@@ -221,6 +221,7 @@ def test_model_name_clashing_with_osqp_is_refused(tmp_path: Path) -> None:
     text = (EXAMPLES / "cartpole.yaml").read_text().replace("name: cartpole", "name: osqp")
     path = tmp_path / "osqp.yaml"
     path.write_text(text)
-    result = CliRunner().invoke(main, ["build", str(path), "-o", str(tmp_path / "out")])
+    result = CliRunner().invoke(main, ["build", str(path), "-o", str(tmp_path / "out"),
+                                       "--backend", "osqp"])
     assert result.exit_code == 2
     assert "clashes with OSQP's symbol osqp_" in result.stderr

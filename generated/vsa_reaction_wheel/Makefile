@@ -12,8 +12,8 @@ AR ?= ar
 STRICT = -std=c99 -Wall -Wextra -pedantic -Werror
 INCLUDES = -I. -Iosqp -Iosqp/inc/public -Iosqp/inc/private
 
-OURS = vsa_reaction_wheel.c vsa_reaction_wheel_condense.c vsa_reaction_wheel_solver.c vsa_reaction_wheel_model.c vsa_reaction_wheel_linalg.c
-OSQP = osqp/src/algebra_libs.c osqp/src/auxil.c osqp/src/csc_math.c osqp/src/csc_utils.c osqp/src/error.c osqp/src/kkt.c osqp/src/matrix.c osqp/src/osqp_api.c osqp/src/qdldl.c osqp/src/qdldl_interface.c osqp/src/scaling.c osqp/src/util.c osqp/src/vector.c osqp/vsa_reaction_wheel_osqp_workspace.c
+OURS = vsa_reaction_wheel.c vsa_reaction_wheel_condense.c vsa_reaction_wheel_solver.c vsa_reaction_wheel_model.c vsa_reaction_wheel_linalg.c vsa_reaction_wheel_qp_dense.c
+OSQP =
 OBJS = $(OURS:.c=.o) $(OSQP:.c=.o)
 
 all: libvsa_reaction_wheel.a example_main
@@ -26,16 +26,6 @@ example_main: example_main.o libvsa_reaction_wheel.a
 
 %.o: %.c
 	$(CC) $(CFLAGS) $(STRICT) $(QUIET) $(INCLUDES) -c $< -o $@
-
-osqp/src/auxil.o: QUIET = -Wno-parentheses
-
-osqp/src/csc_utils.o: QUIET = -Wno-unused-function
-
-osqp/src/error.o: QUIET = -Wno-empty-body -Wno-unused-parameter
-
-osqp/src/kkt.o: QUIET = -Wno-unused-function
-
-osqp/vsa_reaction_wheel_osqp_workspace.o: QUIET = -Wno-missing-field-initializers
 
 clean:
 	rm -f $(OBJS) example_main.o libvsa_reaction_wheel.a example_main

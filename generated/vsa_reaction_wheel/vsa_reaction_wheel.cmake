@@ -11,31 +11,13 @@ add_library(vsa_reaction_wheel STATIC
     ${VSA_REACTION_WHEEL_DIR}/vsa_reaction_wheel_solver.c
     ${VSA_REACTION_WHEEL_DIR}/vsa_reaction_wheel_model.c
     ${VSA_REACTION_WHEEL_DIR}/vsa_reaction_wheel_linalg.c
-    ${VSA_REACTION_WHEEL_DIR}/osqp/src/algebra_libs.c
-    ${VSA_REACTION_WHEEL_DIR}/osqp/src/auxil.c
-    ${VSA_REACTION_WHEEL_DIR}/osqp/src/csc_math.c
-    ${VSA_REACTION_WHEEL_DIR}/osqp/src/csc_utils.c
-    ${VSA_REACTION_WHEEL_DIR}/osqp/src/error.c
-    ${VSA_REACTION_WHEEL_DIR}/osqp/src/kkt.c
-    ${VSA_REACTION_WHEEL_DIR}/osqp/src/matrix.c
-    ${VSA_REACTION_WHEEL_DIR}/osqp/src/osqp_api.c
-    ${VSA_REACTION_WHEEL_DIR}/osqp/src/qdldl.c
-    ${VSA_REACTION_WHEEL_DIR}/osqp/src/qdldl_interface.c
-    ${VSA_REACTION_WHEEL_DIR}/osqp/src/scaling.c
-    ${VSA_REACTION_WHEEL_DIR}/osqp/src/util.c
-    ${VSA_REACTION_WHEEL_DIR}/osqp/src/vector.c
-    ${VSA_REACTION_WHEEL_DIR}/osqp/vsa_reaction_wheel_osqp_workspace.c
+    ${VSA_REACTION_WHEEL_DIR}/vsa_reaction_wheel_qp_dense.c
 )
 set_target_properties(vsa_reaction_wheel PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF)
 target_include_directories(vsa_reaction_wheel PUBLIC ${VSA_REACTION_WHEEL_DIR}
     PRIVATE ${VSA_REACTION_WHEEL_DIR}/osqp ${VSA_REACTION_WHEEL_DIR}/osqp/inc/public ${VSA_REACTION_WHEEL_DIR}/osqp/inc/private)
 if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
     target_compile_options(vsa_reaction_wheel PRIVATE -Wall -Wextra -pedantic)
-    set_source_files_properties(${VSA_REACTION_WHEEL_DIR}/osqp/src/auxil.c PROPERTIES COMPILE_OPTIONS "-Wno-parentheses")
-    set_source_files_properties(${VSA_REACTION_WHEEL_DIR}/osqp/src/csc_utils.c PROPERTIES COMPILE_OPTIONS "-Wno-unused-function")
-    set_source_files_properties(${VSA_REACTION_WHEEL_DIR}/osqp/src/error.c PROPERTIES COMPILE_OPTIONS "-Wno-empty-body -Wno-unused-parameter")
-    set_source_files_properties(${VSA_REACTION_WHEEL_DIR}/osqp/src/kkt.c PROPERTIES COMPILE_OPTIONS "-Wno-unused-function")
-    set_source_files_properties(${VSA_REACTION_WHEEL_DIR}/osqp/vsa_reaction_wheel_osqp_workspace.c PROPERTIES COMPILE_OPTIONS "-Wno-missing-field-initializers")
 endif()
 find_library(VSA_REACTION_WHEEL_LIBM m)
 if(VSA_REACTION_WHEEL_LIBM)

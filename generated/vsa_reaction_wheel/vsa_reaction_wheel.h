@@ -35,8 +35,10 @@
 #ifndef VSA_REACTION_WHEEL_H
 #define VSA_REACTION_WHEEL_H
 
+#include "vsa_reaction_wheel_qp_dense.h"
+
 /* slmpcgen:api-begin (the lines down to api-end are also read by slmpcgen's cffi loader) */
-#define VSA_REACTION_WHEEL_BACKEND_OSQP 1
+#define VSA_REACTION_WHEEL_BACKEND_ACTIVE_SET 1
 #define VSA_REACTION_WHEEL_NX 7
 #define VSA_REACTION_WHEEL_NU 3
 #define VSA_REACTION_WHEEL_NY 2
@@ -80,8 +82,9 @@ typedef struct {
     vsa_reaction_wheel_real l[160]; /* QP lower bounds */
     vsa_reaction_wheel_real u[160]; /* QP upper bounds */
     vsa_reaction_wheel_real du[60]; /* solution: input increments */
-    vsa_reaction_wheel_real P_x[1830]; /* QP Hessian, CSC values of its upper triangle */
-    vsa_reaction_wheel_real A_x[3780]; /* QP constraint matrix, CSC values */
+    vsa_reaction_wheel_real P_x[3600]; /* QP Hessian: packed upper triangle from the condensing, then the solver's n x n array */
+    int active[60]; /* warm start: the previous active set */
+    int n_active[1]; /* its size */
     /* slmpcgen:opaque-begin: scratch of one stage each, sharing their memory */
     union {
         struct {
@@ -93,6 +96,7 @@ typedef struct {
             vsa_reaction_wheel_real gamma[420]; /* step responses Gamma_j, j = 0..N-1 */
             vsa_reaction_wheel_real xfree[140]; /* free response x_{k+1..k+N} */
         } condense;
+        vsa_reaction_wheel_qp_work qp; /* the active-set solver's work */
     } scratch;
     /* slmpcgen:opaque-end */
     int solver_status;   /* OSQP's status value of the last solve (1 = solved) */
