@@ -185,6 +185,10 @@ def emission_context(spec: ModelSpec, model: SymbolicModel, layout: QpLayout,
         "our_sources": tuple(s.format(p=p) for s in our_sources(backend)),
         "osqp_sources": tuple((s.format(p=p), flags) for s, flags in OSQP_SOURCES)
         if backend == "osqp" else (),
+        # CMake lists are ;-separated: one option per element
+        "osqp_cmake_flags": tuple((s.format(p=p), ";".join(flags.split()))
+                                  for s, flags in OSQP_SOURCES if flags)
+        if backend == "osqp" else (),
     }
     x0, u0 = initial_conditions(spec)
     y0 = NumericModel(model).outputs(x0, u0)
