@@ -7,8 +7,8 @@ import subprocess
 from pathlib import Path
 
 import pytest
-
 from conftest import example
+
 from slmpcgen.emit import generate
 
 
