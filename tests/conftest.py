@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import shutil
+from collections.abc import Iterator
 from functools import cache
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -38,6 +41,13 @@ def random_points(name: str, count: int, seed: int) -> list[tuple[np.ndarray, np
                       for b in spec.input_bounds])
         points.append((x, u))
     return points
+
+
+def compilers() -> Iterator[Any]:
+    """gcc and clang as test parameters, each skipped where it is not installed."""
+    for cc in ("gcc", "clang"):
+        yield pytest.param(cc, marks=pytest.mark.skipif(shutil.which(cc) is None,
+                                                        reason=f"{cc} not installed"))
 
 
 @pytest.fixture(params=EXAMPLE_MODELS)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import shutil
 import subprocess
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -12,7 +11,7 @@ from typing import Any
 import numpy as np
 import pytest
 import scipy.linalg
-from conftest import example, random_points
+from conftest import compilers, example, random_points
 
 from slmpcgen.cbuild import (
     DEFAULT_COMPILE_ARGS,
@@ -349,12 +348,6 @@ def test_lu_singular_and_nonfinite(kernels: Kernels) -> None:
 
 
 # --------------------------------------------------------------------------- build
-
-
-def compilers() -> Iterator[Any]:
-    for cc in ("gcc", "clang"):
-        yield pytest.param(cc, marks=pytest.mark.skipif(shutil.which(cc) is None,
-                                                        reason=f"{cc} not installed"))
 
 
 @pytest.mark.parametrize("real", ["double", "float"])

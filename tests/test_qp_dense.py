@@ -14,7 +14,7 @@ import numpy as np
 import osqp
 import pytest
 import scipy.sparse as sparse
-from conftest import EXAMPLES, example
+from conftest import EXAMPLES, compilers, example
 
 from slmpcgen.cbuild import DEFAULT_COMPILE_ARGS, LoadedC, load_c
 from slmpcgen.layout import Array
@@ -655,12 +655,6 @@ def test_vsa_qps_cold_and_warm(qp: CSolver, vsa_qps: VsaQps) -> None:
 
 
 # --------------------------------------------------------------------------- build
-
-
-def compilers() -> Iterator[Any]:
-    for cc in ("gcc", "clang"):
-        yield pytest.param(cc, marks=pytest.mark.skipif(shutil.which(cc) is None,
-                                                        reason=f"{cc} not installed"))
 
 
 @pytest.mark.parametrize("real", ["double", "float"])
