@@ -13,6 +13,7 @@ from typing import TypeVar
 
 import click
 
+from .crossbuild import cross_build, tool
 from .emit import Generated, generate
 from .errors import SlmpcgenError
 from .layout import make_layout
@@ -91,12 +92,12 @@ def summary(spec: ModelSpec) -> str:
 def build(model: str, output: str | None, backend: Backend | None) -> None:
     """Generate the dependency-free C controller of MODEL.yaml."""
 
-    def work() -> Generated:
+    def work() -> tuple[ModelSpec, Generated]:
         spec = load_spec(model)
         folder = Path(output) if output is not None else Path("generated") / spec.name
-        return generate(spec, folder, backend=backend)
+        return spec, generate(spec, folder, backend=backend)
 
-    result = _run(work)
+    spec, result = _run(work)
     ours = [f for f in result.files if f.parent == result.folder]
     solver = [f for f in result.files if f.parent != result.folder]
     click.echo(f"wrote {len(result.files)} files to {result.folder}/")
@@ -108,6 +109,8 @@ def build(model: str, output: str | None, backend: Backend | None) -> None:
     click.echo(f"static RAM: workspace {result.workspace_bytes} B + solver data "
                f"{result.solver_bytes} B = {total} B ({total / 1024:.1f} KiB)")
     click.echo(f"generated in {result.seconds:.2f} s")
+    cross = _run(lambda: cross_build(result.folder, spec.name))  # Cortex-M4F flash and RAM
+    click.echo(cross.summary() if cross else f"Cortex-M4F: {tool('gcc')} not found, no flash/RAM")
 
 
 @main.command(name="simulate")

@@ -33,6 +33,27 @@ static int vsa_reaction_wheel_all_finite(const vsa_reaction_wheel_real *v, int n
     return 1;
 }
 
+/* 1 when the condensed QP in ws is finite (it may overflow for a finite but huge x or r). */
+static int vsa_reaction_wheel_qp_finite(const vsa_reaction_wheel_workspace *ws)
+{
+    return vsa_reaction_wheel_all_finite(ws->P_x, VSA_REACTION_WHEEL_NVAR * (VSA_REACTION_WHEEL_NVAR + 1) / 2)
+           && vsa_reaction_wheel_all_finite(ws->q, VSA_REACTION_WHEEL_NVAR)
+           && vsa_reaction_wheel_all_finite(ws->l, VSA_REACTION_WHEEL_NCON)
+           && vsa_reaction_wheel_all_finite(ws->u, VSA_REACTION_WHEEL_NCON)
+           && vsa_reaction_wheel_all_finite(ws->gbl, VSA_REACTION_WHEEL_N * VSA_REACTION_WHEEL_NG * VSA_REACTION_WHEEL_NU);
+}
+
+/* 1 when sum v_i^2 is finite: no NaN, no infinity and no entry beyond about 1e154. */
+static int vsa_reaction_wheel_norm_finite(const vsa_reaction_wheel_real *v, int n)
+{
+    vsa_reaction_wheel_real sum = 0;
+    int i;
+    for (i = 0; i < n; ++i) {
+        sum += v[i] * v[i];
+    }
+    return isfinite(sum);
+}
+
 int vsa_reaction_wheel_dynamics(const vsa_reaction_wheel_real *x, const vsa_reaction_wheel_real *u,
                          vsa_reaction_wheel_real *xdot)
 {
@@ -175,6 +196,9 @@ int vsa_reaction_wheel_discretize(vsa_reaction_wheel_workspace *ws)
 int vsa_reaction_wheel_init(vsa_reaction_wheel_workspace *ws, const vsa_reaction_wheel_real *u_prev)
 {
     int i;
+    if (!vsa_reaction_wheel_all_finite(u_prev, VSA_REACTION_WHEEL_NU)) {
+        return VSA_REACTION_WHEEL_ERR_NONFINITE;  /* a NaN held on an error would be returned forever */
+    }
     for (i = 0; i < VSA_REACTION_WHEEL_NU; ++i) {
         ws->u_prev[i] = u_prev[i];
     }
@@ -196,7 +220,14 @@ int vsa_reaction_wheel_step(vsa_reaction_wheel_workspace *ws, const vsa_reaction
         }
         if (status == VSA_REACTION_WHEEL_OK) {
             vsa_reaction_wheel_condense(ws, x, r);
-            status = vsa_reaction_wheel_solve(ws);
+            status = vsa_reaction_wheel_qp_finite(ws) ? vsa_reaction_wheel_solve(ws) : VSA_REACTION_WHEEL_ERR_NONFINITE;
+        }
+        if (status >= 0 && !vsa_reaction_wheel_norm_finite(ws->du, VSA_REACTION_WHEEL_NVAR)) {
+            /* The solver overflowed (a finite but huge x or r): no solution. The active-set
+             * solver's feasibility tolerance scales with ||du||, so once ||du||^2 overflows every
+             * row passes; OSQP returns NaN. Cold-start it, or its warm start carries the NaN on. */
+            vsa_reaction_wheel_solver_reset(ws);
+            status = VSA_REACTION_WHEEL_ERR_SOLVER;
         }
     }
     for (i = 0; i < VSA_REACTION_WHEEL_NU; ++i) {

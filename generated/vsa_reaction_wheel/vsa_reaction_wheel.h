@@ -106,7 +106,8 @@ typedef struct {
 /* Each input's index among the bounded inputs (their QP rows), -1 for an unbounded input. */
 extern const int vsa_reaction_wheel_bounded_index[3];
 
-/* Set the previously applied input and cold-start the solver. */
+/* Set the previously applied input and cold-start the solver; VSA_REACTION_WHEEL_ERR_NONFINITE (ws
+ * unchanged) when u_prev is not finite. */
 int vsa_reaction_wheel_init(vsa_reaction_wheel_workspace *ws, const vsa_reaction_wheel_real *u_prev);
 
 /*
