@@ -43,6 +43,18 @@ def random_points(name: str, count: int, seed: int) -> list[tuple[np.ndarray, np
     return points
 
 
+@cache
+def reference_closed_loop(name: str, reference_csv: str) -> Any:
+    """The numpy reference controller's closed loop on an example (run once per session)."""
+    from slmpcgen.reference import ReferenceController
+    from slmpcgen.simulate import load_reference, simulate
+
+    spec, model = example(name)
+    reference = load_reference(EXAMPLES / reference_csv, spec, None)
+    x0, u0 = initial_conditions(spec)
+    return simulate(spec, model, ReferenceController(spec, model=model), reference, x0, u0)
+
+
 def compilers() -> Iterator[Any]:
     """gcc and clang as test parameters, each skipped where it is not installed."""
     for cc in ("gcc", "clang"):

@@ -10,7 +10,7 @@ import numpy as np
 import osqp
 import pytest
 import scipy.sparse as sparse
-from conftest import EXAMPLES, example, random_points
+from conftest import EXAMPLES, example, random_points, reference_closed_loop
 
 from slmpcgen.emit import generate
 from slmpcgen.layout import make_layout
@@ -96,7 +96,7 @@ def test_vsa_closed_loop_matches_the_reference(built: dict[str, GeneratedControl
     reference = load_reference(EXAMPLES / "vsa_reference_16s.csv", spec, None)
     x0, u0 = initial_conditions(spec)
     ours = simulate(spec, model, built["vsa_reaction_wheel"], reference, x0, u0)
-    theirs = simulate(spec, model, ReferenceController(spec, model=model), reference, x0, u0)
+    theirs = reference_closed_loop("vsa_reaction_wheel", "vsa_reference_16s.csv")
     gap = abs(np.degrees(ours.metrics.rmse[0]) - np.degrees(theirs.metrics.rmse[0]))
     assert gap <= 0.01, gap
     assert dict(ours.metrics.status_counts) == {"solved": 1601}

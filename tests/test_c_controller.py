@@ -9,12 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from conftest import EXAMPLES, ROOT, example, random_points
+from conftest import EXAMPLES, ROOT, example, random_points, reference_closed_loop
 
 from slmpcgen.cli import main
 from slmpcgen.emit import OUR_SOURCES, folder_digest, generate
 from slmpcgen.loader import GeneratedController
-from slmpcgen.reference import ReferenceController
 from slmpcgen.simulate import initial_conditions, load_reference, simulate
 from slmpcgen.validate import (
     POINT_CLASSES,
@@ -48,7 +47,7 @@ def built(tmp_path_factory: pytest.TempPathFactory) -> dict[str, GeneratedContro
     for name in NAMES:
         spec, _ = example(name)
         folder = tmp_path_factory.mktemp(name) / spec.name
-        generate(spec, folder)
+        generate(spec, folder, backend="osqp")  # the default active_set: test_c_active_set.py
         out[name] = GeneratedController(folder, folder.parent / "build")
     return out
 
@@ -132,7 +131,7 @@ def test_vsa_closed_loop_matches_the_reference(built: dict[str, GeneratedControl
     reference = load_reference(EXAMPLES / "vsa_reference_16s.csv", spec, None)
     x0, u0 = initial_conditions(spec)
     ours = simulate(spec, model, built["vsa_reaction_wheel"], reference, x0, u0)
-    theirs = simulate(spec, model, ReferenceController(spec, model=model), reference, x0, u0)
+    theirs = reference_closed_loop("vsa_reaction_wheel", "vsa_reference_16s.csv")
     gap = abs(np.degrees(ours.metrics.rmse[0]) - np.degrees(theirs.metrics.rmse[0]))
     assert gap <= 1e-3, gap
     assert np.degrees(ours.metrics.rmse[0]) <= 1.80

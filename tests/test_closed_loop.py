@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import EXAMPLES, example
+from conftest import EXAMPLES, example, reference_closed_loop
 
 from slmpcgen.reference import ReferenceController
 from slmpcgen.simulate import SimulationResult, initial_conditions, load_reference, simulate
@@ -19,7 +19,7 @@ def run(name: str, reference_csv: str) -> SimulationResult:
 
 @pytest.fixture(scope="module")
 def vsa() -> SimulationResult:
-    return run("vsa_reaction_wheel", "vsa_reference_16s.csv")
+    return reference_closed_loop("vsa_reaction_wheel", "vsa_reference_16s.csv")
 
 
 def test_vsa_initial_state_is_the_equilibrium_at_the_first_reference() -> None:
