@@ -303,5 +303,5 @@ def folder_digest(folder: Path) -> str:
 def qp_work_bytes(n: int, m: int, real_bytes: int) -> int:
     """sizeof of the active-set solver's work struct (see qp_dense.h), padding included."""
     reals = n * (n + 1) // 2 + 6 * n + 2 * max(m, 1)
-    size = reals * real_bytes + (n + 1) * 4 + max(m, 1)
+    size = reals * real_bytes + (2 * n + 1) * 4 + max(m, 1)
     return -(-size // real_bytes) * real_bytes

@@ -579,7 +579,7 @@ def test_work_struct_size(qp: CSolver) -> None:
     """sizeof(work) is the stated formula for MAX_N, MAX_M, plus at most padding."""
     ffi, lib = qp.c.ffi, qp.lib
     n, m = lib.TQP_QP_MAX_N, lib.TQP_QP_MAX_M
-    formula = (n * (n + 1) // 2 + 6 * n + 2 * m) * 8 + (n + 1) * 4 + m
+    formula = (n * (n + 1) // 2 + 6 * n + 2 * m) * 8 + (2 * n + 1) * 4 + m
     assert ffi.sizeof("tqp_qp_work") == lib.TQP_QP_WORK_BYTES
     assert formula <= ffi.sizeof("tqp_qp_work") <= formula + 8
     assert (n, m) == (MAX_N, MAX_M)

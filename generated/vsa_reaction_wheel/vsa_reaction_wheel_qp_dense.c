@@ -347,13 +347,25 @@ static int vsa_reaction_wheel_qp_add(vsa_reaction_wheel_qp_state *st, int code)
         vsa_reaction_wheel_qp_invert(n, st->jt, w->z);
         st->inverted = 1;
     }
+    /* The rows are sparse (an input bound has one entry per step up to its own): d = J'n runs
+     * over the nonzeros of n only, the same sum in the same order as the dense product. */
+    int nnz = 0;
+    for (int i = 0; i < n; ++i) {
+        if (normal[i] != 0) {
+            w->nz[nnz++] = i;
+        }
+    }
     double added = 0; /* the multiplier of the side being added */
     for (;;) {
         const int q = w->q;
         double dd = 0;
         double d2 = 0;
         for (int j = 0; j < n; ++j) {
-            const double dj = vsa_reaction_wheel_qp_dot(n, st->jt + j * n, normal);
+            const double *jt_j = st->jt + j * n;
+            double dj = 0;
+            for (int k = 0; k < nnz; ++k) {
+                dj += jt_j[w->nz[k]] * normal[w->nz[k]];
+            }
             w->d[j] = dj;
             dd += dj * dj;
             if (j >= q) {

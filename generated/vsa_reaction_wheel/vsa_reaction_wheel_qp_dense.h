@@ -12,7 +12,7 @@
  * The constraint matrix A is an operator (row i, product A x), so a structured A needs no dense
  * copy. H is overwritten: its storage holds the Cholesky factor and then J = L^-T (transposed),
  * so apart from the caller's n x n H only vsa_reaction_wheel_qp_work is needed, about
- *     (n (n + 1) / 2 + 6 n + 2 m) reals + (n + 1) ints + m chars
+ *     (n (n + 1) / 2 + 6 n + 2 m) reals + (2 n + 1) ints + m chars
  * for n variables and m rows; sizeof(vsa_reaction_wheel_qp_work) is that for n = VSA_REACTION_WHEEL_QP_MAX_N,
  * m = VSA_REACTION_WHEEL_QP_MAX_M (plus padding), see VSA_REACTION_WHEEL_QP_WORK_BYTES.
  *
@@ -73,6 +73,7 @@ typedef struct {
     double ax[VSA_REACTION_WHEEL_QP_MAX_M];     /* A x */
     double norm[VSA_REACTION_WHEEL_QP_MAX_M];   /* ||a_i||_2 when first needed (< 0: not yet) */
     int act[VSA_REACTION_WHEEL_QP_MAX_N];           /* the active set (entries as above) */
+    int nz[VSA_REACTION_WHEEL_QP_MAX_N];            /* indices of the nonzeros of normal */
     int q;                                    /* its size */
     signed char side[VSA_REACTION_WHEEL_QP_MAX_M];  /* +1 upper side active, -1 lower, 0 inactive */
 } vsa_reaction_wheel_qp_work;
