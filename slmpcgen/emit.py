@@ -53,7 +53,6 @@ BACKEND_FILES: dict[Backend, tuple[tuple[str, str], ...]] = {
 #: Our C sources (compiled with the strict flags); OSQP's live under osqp/.
 COMMON_SOURCES = ("{p}.c", "{p}_condense.c", "{p}_solver.c", "{p}_model.c", "{p}_linalg.c")
 BACKEND_SOURCES: dict[Backend, tuple[str, ...]] = {"osqp": (), "active_set": ("{p}_qp_dense.c",)}
-OUR_SOURCES = COMMON_SOURCES  # kept for the OSQP backend's callers
 
 
 def our_sources(backend: Backend) -> tuple[str, ...]:

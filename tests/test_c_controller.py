@@ -12,7 +12,7 @@ from click.testing import CliRunner
 from conftest import EXAMPLES, ROOT, example, random_points, reference_closed_loop
 
 from slmpcgen.cli import main
-from slmpcgen.emit import OUR_SOURCES, folder_digest, generate
+from slmpcgen.emit import folder_digest, generate, our_sources
 from slmpcgen.loader import GeneratedController
 from slmpcgen.simulate import initial_conditions, load_reference, simulate
 from slmpcgen.validate import (
@@ -159,19 +159,20 @@ def test_committed_vsa_folder_is_current(tmp_path: Path) -> None:
     assert folder_digest(committed) == folder_digest(tmp_path / spec.name)
 
 
+@pytest.mark.parametrize("backend", ["active_set", "osqp"])
 @pytest.mark.parametrize("compiler", ["gcc", "clang"])
-def test_makefile_builds_and_example_runs(tmp_path: Path, compiler: str) -> None:
+def test_makefile_builds_and_example_runs(tmp_path: Path, compiler: str, backend: str) -> None:
     if shutil.which(compiler) is None:
         pytest.skip(f"{compiler} not installed")
     spec, _ = example("vsa_reaction_wheel")
     folder = tmp_path / spec.name
-    generate(spec, folder)
+    generate(spec, folder, backend=backend)  # type: ignore[arg-type]
     done = subprocess.run(["make", "-j2", f"CC={compiler}"], cwd=folder, capture_output=True,
                           text=True, check=False)
     assert done.returncode == 0, done.stderr[-2000:]
     assert subprocess.run(["./example_main"], cwd=folder, check=False).returncode == 0
     # nothing of ours allocates, prints or exits: our objects need only libm and OSQP
-    for source in OUR_SOURCES:
+    for source in our_sources(backend):  # type: ignore[arg-type]
         obj = folder / source.format(p=spec.name).replace(".c", ".o")
         undefined = subprocess.run(["nm", "-u", str(obj)], capture_output=True, text=True,
                                    check=True).stdout.split()
