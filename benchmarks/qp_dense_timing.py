@@ -33,18 +33,17 @@ from typing import Any
 import numpy as np
 import osqp
 
+from slmpcgen.bench import closed_loop_qps
 from slmpcgen.cbuild import DEFAULT_COMPILE_ARGS, load_c
 from slmpcgen.layout import Array, Mask, make_layout
 from slmpcgen.numeric import NumericModel
 from slmpcgen.qp_dense import QP_INFTY, render_qp_dense, solve_qp_dual
 from slmpcgen.reference import (
     CondensedQP,
-    ReferenceController,
-    StepResult,
     csc_pattern,
     csc_values,
 )
-from slmpcgen.simulate import initial_conditions, load_reference, simulate
+from slmpcgen.simulate import load_reference
 from slmpcgen.spec import load_spec
 from slmpcgen.symbolic import build_symbolic
 
@@ -135,16 +134,7 @@ def record_vsa_qps(steps: int) -> tuple[list[CondensedQP], tuple[Mask, Mask]]:
     model = NumericModel(build_symbolic(spec))
     reference = load_reference(ROOT / "examples" / "vsa_reference_16s.csv", spec,
                                (steps - 1) * spec.mpc.sample_time)
-    recorded: list[CondensedQP] = []
-
-    class Recording(ReferenceController):
-        def step(self, x: Array, preview: Array) -> StepResult:
-            result = super().step(x, preview)
-            recorded.append(result.qp)
-            return result
-
-    x0, u0 = initial_conditions(spec)
-    simulate(spec, model, Recording(spec, model=model), reference, x0, u0)
+    recorded = list(closed_loop_qps(spec, model, reference))
     layout = make_layout(spec)
     return recorded, (layout.p_pattern(), layout.a_pattern())
 

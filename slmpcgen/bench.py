@@ -52,7 +52,7 @@ from .errors import BuildError, ReferenceFileError, SlmpcgenError
 from .layout import Array, make_layout
 from .numeric import NumericModel
 from .osqp_backend import OSQP_INCLUDES, _static_bytes
-from .reference import ReferenceController, StepResult
+from .reference import CondensedQP, ReferenceController, StepResult
 from .simulate import Reference, initial_conditions, load_reference, simulate
 from .spec import Backend, ModelSpec, load_spec
 from .symbolic import build_symbolic
@@ -343,6 +343,16 @@ class _Recorder:
         self.seconds.append(time.perf_counter() - start)
         self.results.append(result)
         return result
+
+
+def closed_loop_qps(spec: ModelSpec, model: NumericModel,
+                    reference: Reference) -> tuple[CondensedQP, ...]:
+    """The condensed QP of every step of the reference closed loop on ``reference`` (realistic
+    QPs, for solver tests and timings)."""
+    x0, u0 = initial_conditions(spec)
+    recorder = _Recorder(ReferenceController(spec, model=model))
+    simulate(spec, model, recorder, reference, x0, u0)
+    return tuple(r.qp for r in recorder.results)
 
 
 def record(spec: ModelSpec, model: NumericModel, reference: Reference, repeat: int = 1,

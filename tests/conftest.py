@@ -55,6 +55,31 @@ def reference_closed_loop(name: str, reference_csv: str) -> Any:
     return simulate(spec, model, ReferenceController(spec, model=model), reference, x0, u0)
 
 
+def vsa_closed_loop_against_reference(controller: Any) -> tuple[Any, float]:
+    """The 16 s VSA closed loop with ``controller`` and its psi-RMSE gap to the reference
+    controller's, in degrees."""
+    from slmpcgen.simulate import load_reference, simulate
+
+    spec, model = example("vsa_reaction_wheel")
+    reference = load_reference(EXAMPLES / "vsa_reference_16s.csv", spec, None)
+    x0, u0 = initial_conditions(spec)
+    ours = simulate(spec, model, controller, reference, x0, u0)
+    theirs = reference_closed_loop("vsa_reaction_wheel", "vsa_reference_16s.csv")
+    return ours, abs(float(np.degrees(ours.metrics.rmse[0] - theirs.metrics.rmse[0])))
+
+
+def defined_symbols(obj: Path) -> list[str]:
+    """The global symbols an object file defines (nm), sorted; skips the test without nm."""
+    import subprocess
+
+    nm = shutil.which("nm")
+    if nm is None:
+        pytest.skip("nm not installed")
+    out = subprocess.run([nm, "-g", "--defined-only", str(obj)], capture_output=True, text=True,
+                         check=True).stdout
+    return sorted(line.split()[-1] for line in out.splitlines() if line.strip())
+
+
 def compilers() -> Iterator[Any]:
     """gcc and clang as test parameters, each skipped where it is not installed."""
     for cc in ("gcc", "clang"):

@@ -10,14 +10,18 @@ import numpy as np
 import osqp
 import pytest
 import scipy.sparse as sparse
-from conftest import EXAMPLES, example, random_points, reference_closed_loop
+from conftest import (
+    example,
+    random_points,
+    vsa_closed_loop_against_reference,
+)
 
 from slmpcgen.emit import generate
 from slmpcgen.layout import make_layout
 from slmpcgen.loader import GeneratedController
 from slmpcgen.qp_dense import QpStatus, kkt, solve_qp_dual
 from slmpcgen.reference import OSQP_INFTY, ReferenceController
-from slmpcgen.simulate import initial_conditions, load_reference, simulate
+from slmpcgen.simulate import initial_conditions
 
 NAMES = ("vsa_reaction_wheel", "cartpole", "sea_arm")
 
@@ -92,12 +96,7 @@ def test_first_input_is_the_qp_minimizer(built: dict[str, GeneratedController],
 
 def test_vsa_closed_loop_matches_the_reference(built: dict[str, GeneratedController]) -> None:
     """Exact QP solutions instead of OSQP's eps-1e-5 ones: the same tracking within 0.01 deg."""
-    spec, model = example("vsa_reaction_wheel")
-    reference = load_reference(EXAMPLES / "vsa_reference_16s.csv", spec, None)
-    x0, u0 = initial_conditions(spec)
-    ours = simulate(spec, model, built["vsa_reaction_wheel"], reference, x0, u0)
-    theirs = reference_closed_loop("vsa_reaction_wheel", "vsa_reference_16s.csv")
-    gap = abs(np.degrees(ours.metrics.rmse[0]) - np.degrees(theirs.metrics.rmse[0]))
+    ours, gap = vsa_closed_loop_against_reference(built["vsa_reaction_wheel"])
     assert gap <= 0.01, gap
     assert dict(ours.metrics.status_counts) == {"solved": 1601}
     assert ours.metrics.max_input_violation == (0.0, 0.0, 0.0)

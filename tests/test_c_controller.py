@@ -9,12 +9,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from conftest import EXAMPLES, ROOT, example, random_points, reference_closed_loop
+from conftest import (
+    EXAMPLES,
+    ROOT,
+    defined_symbols,
+    example,
+    random_points,
+    vsa_closed_loop_against_reference,
+)
 
 from slmpcgen.cli import main
 from slmpcgen.emit import folder_digest, generate, our_sources
 from slmpcgen.loader import GeneratedController
-from slmpcgen.simulate import initial_conditions, load_reference, simulate
+from slmpcgen.simulate import initial_conditions
 from slmpcgen.validate import (
     POINT_CLASSES,
     STAGES,
@@ -127,12 +134,7 @@ def test_validate_rule_passes(subjects: dict[str, Subject], name: str) -> None:
 
 
 def test_vsa_closed_loop_matches_the_reference(built: dict[str, GeneratedController]) -> None:
-    spec, model = example("vsa_reaction_wheel")
-    reference = load_reference(EXAMPLES / "vsa_reference_16s.csv", spec, None)
-    x0, u0 = initial_conditions(spec)
-    ours = simulate(spec, model, built["vsa_reaction_wheel"], reference, x0, u0)
-    theirs = reference_closed_loop("vsa_reaction_wheel", "vsa_reference_16s.csv")
-    gap = abs(np.degrees(ours.metrics.rmse[0]) - np.degrees(theirs.metrics.rmse[0]))
+    ours, gap = vsa_closed_loop_against_reference(built["vsa_reaction_wheel"])
     assert gap <= 1e-3, gap
     assert np.degrees(ours.metrics.rmse[0]) <= 1.80
     assert ours.metrics.max_input_violation == (0.0, 0.0, 0.0)
@@ -184,8 +186,7 @@ def test_makefile_builds_and_example_runs(tmp_path: Path, compiler: str, backend
         assert all(n in allowed or n.startswith((f"{spec.name}_", "osqp_")) for n in names), \
             names
         # and every global symbol we define carries the model's prefix
-        defined = subprocess.run(["nm", "-g", "--defined-only", str(obj)], capture_output=True,
-                                 text=True, check=True).stdout.split()[2::3]
+        defined = defined_symbols(obj)
         assert defined and all(d.startswith(f"{spec.name}_") for d in defined), defined
 
 

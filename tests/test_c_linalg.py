@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import shutil
 import subprocess
 from dataclasses import dataclass
 from pathlib import Path
@@ -11,7 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 import scipy.linalg
-from conftest import compilers, example, random_points
+from conftest import compilers, defined_symbols, example, random_points
 
 from slmpcgen.cbuild import (
     DEFAULT_COMPILE_ARGS,
@@ -380,13 +379,8 @@ def test_every_global_symbol_is_prefixed(tmp_path: Path) -> None:
     obj = tmp_path / "linalg.o"
     subprocess.run(["cc", *DEFAULT_COMPILE_ARGS, "-c", f"-I{src}", str(src / "tst_linalg.c"),
                     "-o", str(obj)], check=True)
-    nm = shutil.which("nm")
-    if nm is None:
-        pytest.skip("nm not installed")
-    out = subprocess.run([nm, "-g", "--defined-only", str(obj)], capture_output=True, text=True,
-                         check=True).stdout
-    names = [line.split()[-1] for line in out.splitlines() if line.strip()]
-    assert sorted(names) == ["tst_expm", "tst_expm_params", "tst_lu_factor", "tst_lu_solve"]
+    assert defined_symbols(obj) == ["tst_expm", "tst_expm_params", "tst_lu_factor",
+                                    "tst_lu_solve"]
 
 
 def test_compiler_error_is_one_line_build_error(tmp_path: Path) -> None:

@@ -3,7 +3,6 @@ conditions and OSQP, on random QPs and on the condensed QPs of the VSA closed lo
 
 from __future__ import annotations
 
-import shutil
 import subprocess
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -14,8 +13,9 @@ import numpy as np
 import osqp
 import pytest
 import scipy.sparse as sparse
-from conftest import EXAMPLES, compilers, example
+from conftest import EXAMPLES, compilers, defined_symbols, example
 
+from slmpcgen.bench import closed_loop_qps
 from slmpcgen.cbuild import DEFAULT_COMPILE_ARGS, LoadedC, load_c
 from slmpcgen.layout import Array
 from slmpcgen.qp_dense import (
@@ -29,8 +29,8 @@ from slmpcgen.qp_dense import (
     render_qp_dense,
     solve_qp_dual,
 )
-from slmpcgen.reference import CondensedQP, ReferenceController, StepResult
-from slmpcgen.simulate import initial_conditions, load_reference, simulate
+from slmpcgen.reference import CondensedQP
+from slmpcgen.simulate import load_reference
 
 MAX_N = 60
 MAX_M = 160
@@ -599,18 +599,9 @@ def record_vsa_qps(steps: int) -> tuple[CondensedQP, ...]:
     spec, model = example("vsa_reaction_wheel")
     reference = load_reference(EXAMPLES / "vsa_reference_16s.csv", spec,
                                (steps - 1) * spec.mpc.sample_time)
-    recorded: list[CondensedQP] = []
-
-    class Recording(ReferenceController):
-        def step(self, x: Array, preview: Array) -> StepResult:
-            result = super().step(x, preview)
-            recorded.append(result.qp)
-            return result
-
-    x0, u0 = initial_conditions(spec)
-    simulate(spec, model, Recording(spec, model=model), reference, x0, u0)
+    recorded = closed_loop_qps(spec, model, reference)
     assert len(recorded) == steps
-    return tuple(recorded)
+    return recorded
 
 
 @pytest.fixture(scope="module")
@@ -679,13 +670,7 @@ def test_every_global_symbol_is_prefixed(tmp_path: Path) -> None:
     obj = tmp_path / "qp.o"
     subprocess.run(["cc", *DEFAULT_COMPILE_ARGS, "-c", str(tmp_path / "tqp_qp_dense.c"),
                     "-o", str(obj)], check=True)
-    nm = shutil.which("nm")
-    if nm is None:
-        pytest.skip("nm not installed")
-    out = subprocess.run([nm, "-g", "--defined-only", str(obj)], capture_output=True, text=True,
-                         check=True).stdout
-    assert sorted(line.split()[-1] for line in out.splitlines() if line.strip()) == \
-        ["tqp_qp_multipliers", "tqp_qp_solve"]
+    assert defined_symbols(obj) == ["tqp_qp_multipliers", "tqp_qp_solve"]
 
 
 def test_rendering_is_deterministic_and_typed() -> None:
