@@ -116,6 +116,20 @@ def pade_table() -> tuple[PadeRow, ...]:
         for m, theta in sorted(PADE_THETAS.items()))
 
 
+def check_prefix_and_real(prefix: str, real: str) -> None:
+    """Template arguments every kernel shares: a lowercase C prefix and the floating type.
+
+    Raises
+    ------
+    ValueError
+        Either is not acceptable (a programming error, not user input: the spec validated it).
+    """
+    if not _C_PREFIX.match(prefix):
+        raise ValueError(f"prefix {prefix!r} is not a lowercase C identifier")
+    if real not in ("double", "float"):
+        raise ValueError(f"real must be 'double' or 'float', not {real!r}")
+
+
 def linalg_context(prefix: str, real: Literal["double", "float"], max_n: int) -> dict[str, object]:
     """The context of the linear-algebra templates.
 
@@ -134,10 +148,7 @@ def linalg_context(prefix: str, real: Literal["double", "float"], max_n: int) ->
         ``prefix``, ``PREFIX``, ``real``, ``max_n``, the file names ``header`` and ``source``,
         and ``pade``, a tuple of :class:`PadeRow`.
     """
-    if not _C_PREFIX.match(prefix):
-        raise ValueError(f"prefix {prefix!r} is not a lowercase C identifier")
-    if real not in ("double", "float"):
-        raise ValueError(f"real must be 'double' or 'float', not {real!r}")
+    check_prefix_and_real(prefix, real)
     if isinstance(max_n, bool) or not isinstance(max_n, int) or max_n < 1:
         raise ValueError(f"max_n must be a positive integer, not {max_n!r}")
     return {

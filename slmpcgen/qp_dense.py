@@ -40,7 +40,7 @@ from typing import Literal
 import numpy as np
 import scipy.linalg
 
-from .cbuild import render
+from .cbuild import check_prefix_and_real, render
 from .layout import Array
 
 #: Bounds at least this large in magnitude are absent (OSQP's and the C solver's infinity).
@@ -499,11 +499,7 @@ def qp_dense_context(prefix: str, real: Literal["double", "float"], max_n: int,
         ``prefix``, ``PREFIX``, ``real``, ``max_n``, ``max_m`` and the file names ``header``
         and ``source``.
     """
-    if not prefix.isidentifier() or not prefix.isascii() or prefix != prefix.lower() \
-            or prefix.startswith("_"):
-        raise ValueError(f"prefix {prefix!r} is not a lowercase C identifier")
-    if real not in ("double", "float"):
-        raise ValueError(f"real must be 'double' or 'float', not {real!r}")
+    check_prefix_and_real(prefix, real)
     for name, value, low in (("max_n", max_n, 1), ("max_m", max_m, 0)):
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
             raise ValueError(f"{name} must be an integer >= {low}, not {value!r}")
