@@ -19,7 +19,6 @@ from __future__ import annotations
 import hashlib
 import importlib.resources
 import importlib.util
-import math
 import os
 import re
 import shlex
@@ -34,11 +33,12 @@ from fractions import Fraction
 from functools import lru_cache
 from math import factorial
 from pathlib import Path
-from typing import IO, Any, Literal
+from typing import IO, Any
 
 import cffi
 import jinja2
 
+from .creal import Real, literal, suffix
 from .errors import BuildError
 
 TEMPLATES_PACKAGE = "slmpcgen.templates"
@@ -52,15 +52,24 @@ LINALG_FILES: Mapping[str, str] = {
 }
 
 #: Higham (2005), Table 2.3: the largest 1-norm for which the Pade approximant of degree m has
-#: a backward error at most the unit roundoff of IEEE double, 2^-53. (They are also used for
-#: ``float``: they are smaller than the single-precision thresholds, so only cost work.)
-PADE_THETAS: Mapping[int, float] = {
+#: a backward error at most the unit roundoff of IEEE double, 2^-53.
+_THETAS_DOUBLE: Mapping[int, float] = {
     3: 1.495585217958292e-2,
     5: 2.539398330063230e-1,
     7: 9.504178996162932e-1,
     9: 2.097847961257068e0,
     13: 5.371920351148152e0,
 }
+#: The same thresholds for the unit roundoff of IEEE single, 2^-24 (Higham 2005, Section 2;
+#: MATLAB's expm for single uses these three): degree 7 then suffices, with scaling above it.
+_THETAS_SINGLE: Mapping[int, float] = {
+    3: 4.258730016922831e-1,
+    5: 1.880152677804762e0,
+    7: 3.925724783138660e0,
+}
+#: The Pade degrees and thresholds of each floating type.
+PADE_THETAS: Mapping[Real, Mapping[int, float]] = {"double": _THETAS_DOUBLE,
+                                                   "float": _THETAS_SINGLE}
 
 DEFAULT_COMPILE_ARGS: tuple[str, ...] = (
     "-std=c99", "-O2", "-Wall", "-Wextra", "-pedantic", "-Werror")
@@ -98,22 +107,22 @@ def pade_coefficients(m: int) -> tuple[int, ...]:
     return tuple(int(b) for b in exact)
 
 
-def _literal(value: int | float) -> str:
-    """Shortest round-trip C literal of a finite double, refusing inexact integers."""
-    x = float(value)
-    if not math.isfinite(x):
-        raise ValueError(f"non-finite constant {value!r}")
-    if isinstance(value, int) and int(x) != value:
+def _coefficient(value: int, real: Real) -> str:
+    """The C literal of a Pade coefficient: exact in double (refusing an inexact integer);
+    rounded to nearest in float, a relative change below the unit roundoff that the threshold
+    already budgets for."""
+    if real == "double" and int(float(value)) != value:
         raise ValueError(f"{value} is not exactly representable as a double")
-    return repr(x)
+    return literal(value, real)
 
 
-def pade_table() -> tuple[PadeRow, ...]:
-    """The degrees 3, 5, 7, 9, 13 with their thresholds and coefficients, ascending."""
+def pade_table(real: Real = "double") -> tuple[PadeRow, ...]:
+    """The degrees of ``real`` (3, 5, 7, 9, 13 in double; 3, 5, 7 in float) with their
+    thresholds and coefficients, ascending."""
     return tuple(
-        PadeRow(m=m, theta=_literal(theta),
-                coefficients=tuple(_literal(b) for b in pade_coefficients(m)))
-        for m, theta in sorted(PADE_THETAS.items()))
+        PadeRow(m=m, theta=literal(theta, real),
+                coefficients=tuple(_coefficient(b, real) for b in pade_coefficients(m)))
+        for m, theta in sorted(PADE_THETAS[real].items()))
 
 
 def check_prefix_and_real(prefix: str, real: str) -> None:
@@ -130,7 +139,7 @@ def check_prefix_and_real(prefix: str, real: str) -> None:
         raise ValueError(f"real must be 'double' or 'float', not {real!r}")
 
 
-def linalg_context(prefix: str, real: Literal["double", "float"], max_n: int) -> dict[str, object]:
+def linalg_context(prefix: str, real: Real, max_n: int) -> dict[str, object]:
     """The context of the linear-algebra templates.
 
     Parameters
@@ -156,13 +165,16 @@ def linalg_context(prefix: str, real: Literal["double", "float"], max_n: int) ->
         "PREFIX": prefix.upper(),
         "real": real,
         "max_n": max_n,
+        "f": suffix(real),
         "header": LINALG_FILES["linalg.h.j2"].format(prefix=prefix),
         "source": LINALG_FILES["linalg.c.j2"].format(prefix=prefix),
-        "pade": pade_table(),
+        "pade": pade_table(real),
+        "pade_degrees": "{" + ", ".join(str(m) for m in sorted(PADE_THETAS[real])) + "}",
+        "pade_last": max(PADE_THETAS[real]),
     }
 
 
-def render_linalg(prefix: str, real: Literal["double", "float"], max_n: int) -> dict[str, str]:
+def render_linalg(prefix: str, real: Real, max_n: int) -> dict[str, str]:
     """The linear-algebra files as ``{file name: text}`` (arguments: :func:`linalg_context`)."""
     context = linalg_context(prefix, real, max_n)
     return {out.format(prefix=prefix): render(template, context)

@@ -13,6 +13,7 @@ from typing import TypeVar
 
 import click
 
+from .creal import PRECISIONS, Real
 from .crossbuild import cross_build, tool
 from .emit import Generated, generate
 from .errors import SlmpcgenError
@@ -41,6 +42,17 @@ def _run(action: Callable[[], T]) -> T:
     except SlmpcgenError as exc:
         click.echo(f"error: {exc}", err=True)
         sys.exit(EXIT_USAGE)
+
+
+def _precision_option(action: Callable[..., T]) -> Callable[..., T]:
+    return click.option(
+        "--precision", type=click.Choice(list(PRECISIONS)), default=None,
+        help="Floating type of the generated C (default: the model file's "
+        "codegen.precision, else double).")(action)
+
+
+def _real(precision: str | None) -> Real | None:
+    return None if precision is None else PRECISIONS[precision]
 
 
 @click.group()
@@ -89,13 +101,15 @@ def summary(spec: ModelSpec) -> str:
 @click.option("--backend", type=click.Choice(BACKEND_NAMES), default=None,
               help="QP solver of the generated controller (default: the model file's "
               "solver.backend).")
-def build(model: str, output: str | None, backend: Backend | None) -> None:
+@_precision_option
+def build(model: str, output: str | None, backend: Backend | None,
+          precision: str | None) -> None:
     """Generate the dependency-free C controller of MODEL.yaml."""
 
     def work() -> tuple[ModelSpec, Generated]:
         spec = load_spec(model)
         folder = Path(output) if output is not None else Path("generated") / spec.name
-        return spec, generate(spec, folder, backend=backend)
+        return spec, generate(spec, folder, real=_real(precision), backend=backend)
 
     spec, result = _run(work)
     ours = [f for f in result.files if f.parent == result.folder]
@@ -126,8 +140,10 @@ def build(model: str, output: str | None, backend: Backend | None) -> None:
               "temporary folder and loaded with cffi).")
 @click.option("--backend", type=click.Choice(BACKEND_NAMES), default=None,
               help="With --controller c: the generated QP solver (default: the model file's).")
+@_precision_option
 def simulate_command(model: str, reference_csv: str, duration: float | None,
-                     csv_out: str | None, controller: str, backend: Backend | None) -> None:
+                     csv_out: str | None, controller: str, backend: Backend | None,
+                     precision: str | None) -> None:
     """Closed loop of MODEL.yaml against the nonlinear plant."""
 
     def work() -> tuple[ModelSpec, SimulationResult]:
@@ -140,7 +156,7 @@ def simulate_command(model: str, reference_csv: str, duration: float | None,
             chosen: Controller
             if controller == "c":
                 folder = Path(tmp) / spec.name
-                generate(spec, folder, backend=backend)
+                generate(spec, folder, real=_real(precision), backend=backend)
                 chosen = GeneratedController(folder, Path(tmp) / "build")
             else:
                 chosen = ReferenceController(spec, model=numeric)
@@ -149,6 +165,8 @@ def simulate_command(model: str, reference_csv: str, duration: float | None,
 
     spec, result = _run(work)
     label = "generated C (cffi)" if controller == "c" else "reference controller (numpy + osqp)"
+    if controller == "c":
+        label = f"generated C, {precision or spec.codegen.precision} (cffi)"
     if csv_out is not None:
         try:
             write_trajectory(csv_out, spec, result)

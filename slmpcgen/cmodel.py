@@ -21,10 +21,11 @@ from __future__ import annotations
 import sympy as sp
 
 from .cprint import CFunction, argument_symbols, straight_line
+from .creal import Real
 from .symbolic import SymbolicModel
 
 
-def model_functions(model: SymbolicModel, real: str = "double") -> tuple[CFunction, ...]:
+def model_functions(model: SymbolicModel, real: Real = "double") -> tuple[CFunction, ...]:
     """Every model function the controller calls, in a fixed order."""
     rename = {**argument_symbols(model.x, "x"), **argument_symbols(model.u, "u"),
               **argument_symbols(model.v, "v")}

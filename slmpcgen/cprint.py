@@ -2,8 +2,11 @@
 
 What we change in sympy's printer, and why:
 
-* every floating constant is printed as Python's shortest round-trip ``repr`` (17 digits would
-  print ``0.55900000000000005`` for 0.559), and a non-finite constant is refused;
+* every floating constant is printed as the shortest literal that reads back as its value in
+  the generated type (:func:`slmpcgen.creal.literal`: ``0.559``, not ``0.55900000000000005``;
+  ``0.1f`` in the float build), and a non-finite constant is refused;
+* in the float build every math call is its float form (``cosf``, ``sqrtf``): sympy's
+  ``type_aliases`` setting, so no double routine is called;
 * ``pi`` is printed as a number: ``M_PI`` is not C99;
 * small integer powers become products (``x*x``, not ``pow(x, 2)``);
 * no user name ever becomes a C identifier: states, inputs and placeholders are printed as
@@ -19,9 +22,12 @@ from dataclasses import dataclass
 from typing import Any
 
 import sympy as sp
+from sympy.codegen.ast import float32
+from sympy.codegen.ast import real as sympy_real
 from sympy.codegen.rewriting import create_expand_pow_optimization
 from sympy.printing.c import C99CodePrinter
 
+from .creal import Real, literal
 from .errors import SlmpcgenError
 
 #: Integer powers up to this become products of a symbol (its base is made a temporary first).
@@ -36,18 +42,18 @@ class CodegenError(SlmpcgenError):
 class _Printer(C99CodePrinter):  # type: ignore[misc]
     """C99 printer with exact shortest constants and no ``M_PI``."""
 
-    def __init__(self, real: str) -> None:
-        super().__init__({"strict": True})
-        self.suffix = "f" if real == "float" else ""
+    def __init__(self, real: Real) -> None:
+        settings: dict[str, Any] = {"strict": True}
+        if real == "float":
+            settings["type_aliases"] = {sympy_real: float32}
+        super().__init__(settings)
         self.real = real
 
     def _number(self, value: float) -> str:
-        if not math.isfinite(value):
-            raise CodegenError(f"constant {value!r} is not finite")
-        text = repr(value)
-        if "e" not in text and "." not in text:
-            text += ".0"
-        return text + self.suffix
+        try:
+            return literal(value, self.real)
+        except ValueError as exc:
+            raise CodegenError(str(exc)) from None
 
     def _print_Float(self, expr: Any) -> str:
         return self._number(float(expr))
@@ -85,7 +91,7 @@ def argument_symbols(names: Sequence[sp.Symbol], array: str) -> dict[sp.Symbol, 
 
 def straight_line(name: str, comment: str, args: tuple[str, ...],
                   exprs: Sequence[sp.Expr], rename: dict[sp.Symbol, sp.Symbol],
-                  real: str = "double") -> CFunction:
+                  real: Real = "double") -> CFunction:
     """Print ``out[i] = exprs[i]`` for every entry with shared subexpressions hoisted once."""
     printer = _Printer(real)
     # pi as a binary64 constant lets products of constants fold into one literal.

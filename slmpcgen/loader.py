@@ -77,6 +77,9 @@ class GeneratedController:
                       ("OK", "ERR_NONFINITE", "ERR_SINGULAR_MASS", "ERR_DISCRETIZE",
                        "ERR_SOLVER", "WARN_NOT_SOLVED")}
         self.ws = self.c.ffi.new(f"{prefix}_workspace *")
+        #: The generated floating type; every array crosses the boundary in it.
+        self.real = "float" if self.c.ffi.sizeof(f"{prefix}_real") == 4 else "double"
+        self.dtype: type[np.floating[Any]] = np.float32 if self.real == "float" else np.float64
         self.bounded_index = [int(v) for v in getattr(lib, f"{prefix}_bounded_index")]
 
     def _fn(self, name: str) -> Any:
@@ -85,14 +88,22 @@ class GeneratedController:
     # -- helpers ---------------------------------------------------------------------------------
 
     def _in(self, values: Any, n: int) -> Any:
-        array = np.ascontiguousarray(values, dtype=np.float64).reshape(-1)
+        """A C array of ``n`` reals holding ``values`` (rounded to float in the float build),
+        and those values as float64."""
+        array = np.ascontiguousarray(values, dtype=self.dtype).reshape(-1)
         if array.size != n:
             raise ValueError(f"expected {n} values, got {array.size}")
-        return self.c.ffi.from_buffer("double[]", array), array
+        return self.c.ffi.from_buffer(f"{self.real}[]", array), array.astype(np.float64)
+
+    def _out(self, n: int) -> tuple[Any, Any]:
+        """A zeroed C output array of ``n`` reals and the numpy array behind it."""
+        array = np.zeros(n, dtype=self.dtype)
+        return self.c.ffi.from_buffer(f"{self.real}[]", array), array
 
     def _ws(self, name: str, n: int, shape: tuple[int, ...] | None = None) -> Array:
-        buf = self.c.ffi.buffer(getattr(self.ws, name), n * 8)
-        out = np.frombuffer(buf, dtype=np.float64).copy()
+        size = np.dtype(self.dtype).itemsize
+        buf = self.c.ffi.buffer(getattr(self.ws, name), n * size)
+        out = np.frombuffer(buf, dtype=self.dtype).astype(np.float64)
         return out.reshape(shape) if shape is not None else out
 
     def _check(self, code: int, stage: str) -> None:
@@ -110,10 +121,10 @@ class GeneratedController:
         """``<name>_step`` with the references at ``k+1..k+N`` (``N x n_y``)."""
         xb, _ = self._in(x, self.nx)
         rb, _ = self._in(preview, self.horizon * self.ny)
-        u = np.zeros(self.nu)
-        code = self._fn("step")(self.ws, xb, rb, self.c.ffi.from_buffer("double[]", u))
+        ub, u = self._out(self.nu)
+        code = self._fn("step")(self.ws, xb, rb, ub)
         status = "solved" if code == 0 else self.codes.get(code, str(code))
-        return StepOutput(u, status, int(code), int(self.ws.iterations))
+        return StepOutput(u.astype(np.float64), status, int(code), int(self.ws.iterations))
 
     @property
     def u_prev(self) -> Array:
@@ -122,10 +133,9 @@ class GeneratedController:
     def dynamics(self, x: Array, u: Array) -> Array:
         xb, _ = self._in(x, self.nx)
         ub, _ = self._in(u, self.nu)
-        out = np.zeros(self.nx)
-        self._check(self._fn("dynamics")(xb, ub, self.c.ffi.from_buffer("double[]", out)),
-                    "dynamics")
-        return out
+        ob, out = self._out(self.nx)
+        self._check(self._fn("dynamics")(xb, ub, ob), "dynamics")
+        return np.asarray(out, dtype=np.float64)
 
     def linearize(self, x: Array, u_op: Array) -> Linearization:
         """``<name>_linearize`` at ``(x, u_op)`` (sets the previous input to ``u_op``)."""

@@ -35,12 +35,12 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from enum import IntEnum
-from typing import Literal
 
 import numpy as np
 import scipy.linalg
 
 from .cbuild import check_prefix_and_real, render
+from .creal import INFINITY, Real, literal, suffix
 from .layout import Array
 
 #: Bounds at least this large in magnitude are absent (OSQP's and the C solver's infinity).
@@ -480,7 +480,7 @@ def kkt(H: Array, g: Array, A: Array, lb: Array, ub: Array, x: Array, y: Array) 
                         stationarity=stationarity)
 
 
-def qp_dense_context(prefix: str, real: Literal["double", "float"], max_n: int,
+def qp_dense_context(prefix: str, real: Real, max_n: int,
                      max_m: int) -> dict[str, object]:
     """The context of the ``qp_dense`` templates.
 
@@ -507,6 +507,8 @@ def qp_dense_context(prefix: str, real: Literal["double", "float"], max_n: int,
         "prefix": prefix,
         "PREFIX": prefix.upper(),
         "real": real,
+        "f": suffix(real),
+        "infty": literal(INFINITY[real], real),
         "max_n": max_n,
         # A zero-length array is not C99: size the row arrays for at least one row.
         "max_m": max(max_m, 1),
@@ -515,7 +517,7 @@ def qp_dense_context(prefix: str, real: Literal["double", "float"], max_n: int,
     }
 
 
-def render_qp_dense(prefix: str, real: Literal["double", "float"], max_n: int,
+def render_qp_dense(prefix: str, real: Real, max_n: int,
                     max_m: int) -> dict[str, str]:
     """The solver's C files as ``{file name: text}`` (arguments: :func:`qp_dense_context`)."""
     context = qp_dense_context(prefix, real, max_n, max_m)

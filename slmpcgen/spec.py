@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from . import expr as ex
+from .creal import PRECISIONS, Real
 from .errors import ExpressionError, ModelFileError
 from .yamlio import load_yaml
 
@@ -47,10 +48,11 @@ MAX_DIMENSION = 200
 
 TOP_KEYS = ("name", "description", "parameters", "states", "inputs", "definitions", "dynamics",
             "mass_matrix", "outputs", "constraints", "input_bounds", "mpc", "solver",
-            "simulation")
+            "codegen", "simulation")
 REQUIRED_TOP = ("name", "states", "inputs", "dynamics", "outputs", "mpc")
 MPC_KEYS = ("sample_time", "horizon", "output_weights", "input_rate_weights")
 SOLVER_KEYS = ("backend", "max_iter", "eps_abs", "eps_rel")
+CODEGEN_KEYS = ("precision",)
 #: QP solvers the generated controller can use (see slmpcgen.emit.BACKENDS).
 Backend = Literal["osqp", "active_set"]
 BACKEND_NAMES: tuple[Backend, ...] = ("osqp", "active_set")
@@ -105,6 +107,18 @@ class SolverSettings:
 
 
 @dataclass(frozen=True)
+class CodegenSettings:
+    """What the generated C looks like: its floating type (``double`` or ``float32``)."""
+
+    precision: str = "double"
+
+    @property
+    def real(self) -> Real:
+        """The C type of the precision."""
+        return PRECISIONS[self.precision]
+
+
+@dataclass(frozen=True)
 class SimulationSettings:
     """Defaults for ``slmpcgen simulate``; expressions may use parameters only."""
 
@@ -132,6 +146,7 @@ class ModelSpec:
     mpc: MpcSettings
     solver: SolverSettings
     simulation: SimulationSettings
+    codegen: CodegenSettings = CodegenSettings()
 
     @property
     def nx(self) -> int:
@@ -332,13 +347,15 @@ class _Validator:
         input_bounds = self.input_bounds(top.get("input_bounds"), inputs)
         mpc = self.mpc(top["mpc"], len(outputs), len(inputs))
         solver = self.solver(top.get("solver"))
+        codegen = self.codegen(top.get("codegen"))
         simulation = self.simulation(top.get("simulation"), len(states), len(inputs),
                                      parameters)
         return ModelSpec(
             file=self.file, sha256=digest, name=name, description=description,
             parameters=parameters, states=states, inputs=inputs, definitions=definitions,
             dynamics=dynamics, mass_matrix=mass, outputs=outputs, constraints=constraints,
-            input_bounds=input_bounds, mpc=mpc, solver=solver, simulation=simulation)
+            input_bounds=input_bounds, mpc=mpc, solver=solver, simulation=simulation,
+            codegen=codegen)
 
     def parameters(self, value: Any, taken: dict[str, str]) -> tuple[tuple[str, float], ...]:
         if value is None:
@@ -508,6 +525,17 @@ class _Validator:
             eps_abs=self.positive(section.get("eps_abs", defaults.eps_abs), "solver.eps_abs"),
             eps_rel=self.positive(section.get("eps_rel", defaults.eps_rel), "solver.eps_rel"),
         )
+
+    def codegen(self, value: Any) -> CodegenSettings:
+        if value is None:
+            return CodegenSettings()
+        section = self.mapping(value, "codegen")
+        self.keys(section, "codegen", CODEGEN_KEYS)
+        precision = section.get("precision", CodegenSettings.precision)
+        if not isinstance(precision, str) or precision not in PRECISIONS:
+            raise self.fail("codegen.precision", f"unknown precision {precision!r} (allowed: "
+                            f"{', '.join(PRECISIONS)})")
+        return CodegenSettings(precision=precision)
 
     def simulation(self, value: Any, nx: int, nu: int,
                    parameters: tuple[tuple[str, float], ...]) -> SimulationSettings:

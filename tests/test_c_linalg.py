@@ -93,6 +93,38 @@ def write_linalg(folder: Path, real: str = "double") -> Path:
     return folder
 
 
+@dataclass(frozen=True)
+class FloatKernels:
+    """The float build of expm: float32 in and out."""
+
+    c: LoadedC
+
+    def expm(self, a: np.ndarray) -> tuple[int, np.ndarray]:
+        n = a.shape[0]
+        a32 = np.ascontiguousarray(a, dtype=np.float32)
+        e = np.full_like(a32, np.nan)
+        work = np.full(max(1, 7 * n * n), np.nan, dtype=np.float32)
+        buf = self.c.ffi.from_buffer
+        status = self.c.lib.tst_expm(n, buf("float[]", a32), buf("float[]", e),
+                                     buf("float[]", work))
+        return int(status), e.astype(np.float64)
+
+    def params(self, norm1: float) -> tuple[int, int]:
+        m, s = self.c.ffi.new("int *"), self.c.ffi.new("int *")
+        self.c.lib.tst_expm_params(norm1, m, s)
+        return int(m[0]), int(s[0])
+
+
+@pytest.fixture(scope="module")
+def float_kernels(tmp_path_factory: pytest.TempPathFactory) -> FloatKernels:
+    src = write_linalg(tmp_path_factory.mktemp("linalg_f32_src"), "float")
+    cdef = CDEF.replace("double", "float")
+    flags = (*DEFAULT_COMPILE_ARGS, "-Wdouble-promotion", "-Wfloat-conversion")
+    c = load_c(cdef, [src / "tst_linalg.c"], [src], tmp_path_factory.mktemp("linalg_f32"),
+               flags, headers=["tst_linalg.h"])
+    return FloatKernels(c)
+
+
 @pytest.fixture(scope="module")
 def kernels(tmp_path_factory: pytest.TempPathFactory) -> Kernels:
     src = write_linalg(tmp_path_factory.mktemp("linalg_src"))
@@ -262,12 +294,13 @@ def test_expm_augmented_matches_reference_discretize(kernels: Kernels, example_n
 
 
 def test_pade_degree_and_scaling_follow_the_thresholds(kernels: Kernels) -> None:
-    degrees = sorted(PADE_THETAS)
+    thetas = PADE_THETAS["double"]
+    degrees = sorted(thetas)
     for i, m in enumerate(degrees[:-1]):
-        theta = PADE_THETAS[m]
+        theta = thetas[m]
         assert kernels.params(theta) == (m, 0)
         assert kernels.params(np.nextafter(theta, np.inf)) == (degrees[i + 1], 0)
-    theta13 = PADE_THETAS[13]
+    theta13 = thetas[13]
     assert kernels.params(0.0) == (3, 0)
     assert kernels.params(theta13) == (13, 0)
     for k in range(1, 40):
@@ -276,9 +309,58 @@ def test_pade_degree_and_scaling_follow_the_thresholds(kernels: Kernels) -> None
     rng = np.random.default_rng(12)
     for norm1 in 10.0 ** rng.uniform(-8, 12, size=200):
         m, s = kernels.params(norm1)
-        assert m == min(d for d in degrees if d == 13 or norm1 <= PADE_THETAS[d])
+        assert m == min(d for d in degrees if d == 13 or norm1 <= thetas[d])
         if m == 13:
             assert norm1 / 2.0**s <= theta13 and (s == 0 or norm1 / 2.0 ** (s - 1) > theta13)
+
+
+# Float build: the same condition-scaled bound with the single-precision unit roundoff,
+# u = 6.0e-8: each evaluation is exp(A + dA) with ||dA|| of order n u ||A|| (the float Pade
+# degrees 3, 5, 7 are chosen for a backward error <= u). Measured worst error / kappa over the
+# cases below: 1.2e-7 (2 u). 1e-5 is ~170 u: room for n <= 16 and float's rounding in the
+# squarings, and still 10^4 times tighter than what a double algorithm run in float without
+# its own thresholds would be judged by.
+EXPM_TOL_FLOAT = 1.0e-5
+
+
+def test_float_pade_degrees_follow_the_single_precision_thresholds(
+        float_kernels: FloatKernels) -> None:
+    thetas = PADE_THETAS["float"]
+    assert sorted(thetas) == [3, 5, 7]
+    for m in (3, 5):
+        theta = float(np.float32(thetas[m]))
+        assert float_kernels.params(theta) == (m, 0)
+        assert float_kernels.params(float(np.nextafter(np.float32(theta), np.float32(np.inf)))) \
+            [0] == m + 2
+    theta7 = float(np.float32(thetas[7]))
+    for k in range(1, 20):
+        m, s = float_kernels.params(theta7 * 2.0**k)
+        assert (m, s) == (7, k)
+
+
+def test_float_expm_against_scipy(float_kernels: FloatKernels, example_name: str) -> None:
+    """Random matrices of every size and of norms up to 30 (exp(+-30) is well inside float's
+    range; a larger norm tests over- and underflow of float, not the algorithm), and the
+    examples' augmented matrices."""
+    rng = np.random.default_rng(32)
+    cases = [(random_matrix(rng, n, float(norm1)), f"n={n} |A|={norm1:.1e}")
+             for n in range(1, 13, 3) for norm1 in np.logspace(-4, 1.5, 6)]
+    spec, model = example(example_name)
+    for x, u in random_points(example_name, 3, seed=33):
+        lin = linearize(model, x, u)
+        aug = augmented(lin.A_c, lin.B_c, lin.K_c, spec.mpc.sample_time)
+        if aug.shape[0] <= MAX_N:
+            cases.append((aug, f"{example_name} augmented"))
+    worst = 0.0
+    for a, label in cases:
+        a = a.astype(np.float32).astype(np.float64)  # the matrix the float build sees
+        status, e = float_kernels.expm(a)
+        assert status == 0, label
+        kappa = condition(a)
+        err = relative_error(e, scipy.linalg.expm(a))
+        worst = max(worst, err / kappa)
+        assert err <= EXPM_TOL_FLOAT * kappa, f"{label}: error {err:.3g}, kappa {kappa:.3g}"
+    print(f"float expm, {example_name}: worst error / kappa {worst:.3g}")
 
 
 def test_expm_statuses(kernels: Kernels) -> None:

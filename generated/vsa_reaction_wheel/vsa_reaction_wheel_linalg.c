@@ -10,8 +10,8 @@
  * Splitting p_m into its odd part U and even part V gives p_m(A) = V + U and q_m(A) = V - U.
  * The degree m in {3, 5, 7, 9, 13} is the lowest whose threshold theta_m bounds the 1-norm:
  * theta_m is the largest norm for which the backward error of r_m is at most the unit roundoff
- * of double precision (Higham 2005, Table 2.3). Above theta_13 the matrix is scaled by 2^-s so
- * that its norm is at most theta_13, and the approximant is squared s times:
+ * of double (Higham 2005, Section 2). Above theta_13 the matrix is scaled by 2^-s
+ * so that its norm is at most theta_13, and the approximant is squared s times:
  * exp(A) = (exp(2^-s A))^(2^s).
  */
 #include <math.h>
@@ -155,9 +155,9 @@ static int vsa_reaction_wheel_pade_select(double norm1, int *s)
         }
     }
     if (norm1 > vsa_reaction_wheel_pade[last].theta) {
-        /* s = ceil(log2(norm1 / theta_13)), exactly: ratio = f 2^e with 0.5 <= f < 1. */
+        /* s = ceil(log2(norm1 / theta_last)), exactly: ratio = f 2^e with 0.5 <= f < 1. */
         int e;
-        const double f = frexp((double)norm1 / (double)vsa_reaction_wheel_pade[last].theta, &e);
+        const double f = frexp(norm1 / vsa_reaction_wheel_pade[last].theta, &e);
         *s = (f == 0.5) ? e - 1 : e;
     }
     return last;
@@ -198,7 +198,7 @@ int vsa_reaction_wheel_expm(int n, const double *a, double *e, double *work)
 
     if (s > 0) {
         for (int i = 0; i < nn; ++i) {
-            a8[i] = (double)ldexp((double)a[i], -s); /* exact: a power of two */
+            a8[i] = ldexp(a[i], -s); /* exact: a power of two */
         }
         as = a8;
     }

@@ -27,7 +27,7 @@
 #define VSA_REACTION_WHEEL_QP_MAX_M 160
 
 /* Bounds of at least this magnitude are absent (OSQP's infinity). */
-#define VSA_REACTION_WHEEL_QP_INFTY 1.0e30
+#define VSA_REACTION_WHEEL_QP_INFTY 1e+30
 
 /*
  * Status codes. Non-negative: x holds an iterate of the method and active / n_active its active
