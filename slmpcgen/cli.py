@@ -239,12 +239,14 @@ def bench_command(model: str, reference_csv: str | None, steps: int | None, repe
               help="Validate this generated folder (default: build into a temporary one).")
 @click.option("--tol", multiple=True, metavar="STAGE=VALUE",
               help="Override a stage's tolerance (repeatable).")
+@_precision_option
 def validate_command(model: str, points: int, seed: int, generated: str | None,
-                     tol: tuple[str, ...]) -> None:
+                     tol: tuple[str, ...], precision: str | None) -> None:
     """Check the generated C of MODEL.yaml stage by stage against the reference."""
     from . import validate
 
-    report = _run(lambda: validate.validate_model(model, points, seed, generated, tol))
+    report = _run(lambda: validate.validate_model(model, points, seed, generated, tol,
+                                                  _real(precision)))
     click.echo(validate.format_report(report))
     sys.exit(0 if report.passed else 1)
 

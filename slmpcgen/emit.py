@@ -260,7 +260,7 @@ def workspace_bytes(spec: ModelSpec, layout: QpLayout, real: Real, backend: Back
     if backend == "active_set":
         scratch.append(qp_work_bytes(layout.n_var, layout.n_con, real_bytes))
     total = size(workspace_members(spec, layout, real, backend)) + 2 * 4 + max(scratch)
-    return -(-total // 8) * 8  # the struct is padded to its alignment (a double's)
+    return -(-total // real_bytes) * real_bytes  # padded to its alignment (a real's)
 
 
 _BACKEND_MACRO = re.compile(r"#define (\w+)_BACKEND_(\w+) 1")

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from .cbuild import DEFAULT_COMPILE_ARGS, LoadedC, load_c
+from .creal import Real
 from .emit import folder_backend, folder_sources
 from .errors import BuildError
 from .layout import Array
@@ -78,7 +79,7 @@ class GeneratedController:
                        "ERR_SOLVER", "WARN_NOT_SOLVED")}
         self.ws = self.c.ffi.new(f"{prefix}_workspace *")
         #: The generated floating type; every array crosses the boundary in it.
-        self.real = "float" if self.c.ffi.sizeof(f"{prefix}_real") == 4 else "double"
+        self.real: Real = "float" if self.c.ffi.sizeof(f"{prefix}_real") == 4 else "double"
         self.dtype: type[np.floating[Any]] = np.float32 if self.real == "float" else np.float64
         self.bounded_index = [int(v) for v in getattr(lib, f"{prefix}_bounded_index")]
 

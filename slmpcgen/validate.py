@@ -73,6 +73,7 @@ from typing import Any, TypeVar
 import numpy as np
 import osqp
 
+from .creal import Real
 from .emit import generate
 from .errors import SlmpcgenError
 from .layout import Array, QpLayout, make_layout
@@ -135,6 +136,29 @@ TOLERANCES: Mapping[str, Tolerance] = {t.stage: t for t in (
               "rounds differently from the osqp wheel (FMA, vectorization), which hundreds of "
               "ADMM iterations amplify (measured: 7e-8 from QP data 1e-14 apart)"),
 )}
+
+
+#: The float32 build (``codegen.precision: float32``): the inputs are rounded to float
+#: (u = 6.0e-8) before the C sees them and every stage runs in float, so the errors are those
+#: of float arithmetic on the models' conditioning. Measured worst over the four examples at
+#: 20 points per class (seed 0): dynamics 5.2e-5, linearization 5.2e-5, discretization 5.6e-5
+#: (sea_arm: its mass matrix), qp 2.8e-4. The solver stage is skipped: its references (the
+#: numpy twin, OSQP's Python solver) run in double, so statuses and iteration counts need not
+#: agree; the float closed loop is judged against the double one instead (tests).
+TOLERANCES_FLOAT: Mapping[str, Tolerance] = {t.stage: t for t in (
+    Tolerance("dynamics", 5e-4, "float evaluation of the model at float-rounded inputs "
+              "(measured <= 5.2e-5)"),
+    Tolerance("linearization", 5e-4, "as dynamics (measured <= 5.2e-5)"),
+    Tolerance("discretization", 5e-4, "float expm (degrees 3-7, backward error u) of float "
+              "Jacobians (measured <= 5.6e-5)"),
+    Tolerance("qp", 5e-3, "float sums over the horizon (measured <= 2.8e-4)"),
+    Tolerance("solver", TOLERANCES["solver"].value, "not checked in float (skipped)"),
+)}
+
+
+def stage_tolerances(real: Real = "double") -> Mapping[str, Tolerance]:
+    """The default tolerances of the generated type ``real``."""
+    return TOLERANCES_FLOAT if real == "float" else TOLERANCES
 
 
 class ValidationUsageError(SlmpcgenError):
@@ -222,9 +246,11 @@ def parse_tolerances(items: Iterable[str], option: str = "--tol") -> dict[str, f
     return out
 
 
-def tolerances(overrides: Mapping[str, float] | None = None) -> dict[str, float]:
-    """Every stage's tolerance: the defaults of :data:`TOLERANCES` with ``overrides``."""
-    values = {stage: t.value for stage, t in TOLERANCES.items()}
+def tolerances(overrides: Mapping[str, float] | None = None,
+               real: Real = "double") -> dict[str, float]:
+    """Every stage's tolerance: the defaults of :data:`TOLERANCES` (:data:`TOLERANCES_FLOAT`
+    for a float build) with ``overrides``."""
+    values = {stage: t.value for stage, t in stage_tolerances(real).items()}
     for stage, value in (overrides or {}).items():
         if stage not in values:
             raise ValidationUsageError(f"unknown stage {stage!r} (stages: {', '.join(STAGES)})")
@@ -318,6 +344,7 @@ class Subject:
         self.p_mask = self.layout.p_pattern()
         self.a_mask = self.layout.a_pattern()
         self.reference = ReferenceController(spec, model=self.model)
+        self.real: Real = controller.real
         sizes = (controller.nx, controller.nu, controller.ny, controller.ng, controller.horizon)
         wanted = (spec.nx, spec.nu, spec.ny, len(spec.constraints), spec.mpc.horizon)
         if controller.prefix != spec.name or sizes != wanted:
@@ -458,7 +485,7 @@ class _Worst:
 
 
 def _start(subject: Subject, stage: str, tolerance: float | None, point_class: str) -> _Worst:
-    value = TOLERANCES[stage].value if tolerance is None else tolerance
+    value = stage_tolerances(subject.real)[stage].value if tolerance is None else tolerance
     return _Worst(stage, point_class, value, entry_labels(subject.spec, subject.layout))
 
 
@@ -649,6 +676,10 @@ def check_solver(subject: Subject, points: Sequence[Point], tolerance: float | N
     """
     worst = _start(subject, "solver", tolerance, point_class)
     reference = SOLVER_REFERENCES.get(subject.c.backend)
+    if subject.real == "float":
+        return StageCheck("solver", point_class, 0, 0.0, 0.0, worst.tolerance, True, -1, "",
+                          skipped="float build: the reference solvers run in double "
+                          "(the float closed loop is tested against the double one)")
     if reference is None:
         return StageCheck("solver", point_class, 0, 0.0, 0.0, worst.tolerance, True, -1, "",
                           skipped=f"the {subject.c.backend!r} backend has no reference solver "
@@ -704,7 +735,7 @@ def run_check(subject: Subject, stage: str, point_class: str, count: int = DEFAU
 def run_all(subject: Subject, count: int = DEFAULT_POINTS, seed: int = DEFAULT_SEED,
             tol: Mapping[str, float] | None = None) -> tuple[StageCheck, ...]:
     """Every stage at both classes of points, in pipeline order."""
-    values = tolerances(tol)
+    values = {**tolerances(real=subject.real), **(tol or {})}
     return tuple(run_check(subject, stage, point_class, count, seed, values[stage])
                  for stage in STAGES for point_class in POINT_CLASSES)
 
@@ -789,6 +820,7 @@ class Report:
     tolerances: Mapping[str, float]
     checks: tuple[StageCheck, ...]
     mismatch: Mismatch | None  # why the folder is not the model's build (nothing checked)
+    real: Real = "double"  # the generated floating type (its default tolerances)
 
     @property
     def passed(self) -> bool:
@@ -796,7 +828,8 @@ class Report:
 
 
 def validate_model(model: str | Path, count: int = DEFAULT_POINTS, seed: int = DEFAULT_SEED,
-                   generated: str | Path | None = None, tol: Sequence[str] = ()) -> Report:
+                   generated: str | Path | None = None, tol: Sequence[str] = (),
+                   real: Real | None = None) -> Report:
     """``slmpcgen validate``: build ``model`` into a temporary folder (or take the
     ``generated`` folder, which must be the build of the model file as it is now), compile it
     and run every check.
@@ -806,7 +839,7 @@ def validate_model(model: str | Path, count: int = DEFAULT_POINTS, seed: int = D
     SlmpcgenError
         On an input error: the model file, the folder, ``tol``, the compiler.
     """
-    values = tolerances(parse_tolerances(tol))
+    overrides = parse_tolerances(tol)
     if count < 1:
         raise ValidationUsageError(f"--points must be at least 1, got {count}")
     spec = load_spec(model)
@@ -814,16 +847,19 @@ def validate_model(model: str | Path, count: int = DEFAULT_POINTS, seed: int = D
     with tempfile.TemporaryDirectory(prefix="slmpcgen-validate-") as tmp:
         if generated is None:
             folder = Path(tmp) / spec.name
-            generate(spec, folder)
+            generate(spec, folder, real=real)
         else:
             folder = Path(generated)
             mismatch = folder_mismatch(spec, folder)
             if mismatch is not None:
-                return Report(spec, str(folder), count, seed, values, (), mismatch)
+                chosen = real or spec.codegen.real
+                return Report(spec, str(folder), count, seed, tolerances(overrides, chosen), (),
+                              mismatch, chosen)
         subject = Subject(spec, GeneratedController(folder, Path(tmp) / "build"), numeric)
+        values = tolerances(overrides, subject.real)
         checks = run_all(subject, count, seed, values)
     return Report(spec, "" if generated is None else str(generated), count, seed, values,
-                  checks, None)
+                  checks, None, subject.real)
 
 
 def _number(value: float) -> str:
@@ -865,7 +901,8 @@ def format_report(report: Report) -> str:
         lines += [f"    {problem}" for problem in shown]
         if len(c.problems) > len(shown):
             lines.append(f"    ... and {len(c.problems) - len(shown)} more")
-    changed = [f"{s}={v:g}" for s, v in report.tolerances.items() if v != TOLERANCES[s].value]
+    defaults = stage_tolerances(report.real)
+    changed = [f"{s}={v:g}" for s, v in report.tolerances.items() if v != defaults[s].value]
     if changed:
         lines.append(f"tolerances changed: {', '.join(changed)}")
     failed = [c for c in report.checks if not c.passed]

@@ -1,6 +1,6 @@
 """The generated controller builds for a Cortex-M4F (arm-none-eabi-gcc, hard-float FPv4-SP).
 
-For the VSA example with both backends: every C source compiles with the strict flags for the
+For the VSA example with both backends, in double and in float32: every C source compiles with the strict flags for the
 target (OSQP's with their per-file silencers), the objects make a static library, ours reference
 no heap, stdio or exit symbol, and arm-none-eabi-size gives the flash and RAM (printed; run with
 ``-s`` to see them). Skipped when the cross compiler is not installed (``.ci/install-arm.sh``).
@@ -21,6 +21,7 @@ from conftest import EXAMPLES
 from slmpcgen import crossbuild
 from slmpcgen.cli import main
 from slmpcgen.crossbuild import CrossBuild, cross_build, tool
+from slmpcgen.creal import PRECISION_OF, Real
 from slmpcgen.emit import Generated, folder_sources, generate
 from slmpcgen.spec import Backend, load_spec
 
@@ -29,7 +30,6 @@ if shutil.which("arm-none-eabi-gcc") is None:
                 "libnewlib-arm-none-eabi (bash .ci/install-arm.sh)", allow_module_level=True)
 
 VSA = EXAMPLES / "vsa_reaction_wheel.yaml"
-BACKENDS: tuple[Backend, ...] = ("active_set", "osqp")
 #: What the brief for the Cortex-M4F build fixes; crossbuild must compile with exactly these.
 FLAGS = ["-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16",
          "-std=c99", "-O2", "-Wall", "-Wextra", "-pedantic", "-Werror"]
@@ -44,27 +44,45 @@ FORBIDDEN = frozenset({
 })
 
 
+#: Double-precision routines: the soft-float double arithmetic of the EABI run-time (an M4F has
+#: a single-precision FPU only) and the double functions of libm. The float build calls none.
+DOUBLE_MATH = frozenset({
+    "sin", "cos", "tan", "asin", "acos", "atan", "atan2", "sinh", "cosh", "tanh", "exp", "log",
+    "log10", "sqrt", "pow", "fabs", "frexp", "ldexp", "floor", "ceil", "fmod", "fmax", "fmin",
+    "hypot", "cbrt", "exp2", "log2"})
+
+
+def _is_double_routine(name: str) -> bool:
+    return name in DOUBLE_MATH or name.startswith(("__aeabi_d", "__aeabi_f2d", "__aeabi_i2d",
+                                                   "__aeabi_ui2d", "__aeabi_l2d", "__aeabi_ul2d"))
+
+
+CASES: tuple[tuple[Backend, Real], ...] = (
+    ("active_set", "double"), ("osqp", "double"), ("active_set", "float"), ("osqp", "float"))
+
+
 @dataclass(frozen=True)
 class Built:
     backend: Backend
+    real: Real
     prefix: str
     generated: Generated
     cross: CrossBuild
     library: Path
 
 
-@pytest.fixture(scope="module", params=BACKENDS)
+@pytest.fixture(scope="module", params=CASES, ids=[f"{b}-{r}" for b, r in CASES])
 def built(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Built:
-    backend: Backend = request.param
+    backend, real = request.param
     spec = load_spec(VSA)
-    root = tmp_path_factory.mktemp(f"cortex_m_{backend}")
-    generated = generate(spec, root / spec.name, backend=backend)
+    root = tmp_path_factory.mktemp(f"cortex_m_{backend}_{real}")
+    generated = generate(spec, root / spec.name, real=real, backend=backend)
     cross = cross_build(generated.folder, spec.name, out_dir=root / "obj")
     assert cross is not None
     library = root / f"lib{spec.name}.a"
     subprocess.run([tool("ar"), "rcs", str(library), *(str(o.obj) for o in cross.objects)],
                    check=True, capture_output=True)
-    return Built(backend, spec.name, generated, cross, library)
+    return Built(backend, real, spec.name, generated, cross, library)
 
 
 def _undefined(obj: Path) -> set[str]:
@@ -105,6 +123,18 @@ def test_our_objects_reference_no_heap_stdio_or_exit(built: Built) -> None:
     assert "memset" in seen  # nm did list what the objects need: the check is not vacuous
 
 
+def test_the_float_build_calls_no_double_routine(built: Built) -> None:
+    """float32 on an FPv4-SP: no soft-float double arithmetic, no double libm function, in
+    our objects and in OSQP's (compiled with -fsingle-precision-constant). The double build is
+    the control: it does call them, so the check can see them."""
+    found = {o.source: {n for n in _undefined(o.obj) if _is_double_routine(n)}
+             for o in built.cross.objects}
+    if built.real == "float":
+        assert not any(found.values()), {str(k): sorted(v) for k, v in found.items() if v}
+    else:
+        assert any(found.values())
+
+
 def test_our_objects_hold_no_static_state(built: Built) -> None:
     """Every array lives in the caller's workspace: our objects have no data and no bss."""
     assert all(o.data == 0 and o.bss == 0 for o in built.cross.objects if o.ours), \
@@ -120,7 +150,7 @@ def test_flash_and_ram(built: Built) -> None:
     osqp_ram = sum(o.data + o.bss for o in objects if not o.ours)
     assert osqp_ram >= built.generated.solver_bytes  # OSQP's data, as build counts it
     ours_flash = sum(o.text + o.data for o in objects if o.ours)
-    print(f"\n{built.backend}: {built.cross.summary()}\n"
+    print(f"\n{built.backend} {built.real}: {built.cross.summary()}\n"
           f"  ours flash {ours_flash} B, OSQP flash {flash - ours_flash} B, OSQP RAM "
           f"{osqp_ram} B; the workspace struct (caller's RAM) {built.generated.workspace_bytes} B")
 
@@ -140,12 +170,13 @@ def test_the_library_links_into_example_main(built: Built, tmp_path: Path) -> No
                           check=True).stdout.splitlines()[1].split()
     text, data, bss = (int(v) for v in size[:3])
     assert bss >= built.generated.workspace_bytes  # the example's static workspace
-    print(f"\n{built.backend}: example_main.elf text {text} B, data {data} B, bss {bss} B")
+    print(f"\n{built.backend} {built.real}: example_main.elf text {text} B, data {data} B, bss {bss} B")
 
 
 def test_build_prints_flash_and_ram(built: Built, tmp_path: Path) -> None:
     result = CliRunner().invoke(main, ["build", str(VSA), "-o", str(tmp_path / "out"),
-                                       "--backend", built.backend])
+                                       "--backend", built.backend, "--precision",
+                                       PRECISION_OF[built.real]])
     assert result.exit_code == 0, result.output
     line = result.output.splitlines()[-1]
     found = re.fullmatch(r"Cortex-M4F \(arm-none-eabi-gcc [\d.]+, -O2\): flash (\d+) B "
