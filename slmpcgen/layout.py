@@ -1,12 +1,22 @@
 """The condensed QP's layout: sizes, row order, bounds, weights and structural sparsity.
 
 Decision variables are the input increments ``du = [du_0; ...; du_{N-1}]`` (``N`` = horizon,
-``u_i = u_{k-1} + du_0 + ... + du_i``). Constraint rows come in two time-major groups:
+``u_i = u_{k-1} + du_0 + ... + du_i``), then one slack ``s_k >= 0`` per soft constraint: the
+largest violation of that constraint over the horizon, penalized by
+``linear_k s_k + quadratic_k / 2 s_k^2`` (an exact penalty: with ``linear_k`` above the
+constraint's multipliers, the slack is zero whenever the hard problem is feasible). Constraint
+rows come in four time-major groups:
 
 1. ``g`` rows: for predicted step ``i = 1..N`` and each spec constraint ``c``, row
-   ``(i-1)*n_g + c`` bounds ``g_c(x_{k+i}, u_{k+i-1})``;
+   ``(i-1)*n_g + c`` bounds ``g_c(x_{k+i}, u_{k+i-1})``; for a soft constraint this row is its
+   lower side only, ``g_c + s_k >= lower``;
 2. input rows: for step ``i = 0..N-1`` and each bounded input ``b``, row
-   ``N*n_g + i*n_b + b`` bounds ``u_{k+i}[b]``.
+   ``N*n_g + i*n_b + b`` bounds ``u_{k+i}[b]``;
+3. soft upper rows: for step ``i = 1..N`` and soft constraint ``k``, row
+   ``N*n_g + N*n_b + (i-1)*n_s + k`` is ``g_c - s_k <= upper``;
+4. slack rows: row ``N*n_g + N*n_b + N*n_s + k`` is ``s_k >= 0``.
+
+Without soft constraints groups 3 and 4 are empty and the QP is the plain one.
 
 A function of the state and the input at predicted step ``i`` is evaluated with the input that
 acted over the interval ending there, ``u_{k+i-1}`` (its left limit at ``t_{k+i}`` under
@@ -48,10 +58,22 @@ class QpLayout:
     u_lower: tuple[float, ...]
     u_upper: tuple[float, ...]
     bounded_inputs: tuple[int, ...]
+    soft: tuple[int, ...] = ()  # indices of the soft constraints, ascending
+    soft_linear: tuple[float, ...] = ()  # their penalty weights
+    soft_quadratic: tuple[float, ...] = ()
+
+    @property
+    def n_soft(self) -> int:
+        return len(self.soft)
+
+    @property
+    def n_du(self) -> int:
+        """The input increments (the first variables)."""
+        return self.horizon * self.nu
 
     @property
     def n_var(self) -> int:
-        return self.horizon * self.nu
+        return self.n_du + self.n_soft
 
     @property
     def n_g_rows(self) -> int:
@@ -62,8 +84,18 @@ class QpLayout:
         return self.horizon * len(self.bounded_inputs)
 
     @property
-    def n_con(self) -> int:
+    def soft_rows(self) -> int:
+        """First row of group 3 (the soft constraints' upper sides)."""
         return self.n_g_rows + self.n_u_rows
+
+    @property
+    def slack_rows(self) -> int:
+        """First row of group 4 (``s_k >= 0``)."""
+        return self.soft_rows + self.horizon * self.n_soft
+
+    @property
+    def n_con(self) -> int:
+        return self.slack_rows + self.n_soft
 
     def p_pattern(self) -> Mask:
         """Upper triangle of the (dense) condensed Hessian."""
@@ -81,6 +113,14 @@ class QpLayout:
             for b, inp in enumerate(self.bounded_inputs):
                 row = self.n_g_rows + i * nb + b
                 mask[row, inp : (i + 1) * nu : nu] = True
+        for k, c in enumerate(self.soft):
+            column = self.n_du + k
+            for i in range(1, n + 1):
+                mask[(i - 1) * self.ng + c, column] = True
+                upper = self.soft_rows + (i - 1) * self.n_soft + k
+                mask[upper, : i * nu] = True
+                mask[upper, column] = True
+            mask[self.slack_rows + k, column] = True
         return mask
 
 
@@ -100,4 +140,7 @@ def make_layout(spec: ModelSpec) -> QpLayout:
         u_lower=tuple(side(b.lower, -inf) for b in spec.input_bounds),
         u_upper=tuple(side(b.upper, inf) for b in spec.input_bounds),
         bounded_inputs=spec.bounded_inputs,
+        soft=tuple(i for i, c in enumerate(spec.constraints) if c.soft is not None),
+        soft_linear=tuple(c.soft.linear for c in spec.constraints if c.soft is not None),
+        soft_quadratic=tuple(c.soft.quadratic for c in spec.constraints if c.soft is not None),
     )

@@ -35,6 +35,7 @@ class StepOutput:
     status: str
     code: int
     iterations: int
+    slack: Array  # the soft constraints' predicted largest violations (empty without any)
 
 
 class GeneratedController:
@@ -82,6 +83,8 @@ class GeneratedController:
         self.real: Real = "float" if self.c.ffi.sizeof(f"{prefix}_real") == 4 else "double"
         self.dtype: type[np.floating[Any]] = np.float32 if self.real == "float" else np.float64
         self.bounded_index = [int(v) for v in getattr(lib, f"{prefix}_bounded_index")]
+        self.n_soft = int(getattr(lib, f"{P}_NSOFT"))
+        self.soft_g = [int(v) for v in getattr(lib, f"{prefix}_soft_g")] if self.n_soft else []
 
     def _fn(self, name: str) -> Any:
         return getattr(self.c.lib, f"{self.prefix}_{name}")
@@ -125,7 +128,9 @@ class GeneratedController:
         ub, u = self._out(self.nu)
         code = self._fn("step")(self.ws, xb, rb, ub)
         status = "solved" if code == 0 else self.codes.get(code, str(code))
-        return StepOutput(u.astype(np.float64), status, int(code), int(self.ws.iterations))
+        du = self._ws("du", self.n_var)
+        return StepOutput(u.astype(np.float64), status, int(code), int(self.ws.iterations),
+                          du[self.n_var - self.n_soft:])
 
     @property
     def u_prev(self) -> Array:
@@ -184,4 +189,14 @@ class GeneratedController:
         for i in range(n):
             for k, b in enumerate(bounded):
                 A[n * ng + i * len(bounded) + k, b : (i + 1) * nu : nu] = 1.0
+        # soft constraints (see slmpcgen.layout): slack columns after the increments
+        ns, nd = self.n_soft, n * nu
+        soft_rows = n * ng + n * len(bounded)
+        for k, c in enumerate(self.soft_g):
+            for i in range(n):
+                upper = soft_rows + i * ns + k
+                A[upper, :nd] = A[i * ng + c, :nd]
+                A[upper, nd + k] = -1.0
+                A[i * ng + c, nd + k] = 1.0
+            A[soft_rows + n * ns + k, nd + k] = 1.0
         return A

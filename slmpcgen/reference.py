@@ -179,8 +179,38 @@ def condense(layout: QpLayout, pred: Prediction, preview: Array, u_prev: Array) 
     u_low = np.tile(np.asarray(layout.u_lower)[bounded] - u_prev[bounded], n)
     u_up = np.tile(np.asarray(layout.u_upper)[bounded] - u_prev[bounded], n)
     A = np.vstack([pred.Sg, cumulative[rows]])
-    return CondensedQP(P=0.5 * (P + P.T), q=q, A=A, l=np.concatenate([g_low, u_low]),
-                       u=np.concatenate([g_up, u_up]))
+    qp = CondensedQP(P=0.5 * (P + P.T), q=q, A=A, l=np.concatenate([g_low, u_low]),
+                     u=np.concatenate([g_up, u_up]))
+    return soften(layout, qp) if layout.n_soft else qp
+
+
+def soften(layout: QpLayout, hard: CondensedQP) -> CondensedQP:
+    """Add the slacks of the soft constraints to the hard QP (rows of :mod:`slmpcgen.layout`):
+    a soft constraint's ``g`` row keeps its lower side with ``+s_k``, its upper side moves to a
+    row of group 3 with ``-s_k``, and ``s_k >= 0`` closes the list."""
+    n, ns, nd = layout.horizon, layout.n_soft, layout.n_du
+    ng = layout.ng
+    P = np.zeros((layout.n_var, layout.n_var))
+    P[:nd, :nd] = hard.P
+    P[nd:, nd:] = np.diag(layout.soft_quadratic)
+    q = np.concatenate([hard.q, layout.soft_linear])
+    A = np.zeros((layout.n_con, layout.n_var))
+    low = np.full(layout.n_con, -np.inf)
+    up = np.full(layout.n_con, np.inf)
+    A[: layout.soft_rows, :nd] = hard.A
+    low[: layout.soft_rows] = hard.l
+    up[: layout.soft_rows] = hard.u
+    for k, c in enumerate(layout.soft):
+        for i in range(n):
+            g_row = i * ng + c
+            upper = layout.soft_rows + i * ns + k
+            A[g_row, nd + k] = 1.0
+            A[upper, :nd] = hard.A[g_row]
+            A[upper, nd + k] = -1.0
+            up[upper], up[g_row] = hard.u[g_row], np.inf
+        A[layout.slack_rows + k, nd + k] = 1.0
+        low[layout.slack_rows + k] = 0.0
+    return CondensedQP(P=P, q=q, A=A, l=low, u=up)
 
 
 def csc_values(dense: Array, mask: Mask) -> Array:

@@ -153,8 +153,13 @@ def initial_conditions(spec: ModelSpec) -> tuple[Array, Array]:
 
 def simulate(spec: ModelSpec, model: NumericModel, controller: Controller, reference: Reference,
              x0: Array, u0: Array, progress: Callable[[Iterable[int]], Iterator[int]] | None
-             = None) -> SimulationResult:
-    """Run the closed loop over the reference's grid and measure it."""
+             = None, disturbance: Callable[[int, Array], Array] | None = None
+             ) -> SimulationResult:
+    """Run the closed loop over the reference's grid and measure it.
+
+    ``disturbance(k, x)``, when given, returns the plant state at ``t_{k+1}`` in place of the
+    integrated ``x`` (an impulse is a jump of the rates): the world disagreeing with the model.
+    """
     n, ts, horizon = len(reference.t), spec.mpc.sample_time, spec.mpc.horizon
     xs = np.zeros((n, spec.nx))
     us = np.zeros((n, spec.nu))
@@ -193,6 +198,8 @@ def simulate(spec: ModelSpec, model: NumericModel, controller: Controller, refer
             raise SimulationError(f"plant integration failed at t = {reference.t[k]:.4f} s: "
                                   f"{sol.message}")
         x = sol.y[:, -1]
+        if disturbance is not None:
+            x = np.asarray(disturbance(k, x.copy()), dtype=float)
 
     # Outputs and constraint functions at t_k with the input that acted up to t_k (the
     # convention of the prediction, see slmpcgen.layout): u_{k-1}, and u0 at k = 0.

@@ -53,6 +53,8 @@ REQUIRED_TOP = ("name", "states", "inputs", "dynamics", "outputs", "mpc")
 MPC_KEYS = ("sample_time", "horizon", "output_weights", "input_rate_weights")
 SOLVER_KEYS = ("backend", "max_iter", "eps_abs", "eps_rel")
 CODEGEN_KEYS = ("precision",)
+SOFT_CONSTRAINT_KEYS = ("bounds", "soft")
+SOFT_KEYS = ("linear", "quadratic")
 #: QP solvers the generated controller can use (see slmpcgen.emit.BACKENDS).
 Backend = Literal["osqp", "active_set"]
 BACKEND_NAMES: tuple[Backend, ...] = ("osqp", "active_set")
@@ -78,12 +80,23 @@ class MassMatrix:
 
 
 @dataclass(frozen=True)
+class SoftPenalty:
+    """Exact-penalty weights of a soft constraint: its largest violation s >= 0 over the
+    horizon costs ``linear * s + quadratic / 2 * s^2`` (exact, i.e. no violation when the hard
+    problem is feasible, once ``linear`` exceeds the constraint's multipliers)."""
+
+    linear: float
+    quadratic: float
+
+
+@dataclass(frozen=True)
 class Constraint:
     """A bound on a state, a definition or an output over the predicted horizon."""
 
     name: str
     kind: str  # "state" | "definition" | "output"
     bound: Bound
+    soft: SoftPenalty | None = None  # None: a hard constraint
 
 
 @dataclass(frozen=True)
@@ -468,8 +481,35 @@ class _Validator:
                 kind = "output"
             else:
                 raise self.fail(where, f"{key!r} is not a state, definition or output")
-            out.append(Constraint(str(key), kind, self.bound(raw, where)))
+            if isinstance(raw, Mapping):
+                self.keys(raw, where, SOFT_CONSTRAINT_KEYS)
+                if "bounds" not in raw:
+                    raise self.fail(f"{where}.bounds", "missing (the soft constraint's [min, max])")
+                bound = self.bound(raw["bounds"], f"{where}.bounds")
+                soft = self.soft(raw.get("soft"), f"{where}.soft")
+            else:
+                bound, soft = self.bound(raw, where), None
+            out.append(Constraint(str(key), kind, bound, soft))
         return tuple(out)
+
+    def soft(self, value: Any, key: str) -> SoftPenalty | None:
+        if value is None:
+            return None
+        section = self.mapping(value, key)
+        self.keys(section, key, SOFT_KEYS)
+        weights = {}
+        for name in SOFT_KEYS:
+            if name not in section:
+                raise self.fail(f"{key}.{name}", "missing (both weights are needed)")
+            weight = self.number(section[name], f"{key}.{name}")
+            if not math.isfinite(weight) or weight < 0.0 or (name == "quadratic"
+                                                              and weight == 0.0):
+                sign = "positive (the QP must stay strictly convex)" if name == "quadratic" \
+                    else "non-negative"
+                raise self.fail(f"{key}.{name}", f"weight must be finite and {sign}, "
+                                f"got {section[name]!r}")
+            weights[name] = weight
+        return SoftPenalty(weights["linear"], weights["quadratic"])
 
     def input_bounds(self, value: Any, inputs: tuple[str, ...]) -> tuple[Bound, ...]:
         bounds = {name: Bound(None, None) for name in inputs}

@@ -381,12 +381,23 @@ def entry_labels(spec: ModelSpec, layout: QpLayout) -> dict[str, Labels]:
     the predicted step)."""
     xs, us, ys = spec.states, spec.inputs, spec.output_names
     gs = tuple(c.name for c in spec.constraints)
-    nu, ng, nb = layout.nu, layout.ng, len(layout.bounded_inputs)
-    variables = tuple(f"{i} (du_{i // nu}.{us[i % nu]})" for i in range(layout.n_var))
-    rows = tuple(
-        f"{r} ({gs[r % ng]}@k+{r // ng + 1})" if r < layout.n_g_rows else
-        f"{r} ({us[layout.bounded_inputs[(r - layout.n_g_rows) % nb]]}"
-        f"@k+{(r - layout.n_g_rows) // nb})" for r in range(layout.n_con))
+    nu, ng, nb, ns = layout.nu, layout.ng, len(layout.bounded_inputs), layout.n_soft
+    soft = tuple(gs[c] for c in layout.soft)
+    variables = tuple(f"{i} (du_{i // nu}.{us[i % nu]})" if i < layout.n_du else
+                      f"{i} (slack.{soft[i - layout.n_du]})" for i in range(layout.n_var))
+
+    def row(r: int) -> str:
+        if r < layout.n_g_rows:
+            return f"{r} ({gs[r % ng]}@k+{r // ng + 1})"
+        if r < layout.soft_rows:
+            s = r - layout.n_g_rows
+            return f"{r} ({us[layout.bounded_inputs[s % nb]]}@k+{s // nb})"
+        if r < layout.slack_rows:
+            s = r - layout.soft_rows
+            return f"{r} ({soft[s % ns]} upper@k+{s // ns + 1})"
+        return f"{r} (slack.{soft[r - layout.slack_rows]} >= 0)"
+
+    rows = tuple(row(r) for r in range(layout.n_con))
     return {
         "xdot": _labeller(xs), "A_c": _labeller(xs, xs), "B_c": _labeller(xs, us),
         "K_c": _labeller(xs), "C_c": _labeller(ys, xs), "D_c": _labeller(ys, us),
@@ -576,9 +587,14 @@ def _qp_terms(subject: Subject, p: Point) -> tuple[CondensedQP, dict[str, tuple[
     _, _, pred, qp = subject.reference.build_qp(p.x, p.preview)
     weights = np.tile(layout.output_weights, layout.horizon)
     bounded = list(layout.bounded_inputs)
-    taken = np.concatenate([pred.g_free, np.tile(p.u[bounded], layout.horizon)])
+    soft_free = [pred.g_free[i * layout.ng + c] for i in range(layout.horizon)
+                 for c in layout.soft]
+    taken = np.concatenate([pred.g_free, np.tile(p.u[bounded], layout.horizon), soft_free,
+                            np.zeros(layout.n_soft)])
+    slack_zeros = np.zeros(layout.n_soft)
     return qp, {
-        "q": (pred.Sy.T @ (weights * pred.y_free), pred.Sy.T @ (weights * p.preview.reshape(-1))),
+        "q": (np.concatenate([pred.Sy.T @ (weights * pred.y_free), layout.soft_linear]),
+              np.concatenate([pred.Sy.T @ (weights * p.preview.reshape(-1)), slack_zeros])),
         "l": (qp.l + taken, taken), "u": (qp.u + taken, taken),
     }
 

@@ -44,6 +44,8 @@
 #define VSA_REACTION_WHEEL_NY 2
 #define VSA_REACTION_WHEEL_NG 5
 #define VSA_REACTION_WHEEL_N 20
+#define VSA_REACTION_WHEEL_NDU 60      /* N * NU input increments: du[0..NDU-1] */
+#define VSA_REACTION_WHEEL_NSOFT 0    /* soft constraints: du[NDU + k] is the slack of the k-th */
 #define VSA_REACTION_WHEEL_NVAR 60
 #define VSA_REACTION_WHEEL_NCON 160
 #define VSA_REACTION_WHEEL_P_NNZ 1830

@@ -12,6 +12,8 @@
 #define VSA_REACTION_WHEEL_NS 2      /* mass-matrix states (2; at least 1 as an array size) */
 #define VSA_REACTION_WHEEL_NB 3      /* bounded inputs (3; at least 1 as an array size) */
 #define VSA_REACTION_WHEEL_NG_ROWS 100 /* N * NG: the first QP rows */
+#define VSA_REACTION_WHEEL_SOFT_ROWS 160 /* first soft upper row (group 3) */
+#define VSA_REACTION_WHEEL_SLACK_ROWS 160 /* first slack row s_k >= 0 (group 4) */
 #define VSA_REACTION_WHEEL_INFTY 1e+30    /* OSQP_INFTY: a bound beyond it is absent */
 #define VSA_REACTION_WHEEL_TS 0.01
 

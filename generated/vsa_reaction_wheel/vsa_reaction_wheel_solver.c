@@ -12,6 +12,20 @@
 /* Bounded inputs in row order (the inverse of vsa_reaction_wheel_bounded_index). */
 static const int vsa_reaction_wheel_bounded_inputs[VSA_REACTION_WHEEL_NB] = { 0, 1, 2 };
 
+/* The increments' part of the constraint row i < NG_ROWS (the rest of a is left as it is). */
+static void vsa_reaction_wheel_g_row(const vsa_reaction_wheel_workspace *ws, int i, vsa_reaction_wheel_real *a)
+{
+    const int step = i / VSA_REACTION_WHEEL_NG + 1;  /* predicted step 1..N */
+    const int c = i % VSA_REACTION_WHEEL_NG;
+    int l, b;
+    for (l = 0; l < step; ++l) {
+        const vsa_reaction_wheel_real *block = ws->gbl + ((step - 1 - l) * VSA_REACTION_WHEEL_NG + c) * VSA_REACTION_WHEEL_NU;
+        for (b = 0; b < VSA_REACTION_WHEEL_NU; ++b) {
+            a[l * VSA_REACTION_WHEEL_NU + b] = block[b];
+        }
+    }
+}
+
 /* Row i of A (see vsa_reaction_wheel_condense.c for the row order). */
 static void vsa_reaction_wheel_row(const void *ctx, int i, vsa_reaction_wheel_real *a)
 {
@@ -21,14 +35,7 @@ static void vsa_reaction_wheel_row(const void *ctx, int i, vsa_reaction_wheel_re
         a[k] = 0;
     }
     if (i < VSA_REACTION_WHEEL_NG_ROWS) {
-        int step = i / VSA_REACTION_WHEEL_NG + 1;  /* predicted step 1..N */
-        int c = i % VSA_REACTION_WHEEL_NG;
-        for (l = 0; l < step; ++l) {
-            const vsa_reaction_wheel_real *block = ws->gbl + ((step - 1 - l) * VSA_REACTION_WHEEL_NG + c) * VSA_REACTION_WHEEL_NU;
-            for (b = 0; b < VSA_REACTION_WHEEL_NU; ++b) {
-                a[l * VSA_REACTION_WHEEL_NU + b] = block[b];
-            }
-        }
+        vsa_reaction_wheel_g_row(ws, i, a);
         return;
     }
     k = i - VSA_REACTION_WHEEL_NG_ROWS;
