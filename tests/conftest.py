@@ -2,6 +2,12 @@
 
 from __future__ import annotations
 
+import os
+
+# Before numpy loads: multithreaded BLAS makes the reference's small expm and matrix products
+# (11 x 11) 50-200x slower on a loaded 2-core machine (measured: 0.7-3 ms instead of 9-17 us).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 import shutil
 from collections.abc import Iterator
 from functools import cache
