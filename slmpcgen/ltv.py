@@ -1,0 +1,405 @@
+"""The numpy reference of the LTV mode: linearize along the previous plan, condense the
+time-varying model.
+
+SLMPC (:mod:`slmpcgen.reference`) linearizes once, at ``(x_k, u_{k-1})``, and predicts the whole
+horizon with that one model. The LTV mode linearizes and discretizes each of the ``N`` intervals
+of the horizon at its own operating point, taken from the previous step's plan, and condenses
+the time-varying model into the same QP: the same variables (input increments ``du``), the same
+cost and the same rows and structural pattern (:mod:`slmpcgen.layout`), so every solver backend
+applies unchanged. This module is the oracle a generated-C LTV step is checked against, stage
+by stage; it is written so that the C can follow it loop by loop.
+
+Notation as in ``docs/method.md``: ``N`` horizon, ``u_prev = u_{k-1}`` the input applied last,
+``u_{k+i} = u_prev + du_0 + ... + du_i``; interval ``i = 0..N-1`` runs from ``t_{k+i}`` to
+``t_{k+i+1}`` under the input ``u_{k+i}``.
+
+1. Operating points (:func:`shift_inputs`, :func:`rollout_intervals`)
+-----------------------------------------------------------------------
+Interval ``i`` is linearized at ``(xbar_i, ubar_i)``.
+
+The *plan* a step leaves behind (:class:`Plan`) is the input sequence of its solution,
+``plan.u[j] = clip(u_prev + du_0 + ... + du_j, u_min, u_max)``, ``j = 0..N-1`` (``plan.u[0]`` is
+the input applied at ``k``; the clipping only removes the solver's tolerance-sized bound
+violations, as for the applied input). At the next step it is shifted by one sample:
+
+* inputs: ``ubar_i = plan.u[i+1]``, the input the plan meant to apply over that same interval
+  (``u_{k+1+i}``), ``i = 0..N-2``, and ``ubar_{N-1} = plan.u[N-1]``, the last one repeated
+  (the plan has no input beyond its horizon);
+* states: the response to these inputs from the *measured* state, computed interval by interval
+  with the models themselves: ``xbar_0 = x_k``, then for ``i = 0..N-2`` linearize and
+  discretize interval ``i`` at ``(xbar_i, ubar_i)`` (stage 2) and set
+  ``xbar_{i+1} = A_d,i xbar_i + B_d,i ubar_i + K_d,i``.
+
+Each such state step is the exact solution of the ODE linearized at its own start (an
+exponential Rosenbrock-Euler step, local error ``O(T_s^3)``), so it needs no ODE integrator in C
+and no linearization besides the ``N`` the prediction needs anyway: it costs ``N - 1``
+matrix-vector products. The states are consistent with the measurement (no jump between
+``x_k`` and a state predicted one sample earlier) and, along the points, the time-varying
+prediction of 3 is exact: at the increments that reproduce ``ubar`` it returns ``xbar``.
+
+Cold start (first step, after :meth:`LtvReferenceController.reset`, and after a solve whose
+status was not usable): there is no plan, every interval uses the held input
+``ubar_i = u_prev`` and the same loop gives its free response. Interval 0 is then exactly
+SLMPC's, and the free response of 3 equals the operating states.
+
+Why the input of the same interval (``u_{k+1+i}``) and not the one before it (``u_{k+i}``,
+which would put interval 0 at SLMPC's ``u_prev``): if the new solution follows the shifted plan,
+each interval's state *and* input are then at their operating point, so the linearization error
+vanishes; with the input of the previous interval each interval is off by its own increment,
+and the states are simulated under inputs one sample late: the VSA psi RMSE becomes 1.7590 deg,
+worse than SLMPC's 1.7509 (1.7485 with the same interval's input).
+
+Why the states are re-simulated rather than taken from the previous step's linear prediction
+(the plain RTI shift, ``xbar_i = x_{k+i|k-1}``): both cost the same ``N`` linearizations, but
+the plan then needs only the ``N n_u`` inputs, warm and cold start are one loop, and the points
+are closer to the nonlinear trajectory of the planned inputs. Measured on the VSA 16 s run
+(``examples/vsa_reaction_wheel.yaml``, OSQP at the file's settings, every 10th step): the
+largest error of the points against a DOP853 simulation of the same inputs from ``x_k``,
+relative to each state's largest magnitude in the run, has median 2.6e-6 and worst 1.0e-3
+re-simulated, 2.9e-6 and 0.27 with the shifted linear prediction (SLMPC's single model: 1.2e-3
+and 0.38). The closed-loop psi RMSE is the same to 1e-4 deg either way (1.7485 and 1.7484 deg,
+SLMPC 1.7509 deg), but with the shifted linear prediction two QPs end ``solved inaccurate`` at
+``max_iter``, none re-simulated.
+
+Outputs and constraint functions at step ``k+i`` (``i = 1..N``) are ``h(x_{k+i}, u_{k+i-1})``
+(:mod:`slmpcgen.layout`): they are linearized at the operating point of the interval that ends
+there, ``(xbar_{i-1}, ubar_{i-1})``. So one call of the existing linearization stage per interval
+(dynamics, outputs and constraint functions at one point, as the C ``_linearize`` does) gives
+everything, and no point beyond the horizon is needed. The input part is at the row's own
+planned input; the state part is one sample early, which is exact for outputs and constraints
+affine in the state (every output and constraint of the four examples: states and spring
+compressions) and otherwise adds a linearization error of ``O(|xbar_i - xbar_{i-1}|^2)``, i.e.
+``O(T_s^2)``.
+
+2. Linearization and discretization (:func:`linearize_intervals`)
+-----------------------------------------------------------------
+For each interval ``i``: :func:`slmpcgen.reference.linearize` at ``(xbar_i, ubar_i)`` gives
+``A_c,i, B_c,i, K_c,i, C_c,i, D_c,i, y_c,i, G_c,i, H_c,i, g_c,i`` and
+:func:`slmpcgen.reference.discretize` (zero-order hold, augmented ``expm``, exact for singular
+``A_c``) gives ``A_d,i, B_d,i, K_d,i``: the SLMPC stages, called once per interval. In the
+controller the calls are sequential (interval ``i+1``'s state comes from interval ``i``'s
+discretization, see 1); :func:`linearize_intervals` does the same at given points.
+
+3. Time-varying prediction (:func:`predict_ltv`)
+------------------------------------------------
+``x_{k+i+1} = A_d,i x_{k+i} + B_d,i u_{k+i} + K_d,i`` from ``x_k`` (measured). Every predicted
+state is affine in ``du``, ``x_{k+i} = xf_i + sum_{l < i} Gamma_{i,l} du_l``, by the recursion
+
+```text
+xf_0 = x_k,            xf_{i+1} = A_d,i xf_i + B_d,i u_prev + K_d,i           i = 0..N-1
+Gamma_{i+1,l} = A_d,i Gamma_{i,l} + B_d,i   (l < i),    Gamma_{i+1,i} = B_d,i
+```
+
+(``Gamma_{i,l} = 0`` for ``l >= i``: the blocks are lower triangular, ``N (N+1)/2`` of them,
+``n_x x n_u`` each). Block row ``i+1`` depends only on block row ``i``, so a C implementation
+keeps one block row (``N`` blocks, updated in place with one ``n_x x n_u`` temporary) and
+consumes it at once for the output and constraint blocks:
+
+```text
+Y_{i,l} = C_c,i-1 Gamma_{i,l} + D_c,i-1  (l < i),  yf_i = C_c,i-1 xf_i + D_c,i-1 u_prev + y_c,i-1
+E_{i,l} = G_c,i-1 Gamma_{i,l} + H_c,i-1  (l < i),  gf_i = G_c,i-1 xf_i + H_c,i-1 u_prev + g_c,i-1
+```
+
+for ``i = 1..N`` (``D`` enters every ``l <= i-1`` because ``u_{k+i-1}`` contains
+``du_0..du_{i-1}``). Only ``Y`` and ``E`` (``N (N+1)/2`` blocks each, ``n_y x n_u`` and
+``n_g x n_u``) need to be stored. SLMPC's blocks are Toeplitz (``Gamma_{i,l}`` depends on
+``i - l`` only); these are not, which is the only structural difference.
+
+4. Condensed QP (:func:`condense_ltv`)
+--------------------------------------
+The same QP as :func:`slmpcgen.reference.condense`, ``min 1/2 du'P du + q'du``,
+``l <= A du <= u``, from the cost ``1/2 (e'Qe + du'R du)``, ``e = y - r``:
+
+```text
+P_(l,m) = sum_{i = m+1}^{N} Y_{i,l}' Q_w Y_{i,m} + [l = m] R_w       l <= m   (upper triangle)
+q_l     = sum_{i = l+1}^{N} Y_{i,l}' Q_w (yf_i - r_i)
+A: g row block i (step k+i) holds E_{i,l} in column block l < i; input rows as SLMPC
+l, u: g rows g_min - gf_i, g_max - gf_i; input rows u_min - u_prev, u_max - u_prev
+```
+
+with ``Q_w = diag(output_weights)``, ``R_w = diag(input_rate_weights)``. ``P`` costs
+``O(N^3 n_y n_u^2 / 6)`` multiply-adds this way (28 k for the VSA example): no dense product
+with the zero blocks. With every operating point at ``(x_k, u_prev)`` all intervals share
+SLMPC's model and this QP *is* SLMPC's (``tests/test_ltv_reference.py`` checks ``1e-12``).
+
+5. Solve, apply, store the plan (:class:`LtvReferenceController`)
+-----------------------------------------------------------------
+Solved exactly as the SLMPC reference solves its QP (OSQP, same set-up, warm start and fallback
+``du = 0``); ``u_k = clip(u_prev + du_0, u_min, u_max)``. What is kept for the next step is the
+input sequence of the solution (:class:`Plan`), i.e. the inputs of the linear prediction the QP
+optimized, the standard real-time-iteration / LTV choice, and cheap: ``N n_u`` numbers, a
+running sum of ``du``. Its states are not stored but re-simulated from the next measurement
+(1), which gives a trajectory consistent with the nonlinear model to the accuracy of the
+exponential step at no extra linearization; a truly nonlinear-consistent one would need an ODE
+integrator in the generated C. When the solver's status is not usable the held input is
+applied and no plan is stored, so the next step starts cold: a failed QP may come from a bad
+plan, and the cold start is the fallback closest to SLMPC.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import SimulationError
+from .layout import Array, QpLayout, make_layout
+from .numeric import NumericModel
+from .reference import (
+    USABLE,
+    CondensedQP,
+    Discretization,
+    Linearization,
+    Prediction,
+    ReferenceController,
+    discretize,
+    linearize,
+)
+from .spec import ModelSpec, SolverSettings
+from .symbolic import build_symbolic
+
+
+@dataclass(frozen=True)
+class OperatingPoints:
+    """Where each interval ``i = 0..N-1`` of the horizon is linearized (module docstring, 1)."""
+
+    x: Array  # (N, n_x): x[0] is the measured state
+    u: Array  # (N, n_u)
+    warm: bool  # True: inputs shifted from the previous plan; False: the held input (cold)
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What a step leaves for the next: its solution's inputs ``u_k .. u_{k+N-1}``."""
+
+    u: Array  # (N, n_u): u[j] = clip(u_prev + du_0 + ... + du_j); u[0] is the applied input
+
+
+@dataclass(frozen=True)
+class LtvPrediction:
+    """The time-varying prediction in block form (module docstring, 3).
+
+    Block arrays are indexed ``[i-1, l]`` for step ``k+i`` (``i = 1..N``) and increment ``du_l``;
+    blocks with ``l >= i`` are structurally zero (stored as zeros here, not stored in C).
+    """
+
+    gamma: Array  # (N, N, n_x, n_u): d x_{k+i} / d du_l
+    x_free: Array  # (N, n_x): x_{k+i} for du = 0
+    y_blocks: Array  # (N, N, n_y, n_u): d y_{k+i} / d du_l
+    y_free: Array  # (N, n_y)
+    g_blocks: Array  # (N, N, n_g, n_u): d g_{k+i} / d du_l
+    g_free: Array  # (N, n_g)
+
+    def dense(self) -> Prediction:
+        """The same prediction stacked time-major, as :func:`slmpcgen.reference.predict`
+        returns it (``free + S @ du``)."""
+
+        def stack(blocks: Array) -> Array:
+            n, _, rows, nu = blocks.shape
+            return blocks.transpose(0, 2, 1, 3).reshape(n * rows, n * nu)
+
+        return Prediction(Sx=stack(self.gamma), x_free=self.x_free.reshape(-1),
+                          Sy=stack(self.y_blocks), y_free=self.y_free.reshape(-1),
+                          Sg=stack(self.g_blocks), g_free=self.g_free.reshape(-1))
+
+
+@dataclass(frozen=True)
+class LtvStepResult:
+    """Everything one LTV reference control step computed."""
+
+    points: OperatingPoints
+    linearizations: tuple[Linearization, ...]  # one per interval, at points.x[i], points.u[i]
+    discretizations: tuple[Discretization, ...]
+    prediction: LtvPrediction
+    qp: CondensedQP
+    du: Array  # the solution used (zeros when the solver returned nothing usable)
+    status: str
+    iterations: int
+    u: Array  # the input to apply, clipped to the input bounds
+    plan: Plan | None  # kept for the next step; None after an unusable solve (cold restart)
+    solve_seconds: float = field(compare=False)
+
+
+def shift_inputs(plan: Plan) -> Array:
+    """Operating inputs one step after ``plan`` was made: ``plan.u[1:]``, the last repeated."""
+    return np.vstack([plan.u[1:], plan.u[-1:]])
+
+
+def rollout_intervals(model: NumericModel, sample_time: float, x: Array, inputs: Array,
+                      warm: bool) -> tuple[OperatingPoints, tuple[Linearization, ...],
+                                           tuple[Discretization, ...]]:
+    """Linearize and discretize interval ``i`` at ``(xbar_i, inputs[i])``, with ``xbar_0 = x``
+    and ``xbar_{i+1} = A_d,i xbar_i + B_d,i inputs[i] + K_d,i`` (module docstring, 1)."""
+    xs = [np.array(x, dtype=float)]
+    lins: list[Linearization] = []
+    discs: list[Discretization] = []
+    for i, u in enumerate(inputs):
+        lin = linearize(model, xs[i], u)
+        disc = discretize(lin, sample_time)
+        lins.append(lin)
+        discs.append(disc)
+        if i + 1 < len(inputs):
+            xs.append(disc.A_d @ xs[i] + disc.B_d @ u + disc.K_d)
+    points = OperatingPoints(x=np.array(xs), u=np.array(inputs, dtype=float), warm=warm)
+    return points, tuple(lins), tuple(discs)
+
+
+def linearize_intervals(model: NumericModel, sample_time: float, points: OperatingPoints
+                        ) -> tuple[tuple[Linearization, ...], tuple[Discretization, ...]]:
+    """Linearize and discretize every interval at given operating points (stage 2 alone)."""
+    lins = tuple(linearize(model, x, u) for x, u in zip(points.x, points.u))
+    return lins, tuple(discretize(lin, sample_time) for lin in lins)
+
+
+def predict_ltv(layout: QpLayout, lins: tuple[Linearization, ...],
+                discs: tuple[Discretization, ...], x0: Array, u_prev: Array) -> LtvPrediction:
+    """The time-varying step-response recursion (module docstring, 3).
+
+    ``row`` is block row ``i`` of ``Gamma`` (``d x_{k+i} / d du_l``, ``l < i``); block row
+    ``i+1`` is ``A_d,i row + B_d,i`` on ``l < i`` and ``B_d,i`` at ``l = i``.
+    """
+    n, nx, nu = layout.horizon, layout.nx, layout.nu
+    ny, ng = layout.ny, layout.ng
+    gamma = np.zeros((n, n, nx, nu))
+    x_free = np.zeros((n, nx))
+    y_blocks = np.zeros((n, n, ny, nu))
+    y_free = np.zeros((n, ny))
+    g_blocks = np.zeros((n, n, ng, nu))
+    g_free = np.zeros((n, ng))
+    state = np.array(x0, dtype=float)
+    row = np.zeros((n, nx, nu))
+    for i in range(n):
+        d, lin = discs[i], lins[i]
+        # step k+i -> k+i+1 over interval i
+        state = d.A_d @ state + d.B_d @ u_prev + d.K_d
+        row[:i] = np.einsum("ab,lbm->lam", d.A_d, row[:i]) + d.B_d
+        row[i] = d.B_d
+        gamma[i], x_free[i] = row, state
+        # outputs and constraint functions at k+i+1, linearized with interval i's point
+        y_blocks[i, : i + 1] = np.einsum("ob,lbm->lom", lin.C_c, row[: i + 1]) + lin.D_c
+        y_free[i] = lin.C_c @ state + lin.D_c @ u_prev + lin.y_c
+        g_blocks[i, : i + 1] = np.einsum("cb,lbm->lcm", lin.G_c, row[: i + 1]) + lin.H_c
+        g_free[i] = lin.G_c @ state + lin.H_c @ u_prev + lin.g_c
+    return LtvPrediction(gamma=gamma, x_free=x_free, y_blocks=y_blocks, y_free=y_free,
+                         g_blocks=g_blocks, g_free=g_free)
+
+
+def condense_ltv(layout: QpLayout, pred: LtvPrediction, preview: Array,
+                 u_prev: Array) -> CondensedQP:
+    """The QP of :func:`slmpcgen.reference.condense` from the block prediction, summing over
+    the non-zero blocks only (module docstring, 4)."""
+    n, nu, ng = layout.horizon, layout.nu, layout.ng
+    qw = np.asarray(layout.output_weights, dtype=float)
+    rw = np.diag(np.asarray(layout.input_rate_weights, dtype=float))
+    err = pred.y_free - np.asarray(preview, dtype=float).reshape(n, layout.ny)
+    Y = pred.y_blocks
+    P = np.zeros((n * nu, n * nu))
+    q = np.zeros(n * nu)
+    for m in range(n):
+        cm = slice(m * nu, (m + 1) * nu)
+        # P_(l,m), l <= m: steps i = m+1..N (index m..N-1), where Y_{i,m} and Y_{i,l} are set
+        blocks = np.einsum("ilop,o,ioc->lpc", Y[m:, : m + 1], qw, Y[m:, m])
+        for l in range(m):
+            cl = slice(l * nu, (l + 1) * nu)
+            P[cl, cm] = blocks[l]
+            P[cm, cl] = blocks[l].T
+        P[cm, cm] = 0.5 * (blocks[m] + blocks[m].T) + rw
+        q[cm] = np.einsum("iop,o,io->p", Y[m:, m], qw, err[m:])
+
+    a_g = pred.g_blocks.transpose(0, 2, 1, 3).reshape(n * ng, n * nu)
+    g_low = np.tile(layout.g_lower, n) - pred.g_free.reshape(-1)
+    g_up = np.tile(layout.g_upper, n) - pred.g_free.reshape(-1)
+    bounded = list(layout.bounded_inputs)
+    nb = len(bounded)
+    a_u = np.zeros((n * nb, n * nu))
+    for i in range(n):
+        for b, inp in enumerate(bounded):
+            a_u[i * nb + b, inp : (i + 1) * nu : nu] = 1.0  # u_{k+i} - u_prev = sum_{l<=i} du_l
+    u_low = np.tile(np.asarray(layout.u_lower)[bounded] - u_prev[bounded], n)
+    u_up = np.tile(np.asarray(layout.u_upper)[bounded] - u_prev[bounded], n)
+    return CondensedQP(P=P, q=q, A=np.vstack([a_g, a_u]), l=np.concatenate([g_low, u_low]),
+                       u=np.concatenate([g_up, u_up]))
+
+
+def plan_from(du: Array, u_prev: Array, u_lower: Array, u_upper: Array) -> Plan:
+    """The inputs of a solution, ``u_{k+i} = clip(u_prev + du_0 + ... + du_i)``."""
+    steps = du.reshape(-1, len(u_prev))
+    return Plan(u=np.clip(u_prev + np.cumsum(steps, axis=0), u_lower, u_upper))
+
+
+def build_ltv_qp(layout: QpLayout, model: NumericModel, x: Array, u_prev: Array,
+                 preview: Array, plan: Plan | None
+                 ) -> tuple[OperatingPoints, tuple[Linearization, ...],
+                            tuple[Discretization, ...], LtvPrediction, CondensedQP]:
+    """Stages 1-4 at the measured state ``x``: inputs from ``plan`` shifted, or the held
+    input ``u_prev`` without one (cold start)."""
+    if plan is None:
+        inputs, warm = np.tile(np.asarray(u_prev, dtype=float), (layout.horizon, 1)), False
+    else:
+        inputs, warm = shift_inputs(plan), True
+    points, lins, discs = rollout_intervals(model, layout.sample_time, x, inputs, warm)
+    pred = predict_ltv(layout, lins, discs, x, u_prev)
+    return points, lins, discs, pred, condense_ltv(layout, pred, preview, u_prev)
+
+
+class LtvReferenceController:
+    """Stateful LTV reference controller: the last input, the plan and OSQP's warm start.
+
+    Parameters
+    ----------
+    spec
+        The validated model.
+    model
+        Its numeric model; built from ``spec`` when omitted.
+    solver
+        OSQP settings; default: the spec's ``solver`` section.
+    """
+
+    def __init__(self, spec: ModelSpec, model: NumericModel | None = None,
+                 solver: SolverSettings | None = None) -> None:
+        self.spec = spec
+        self.model = model if model is not None else NumericModel(build_symbolic(spec))
+        self.layout = make_layout(spec)
+        # The QP is solved by the SLMPC reference's own OSQP code path (same pattern, set-up,
+        # warm start and fallback), so both references solve identical QPs identically.
+        self._qp_solver = ReferenceController(spec, solver=solver, model=self.model)
+        self.u_lower = np.asarray(self.layout.u_lower)
+        self.u_upper = np.asarray(self.layout.u_upper)
+        self.u_prev = np.zeros(spec.nu)
+        self.plan: Plan | None = None
+
+    def reset(self, u_prev: Array) -> None:
+        """Forget the plan and the warm start and set the previously applied input."""
+        self._qp_solver.reset(u_prev)
+        self.u_prev = np.array(u_prev, dtype=float)
+        self.plan = None
+
+    def step(self, x: Array, preview: Array) -> LtvStepResult:
+        """One control step: ``preview`` holds the references at ``k+1..k+N`` (N x n_y)."""
+        x = np.asarray(x, dtype=float)
+        preview = np.asarray(preview, dtype=float)
+        if preview.shape != (self.layout.horizon, self.layout.ny):
+            raise ValueError(f"preview must be {self.layout.horizon} x {self.layout.ny}")
+        if not np.all(np.isfinite(x)) or not np.all(np.isfinite(preview)):
+            raise SimulationError("the measured state or the reference is not finite")
+        try:
+            points, lins, discs, pred, qp = build_ltv_qp(self.layout, self.model, x,
+                                                         self.u_prev, preview, self.plan)
+        except np.linalg.LinAlgError:
+            raise SimulationError("the mass matrix is singular at an operating point of the "
+                                  "horizon") from None
+        for name in ("P", "q", "A", "l", "u"):
+            value = getattr(qp, name)
+            if np.any(np.isnan(value)) or (name in "PqA" and not np.all(np.isfinite(value))):
+                raise SimulationError(f"the QP array {name} is not finite (the model is "
+                                      "undefined at an operating point of the horizon)")
+        start = time.perf_counter()
+        du, status, iterations = self._qp_solver._solve(qp)
+        elapsed = time.perf_counter() - start
+        u = np.clip(self.u_prev + du[: self.layout.nu], self.u_lower, self.u_upper)
+        plan = plan_from(du, self.u_prev, self.u_lower, self.u_upper) \
+            if status in USABLE else None
+        self.u_prev, self.plan = u, plan
+        return LtvStepResult(points, lins, discs, pred, qp, du, status, iterations, u.copy(),
+                             plan, elapsed)
