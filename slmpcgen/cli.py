@@ -19,6 +19,7 @@ from .emit import Generated, generate
 from .errors import SlmpcgenError
 from .layout import make_layout
 from .loader import GeneratedController
+from .ltv import LtvReferenceController
 from .numeric import NumericModel
 from .reference import ReferenceController
 from .simulate import (
@@ -29,7 +30,7 @@ from .simulate import (
     simulate,
     write_trajectory,
 )
-from .spec import BACKEND_NAMES, Backend, ModelSpec, load_spec
+from .spec import BACKEND_NAMES, MODES, Backend, ModelSpec, load_spec
 from .symbolic import build_symbolic
 
 T = TypeVar("T")
@@ -49,6 +50,13 @@ def _precision_option(action: Callable[..., T]) -> Callable[..., T]:
         "--precision", type=click.Choice(list(PRECISIONS)), default=None,
         help="Floating type of the generated C (default: the model file's "
         "codegen.precision, else double).")(action)
+
+
+def _mode_option(action: Callable[..., T]) -> Callable[..., T]:
+    return click.option(
+        "--mode", type=click.Choice(list(MODES)), default=None,
+        help="slmpc: linearize once at the measured state; ltv: along the shifted previous "
+        "plan (default: the model file's mpc.mode, else slmpc).")(action)
 
 
 def _real(precision: str | None) -> Real | None:
@@ -102,14 +110,15 @@ def summary(spec: ModelSpec) -> str:
               help="QP solver of the generated controller (default: the model file's "
               "solver.backend).")
 @_precision_option
+@_mode_option
 def build(model: str, output: str | None, backend: Backend | None,
-          precision: str | None) -> None:
+          precision: str | None, mode: str | None) -> None:
     """Generate the dependency-free C controller of MODEL.yaml."""
 
     def work() -> tuple[ModelSpec, Generated]:
         spec = load_spec(model)
         folder = Path(output) if output is not None else Path("generated") / spec.name
-        return spec, generate(spec, folder, real=_real(precision), backend=backend)
+        return spec, generate(spec, folder, real=_real(precision), backend=backend, mode=mode)
 
     spec, result = _run(work)
     ours = [f for f in result.files if f.parent == result.folder]
@@ -141,9 +150,10 @@ def build(model: str, output: str | None, backend: Backend | None,
 @click.option("--backend", type=click.Choice(BACKEND_NAMES), default=None,
               help="With --controller c: the generated QP solver (default: the model file's).")
 @_precision_option
+@_mode_option
 def simulate_command(model: str, reference_csv: str, duration: float | None,
                      csv_out: str | None, controller: str, backend: Backend | None,
-                     precision: str | None) -> None:
+                     precision: str | None, mode: str | None) -> None:
     """Closed loop of MODEL.yaml against the nonlinear plant."""
 
     def work() -> tuple[ModelSpec, SimulationResult]:
@@ -156,8 +166,10 @@ def simulate_command(model: str, reference_csv: str, duration: float | None,
             chosen: Controller
             if controller == "c":
                 folder = Path(tmp) / spec.name
-                generate(spec, folder, real=_real(precision), backend=backend)
+                generate(spec, folder, real=_real(precision), backend=backend, mode=mode)
                 chosen = GeneratedController(folder, Path(tmp) / "build")
+            elif (mode or spec.mpc.mode) == "ltv":
+                chosen = LtvReferenceController(spec, model=numeric)
             else:
                 chosen = ReferenceController(spec, model=numeric)
             return spec, simulate(spec, numeric, chosen, reference, x0, u0,
@@ -167,6 +179,9 @@ def simulate_command(model: str, reference_csv: str, duration: float | None,
     label = "generated C (cffi)" if controller == "c" else "reference controller (numpy + osqp)"
     if controller == "c":
         label = f"generated C, {precision or spec.codegen.precision} (cffi)"
+    chosen_mode = mode or spec.mpc.mode
+    if chosen_mode != "slmpc":
+        label += f", mode {chosen_mode}"
     if csv_out is not None:
         try:
             write_trajectory(csv_out, spec, result)

@@ -84,6 +84,8 @@ class GeneratedController:
         self.dtype: type[np.floating[Any]] = np.float32 if self.real == "float" else np.float64
         self.bounded_index = [int(v) for v in getattr(lib, f"{prefix}_bounded_index")]
         self.n_soft = int(getattr(lib, f"{P}_NSOFT"))
+        #: Mode "ltv": the condensing linearizes every interval along the plan.
+        self.ltv = bool(getattr(lib, f"{P}_LTV"))
         self.soft_g = [int(v) for v in getattr(lib, f"{prefix}_soft_g")] if self.n_soft else []
 
     def _fn(self, name: str) -> Any:
@@ -169,7 +171,9 @@ class GeneratedController:
         CSC values with the structural masks of :class:`~slmpcgen.layout.QpLayout`."""
         xb, _ = self._in(x, self.nx)
         rb, _ = self._in(preview, self.horizon * self.ny)
-        self._fn("condense")(self.ws, xb, rb)
+        code = self._fn("condense")(self.ws, xb, rb)
+        if self.ltv:
+            self._check(int(code), "condense")
         P = np.zeros(p_mask.shape)
         P.T[p_mask.T] = self._ws("P_x", int(p_mask.sum()))
         P = P + np.triu(P, 1).T
@@ -177,14 +181,42 @@ class GeneratedController:
         return CondensedQP(P=P, q=self._ws("q", self.n_var), A=A,
                            l=self._ws("l", self.n_con), u=self._ws("u", self.n_con))
 
+    @property
+    def n_blocks(self) -> int:
+        """Blocks in ``ybl`` and ``gbl``: one per lag, or one per (step, increment) in LTV."""
+        n = int(self.horizon)
+        return n * (n + 1) // 2 if self.ltv else n
+
+    def block_of(self, i: int, l: int) -> int:
+        """The block of step ``i = 1..N`` and increment ``l < i`` (``<NAME>_BLOCK_OF``)."""
+        return (i - 1) * i // 2 + l if self.ltv else i - 1 - l
+
+    def set_plan(self, plan_u: Array | None) -> None:
+        """LTV: the plan the next condense shifts (``None``: no plan, a cold start)."""
+        if not self.ltv:
+            raise ValueError("set_plan: not an LTV controller")
+        self.ws.plan_warm[0] = 0 if plan_u is None else 1
+        if plan_u is not None:
+            values = np.ascontiguousarray(plan_u, dtype=self.dtype).reshape(-1)
+            if values.size != self.horizon * self.nu:
+                raise ValueError(f"expected {self.horizon * self.nu} plan values")
+            self.c.ffi.memmove(self.ws.plan_u, self.c.ffi.from_buffer(values), values.nbytes)
+
+    def plan(self) -> Array | None:
+        """LTV: the plan the last step left (``None`` when it left none)."""
+        if not self.ltv or not self.ws.plan_warm[0]:
+            return None
+        return self._ws("plan_u", self.horizon * self.nu, (self.horizon, self.nu))
+
     def _structured_a(self, shape: tuple[int, int]) -> Array:
         """A from the formulation's structured output (see ``<name>_condense.c``)."""
         n, nu, ng = self.horizon, self.nu, self.ng
-        gbl = self._ws("gbl", max(1, n * ng * nu))[: n * ng * nu].reshape(n, ng, nu)
+        blocks = self.n_blocks
+        gbl = self._ws("gbl", max(1, blocks * ng * nu))[: blocks * ng * nu].reshape(blocks, ng, nu)
         A = np.zeros(shape)
         for i in range(1, n + 1):
             for l in range(i):
-                A[(i - 1) * ng : i * ng, l * nu : (l + 1) * nu] = gbl[i - 1 - l]
+                A[(i - 1) * ng : i * ng, l * nu : (l + 1) * nu] = gbl[self.block_of(i, l)]
         bounded = [b for b in range(nu) if self.bounded_index[b] >= 0]
         for i in range(n):
             for k, b in enumerate(bounded):

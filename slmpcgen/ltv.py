@@ -155,6 +155,7 @@ from .reference import (
     ReferenceController,
     discretize,
     linearize,
+    soften,
 )
 from .spec import ModelSpec, SolverSettings
 from .symbolic import build_symbolic
@@ -318,8 +319,9 @@ def condense_ltv(layout: QpLayout, pred: LtvPrediction, preview: Array,
             a_u[i * nb + b, inp : (i + 1) * nu : nu] = 1.0  # u_{k+i} - u_prev = sum_{l<=i} du_l
     u_low = np.tile(np.asarray(layout.u_lower)[bounded] - u_prev[bounded], n)
     u_up = np.tile(np.asarray(layout.u_upper)[bounded] - u_prev[bounded], n)
-    return CondensedQP(P=P, q=q, A=np.vstack([a_g, a_u]), l=np.concatenate([g_low, u_low]),
-                       u=np.concatenate([g_up, u_up]))
+    qp = CondensedQP(P=P, q=q, A=np.vstack([a_g, a_u]), l=np.concatenate([g_low, u_low]),
+                     u=np.concatenate([g_up, u_up]))
+    return soften(layout, qp) if layout.n_soft else qp
 
 
 def plan_from(du: Array, u_prev: Array, u_lower: Array, u_upper: Array) -> Plan:
@@ -398,7 +400,7 @@ class LtvReferenceController:
         du, status, iterations = self._qp_solver._solve(qp)
         elapsed = time.perf_counter() - start
         u = np.clip(self.u_prev + du[: self.layout.nu], self.u_lower, self.u_upper)
-        plan = plan_from(du, self.u_prev, self.u_lower, self.u_upper) \
+        plan = plan_from(du[: self.layout.n_du], self.u_prev, self.u_lower, self.u_upper) \
             if status in USABLE else None
         self.u_prev, self.plan = u, plan
         return LtvStepResult(points, lins, discs, pred, qp, du, status, iterations, u.copy(),

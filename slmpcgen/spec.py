@@ -51,6 +51,9 @@ TOP_KEYS = ("name", "description", "parameters", "states", "inputs", "definition
             "codegen", "simulation")
 REQUIRED_TOP = ("name", "states", "inputs", "dynamics", "outputs", "mpc")
 MPC_KEYS = ("sample_time", "horizon", "output_weights", "input_rate_weights")
+#: How the horizon is linearized: once at the measured state (the paper's SLMPC) or at every
+#: interval along the shifted previous plan (slmpcgen/ltv.py).
+MODES = ("slmpc", "ltv")
 SOLVER_KEYS = ("backend", "max_iter", "eps_abs", "eps_rel")
 CODEGEN_KEYS = ("precision",)
 SOFT_CONSTRAINT_KEYS = ("bounds", "soft")
@@ -107,6 +110,7 @@ class MpcSettings:
     horizon: int
     output_weights: tuple[float, ...]
     input_rate_weights: tuple[float, ...]
+    mode: str = "slmpc"  # one of MODES
 
 
 @dataclass(frozen=True)
@@ -539,14 +543,17 @@ class _Validator:
 
     def mpc(self, value: Any, ny: int, nu: int) -> MpcSettings:
         section = self.mapping(value, "mpc")
-        self.keys(section, "mpc", MPC_KEYS, MPC_KEYS)
+        self.keys(section, "mpc", (*MPC_KEYS, "mode"), MPC_KEYS)
         ts = self.positive(section["sample_time"], "mpc.sample_time")
         horizon = self.integer(section["horizon"], "mpc.horizon", 1, MAX_HORIZON)
         q = self.weights(section["output_weights"], "mpc.output_weights", ny, "output", False)
         # R > 0 keeps the condensed Hessian positive definite whatever the outputs see.
         r = self.weights(section["input_rate_weights"], "mpc.input_rate_weights", nu, "input",
                          True)
-        return MpcSettings(ts, horizon, q, r)
+        mode = section.get("mode", "slmpc")
+        if not isinstance(mode, str) or mode not in MODES:
+            raise self.fail("mpc.mode", f"unknown mode {mode!r} (allowed: {', '.join(MODES)})")
+        return MpcSettings(ts, horizon, q, r, mode)
 
     def solver(self, value: Any) -> SolverSettings:
         if value is None:

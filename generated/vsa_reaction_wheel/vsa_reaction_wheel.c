@@ -40,7 +40,7 @@ static int vsa_reaction_wheel_qp_finite(const vsa_reaction_wheel_workspace *ws)
            && vsa_reaction_wheel_all_finite(ws->q, VSA_REACTION_WHEEL_NVAR)
            && vsa_reaction_wheel_all_finite(ws->l, VSA_REACTION_WHEEL_NCON)
            && vsa_reaction_wheel_all_finite(ws->u, VSA_REACTION_WHEEL_NCON)
-           && vsa_reaction_wheel_all_finite(ws->gbl, VSA_REACTION_WHEEL_N * VSA_REACTION_WHEEL_NG * VSA_REACTION_WHEEL_NU);
+           && vsa_reaction_wheel_all_finite(ws->gbl, VSA_REACTION_WHEEL_NBLOCKS * VSA_REACTION_WHEEL_NG * VSA_REACTION_WHEEL_NU);
 }
 
 /* 1 when sum v_i^2 is finite: no NaN, no infinity and no entry beyond about 1e154. */

@@ -6,7 +6,7 @@
  * Every sampling instant, vsa_reaction_wheel_step linearizes the model at the measured state and the
  * input applied last, discretizes it exactly (Pade scaling-and-squaring matrix exponential of
  * the augmented matrix), condenses the QP in input increments over the horizon and solves it with
- * OSQP's generated embedded solver, then returns the input to apply.
+ * the "active_set" solver backend, then returns the input to apply.
  *
  * Usage:
  *     static vsa_reaction_wheel_workspace ws;           (static: it holds every array, no heap)
@@ -39,6 +39,7 @@
 
 /* slmpcgen:api-begin (the lines down to api-end are also read by slmpcgen's cffi loader) */
 #define VSA_REACTION_WHEEL_BACKEND_ACTIVE_SET 1
+#define VSA_REACTION_WHEEL_LTV 0     /* 1: mode "ltv" (linearized along the plan) */
 #define VSA_REACTION_WHEEL_NX 7
 #define VSA_REACTION_WHEEL_NU 3
 #define VSA_REACTION_WHEEL_NY 2
@@ -76,9 +77,9 @@ typedef struct {
     vsa_reaction_wheel_real A_d[49]; /* discrete dynamics */
     vsa_reaction_wheel_real B_d[21]; /*  */
     vsa_reaction_wheel_real K_d[7]; /*  */
-    vsa_reaction_wheel_real ybl[120]; /* output blocks Y_j = C Gamma_j + D */
+    vsa_reaction_wheel_real ybl[120]; /* output blocks (see _condense.c) */
     vsa_reaction_wheel_real yerr[40]; /* free output errors y_free - r */
-    vsa_reaction_wheel_real gbl[300]; /* constraint blocks G Gamma_j + H */
+    vsa_reaction_wheel_real gbl[300]; /* constraint blocks (see _condense.c) */
     vsa_reaction_wheel_real gfree[100]; /* free constraint functions */
     vsa_reaction_wheel_real q[60]; /* QP gradient */
     vsa_reaction_wheel_real l[160]; /* QP lower bounds */

@@ -16,6 +16,9 @@
 #define VSA_REACTION_WHEEL_SLACK_ROWS 160 /* first slack row s_k >= 0 (group 4) */
 #define VSA_REACTION_WHEEL_INFTY 1e+30    /* OSQP_INFTY: a bound beyond it is absent */
 #define VSA_REACTION_WHEEL_TS 0.01
+/* Toeplitz blocks: the block of step i = 1..N and increment l < i is number i - 1 - l. */
+#define VSA_REACTION_WHEEL_BLOCK_OF(i, l) ((i) - 1 - (l))
+#define VSA_REACTION_WHEEL_NBLOCKS 20  /* blocks in ybl and gbl */
 
 /* Diagonal weights: output errors (Q) and input increments (R), the same at every step. */
 static const vsa_reaction_wheel_real vsa_reaction_wheel_q_weight[2] = { 100.0, 0.1 };

@@ -19,7 +19,7 @@ static void vsa_reaction_wheel_g_row(const vsa_reaction_wheel_workspace *ws, int
     const int c = i % VSA_REACTION_WHEEL_NG;
     int l, b;
     for (l = 0; l < step; ++l) {
-        const vsa_reaction_wheel_real *block = ws->gbl + ((step - 1 - l) * VSA_REACTION_WHEEL_NG + c) * VSA_REACTION_WHEEL_NU;
+        const vsa_reaction_wheel_real *block = ws->gbl + (VSA_REACTION_WHEEL_BLOCK_OF(step, l) * VSA_REACTION_WHEEL_NG + c) * VSA_REACTION_WHEEL_NU;
         for (b = 0; b < VSA_REACTION_WHEEL_NU; ++b) {
             a[l * VSA_REACTION_WHEEL_NU + b] = block[b];
         }
@@ -55,7 +55,7 @@ static void vsa_reaction_wheel_product(const void *ctx, const vsa_reaction_wheel
         for (c = 0; c < VSA_REACTION_WHEEL_NG; ++c) {
             vsa_reaction_wheel_real acc = 0;
             for (l = 0; l < i; ++l) {
-                const vsa_reaction_wheel_real *block = ws->gbl + ((i - 1 - l) * VSA_REACTION_WHEEL_NG + c) * VSA_REACTION_WHEEL_NU;
+                const vsa_reaction_wheel_real *block = ws->gbl + (VSA_REACTION_WHEEL_BLOCK_OF(i, l) * VSA_REACTION_WHEEL_NG + c) * VSA_REACTION_WHEEL_NU;
                 for (b = 0; b < VSA_REACTION_WHEEL_NU; ++b) {
                     acc += block[b] * x[l * VSA_REACTION_WHEEL_NU + b];
                 }

@@ -1,0 +1,141 @@
+"""Mode "ltv" in the generated C against its numpy reference (slmpcgen/ltv.py), stage by stage.
+
+At seeded points of every example, cold (no plan) and warm (a random plan around the point):
+the operating points (xbar, ubar), the output and constraint blocks and free responses, and the
+condensed QP equal :func:`slmpcgen.ltv.build_ltv_qp` to 1e-10 relative (the issue's bound; the
+same sums in another order, measured ~5e-15). The plan a C step leaves equals the reference's
+:func:`~slmpcgen.ltv.plan_from` of the same solution. Closed loop on VSA: the generated LTV
+controller tracks as its reference (psi RMSE within 1e-3 deg) and better than SLMPC.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from conftest import EXAMPLE_MODELS, EXAMPLES, example, random_points, reference_closed_loop
+
+from slmpcgen.cli import main
+from slmpcgen.emit import generate
+from slmpcgen.layout import make_layout
+from slmpcgen.loader import GeneratedController
+from slmpcgen.ltv import LtvReferenceController, Plan, build_ltv_qp, plan_from
+from slmpcgen.reference import OSQP_INFTY
+from slmpcgen.simulate import initial_conditions, load_reference, simulate
+from slmpcgen.spec import load_spec
+
+#: Relative to each array's largest finite entry (the issue: 1e-10).
+RTOL = 1e-10
+
+
+def _rel(ours: np.ndarray, ref: np.ndarray) -> float:
+    ref = np.clip(ref, -OSQP_INFTY, OSQP_INFTY)
+    finite = np.abs(ref) < OSQP_INFTY
+    scale = max(float(np.abs(ref[finite]).max(initial=0.0)), 1e-300)
+    return float(np.abs(ours - ref).max(initial=0.0)) / scale
+
+
+@pytest.fixture(scope="module", params=EXAMPLE_MODELS)
+def built(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+          ) -> tuple[str, GeneratedController]:
+    name = str(request.param)
+    spec, _ = example(name)
+    root = tmp_path_factory.mktemp(f"ltv_{name}")
+    folder = generate(spec, root / spec.name, mode="ltv").folder
+    return name, GeneratedController(folder, root / "build")
+
+
+def test_ltv_stages_match_the_reference(built: tuple[str, GeneratedController]) -> None:
+    name, c = built
+    spec, model = example(name)
+    layout = make_layout(spec)
+    n, nu, nx = layout.horizon, layout.nu, layout.nx
+    assert c.ltv
+    rng = np.random.default_rng(17)
+    worst = 0.0
+    for k, (x, u) in enumerate(random_points(name, 6, seed=18)):
+        preview = np.tile(model.outputs(x, u), (n, 1)) + rng.normal(size=(n, spec.ny)) * 0.05
+        plan = None
+        if k % 2:
+            steps = rng.normal(size=(n, nu)) * 0.02 * (1 + np.abs(u))
+            lower, upper = np.asarray(layout.u_lower), np.asarray(layout.u_upper)
+            plan = Plan(u=np.clip(u + np.cumsum(steps, axis=0), lower, upper))
+        points, _, _, pred, qp = build_ltv_qp(layout, model, x, u, preview, plan)
+        c.reset(u)
+        c.set_plan(None if plan is None else plan.u)
+        ours = c.condense(x, preview, layout.p_pattern(), layout.a_pattern())
+        checks = {
+            "xbar": (c._ws("xbar", n * nx, (n, nx)), points.x),
+            "ubar": (c._ws("ubar", n * nu, (n, nu)), points.u),
+            "xfree": (c._ws("xfree", n * nx, (n, nx)), pred.x_free),
+            "yerr": (c._ws("yerr", n * spec.ny, (n, spec.ny)), pred.y_free - preview),
+            **{f: (getattr(ours, f), getattr(qp, f)) for f in ("P", "q", "A", "l", "u")},
+        }
+        if layout.ng:
+            checks["gfree"] = (c._ws("gfree", n * layout.ng, (n, layout.ng)), pred.g_free)
+        ybl = c._ws("ybl", c.n_blocks * spec.ny * nu).reshape(c.n_blocks, spec.ny, nu)
+        for i in range(1, n + 1):
+            for l in range(i):
+                checks[f"Y[{i},{l}]"] = (ybl[c.block_of(i, l)], pred.y_blocks[i - 1, l])
+        for what, (a, b) in checks.items():
+            err = _rel(np.asarray(a), np.asarray(b))
+            worst = max(worst, err)
+            assert err <= RTOL, (name, k, what, err)
+    print(f"\n{name}: LTV C vs reference, worst relative error {worst:.2e}")
+
+
+def test_the_plan_a_step_leaves(built: tuple[str, GeneratedController]) -> None:
+    name, c = built
+    spec, model = example(name)
+    layout = make_layout(spec)
+    x, u = initial_conditions(spec)  # a feasible point of every example
+    preview = np.tile(model.outputs(x, u) + 0.01, (layout.horizon, 1))
+    c.reset(u)
+    assert c.plan() is None  # init: no plan, the first step is cold
+    out = c.step(x, preview)
+    assert out.status == "solved"
+    du = c._ws("du", layout.n_var)[: layout.n_du]
+    expected = plan_from(du, u, np.asarray(layout.u_lower), np.asarray(layout.u_upper))
+    plan = c.plan()
+    assert plan is not None
+    np.testing.assert_allclose(plan, expected.u, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out.u, plan[0], rtol=0, atol=1e-12)
+
+
+def test_ltv_closed_loop_tracks_like_its_reference_and_beats_slmpc(tmp_path: Path) -> None:
+    spec, model = example("vsa_reaction_wheel")
+    reference = load_reference(EXAMPLES / "vsa_reference_16s.csv", spec, None)
+    x0, u0 = initial_conditions(spec)
+    folder = generate(spec, tmp_path / spec.name, mode="ltv").folder
+    ours = simulate(spec, model, GeneratedController(folder, tmp_path / "build"), reference,
+                    x0, u0)
+    theirs = simulate(spec, model, LtvReferenceController(spec, model=model), reference, x0, u0)
+    slmpc = reference_closed_loop("vsa_reaction_wheel", "vsa_reference_16s.csv")
+    ltv_c, ltv_ref, sl = (float(np.degrees(r.metrics.rmse[0])) for r in (ours, theirs, slmpc))
+    print(f"\nVSA psi RMSE: LTV C {ltv_c:.4f} deg, LTV reference {ltv_ref:.4f} deg, "
+          f"SLMPC reference {sl:.4f} deg; LTV C step median "
+          f"{ours.metrics.step_seconds_median * 1e6:.0f} us (cffi)")
+    assert ours.metrics.failures == 0
+    assert abs(ltv_c - ltv_ref) <= 1e-3
+    assert ltv_c <= sl
+
+
+def test_mode_from_the_model_file_and_the_command_line(tmp_path: Path) -> None:
+    text = (EXAMPLES / "cartpole.yaml").read_text()
+    assert "\nmpc:\n" in text
+    model = tmp_path / "cartpole.yaml"
+    model.write_text(text.replace("\nmpc:\n", "\nmpc:\n  mode: ltv\n", 1))
+    assert load_spec(model).mpc.mode == "ltv"
+    runner = CliRunner()
+    for args, ltv in (([], "1"), (["--mode", "slmpc"], "0")):
+        out = tmp_path / f"out{ltv}"
+        result = runner.invoke(main, ["build", str(model), "-o", str(out), *args])
+        assert result.exit_code == 0, result.output
+        assert f"#define CARTPOLE_LTV {ltv} " in (out / "cartpole.h").read_text()
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(text.replace("\nmpc:\n", "\nmpc:\n  mode: nmpc\n", 1))
+    result = runner.invoke(main, ["check", str(bad)])
+    assert result.exit_code == 2
+    assert result.output.strip().endswith("mpc.mode: unknown mode 'nmpc' (allowed: slmpc, ltv)")
