@@ -266,5 +266,52 @@ def validate_command(model: str, points: int, seed: int, generated: str | None,
     sys.exit(0 if report.passed else 1)
 
 
+@main.command(name="compare")
+@click.argument("model", type=click.Path(dir_okay=False))
+@click.option("--reference", "reference_csv", required=True, type=click.Path(dir_okay=False),
+              help="CSV with a 't' column and one column per output.")
+@click.option("--duration", type=float, default=None, help="Seconds to simulate "
+              "(default: the whole reference).")
+@click.option("--figure", "figure_out", type=click.Path(dir_okay=False), default=None,
+              help="Write the outputs, constrained states and inputs of every run as PNG.")
+@click.option("--markdown", "markdown_out", type=click.Path(dir_okay=False), default=None,
+              help="Write the table as Markdown.")
+@click.option("--no-nmpc", is_flag=True, default=False,
+              help="Leave out the NMPC baseline (it needs CasADi: slmpcgen[nmpc]).")
+def compare_command(model: str, reference_csv: str, duration: float | None,
+                    figure_out: str | None, markdown_out: str | None, no_nmpc: bool) -> None:
+    """Closed loops of the generated SLMPC, the LTV controller and the NMPC baseline."""
+    from . import compare
+    from .casadi_model import NmpcUnavailableError
+
+    controllers = tuple(c for c in compare.CONTROLLERS if not (no_nmpc and c == "nmpc"))
+
+    def work() -> compare.CompareResult:
+        if figure_out is not None:
+            compare.require_matplotlib()
+        for out in (figure_out, markdown_out):
+            if out is not None:
+                compare.check_output(out)
+        try:
+            return compare.run_compare(model, reference_csv, duration, controllers,
+                                       progress=progress if sys.stderr.isatty() else None)
+        except NmpcUnavailableError as exc:
+            raise NmpcUnavailableError(f"{exc} (or leave the baseline out: --no-nmpc)") \
+                from None
+
+    def progress(label: str, steps: Iterable[int]) -> Iterator[int]:
+        with click.progressbar(steps, label=label, file=sys.stderr) as bar:
+            yield from bar
+
+    result = _run(work)
+    click.echo(compare.format_table(result))
+    if markdown_out is not None:
+        _run(lambda: compare.write_markdown(result, markdown_out))
+        click.echo(f"wrote {markdown_out}")
+    if figure_out is not None:
+        _run(lambda: compare.write_figure(result, figure_out))
+        click.echo(f"wrote {figure_out}")
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

@@ -1,0 +1,421 @@
+"""``slmpcgen compare``: SLMPC, LTV and the NMPC baseline on the same plant and reference.
+
+Every controller runs the closed loop of :func:`slmpcgen.simulate.simulate` from the model's
+``simulation`` initial condition against the same nonlinear plant and the same resampled
+reference, so the rows of the table differ only by the controller:
+
+* ``slmpc``: the generated C of the SLMPC mode (``mpc.mode: slmpc``), compiled and loaded with
+  cffi (:class:`slmpcgen.loader.GeneratedController`);
+* ``ltv``: the generated C of the LTV mode when :func:`slmpcgen.emit.generate` takes a ``mode``
+  (labelled ``LTV (generated C)``), otherwise its numpy reference
+  :class:`slmpcgen.ltv.LtvReferenceController` (``LTV (numpy reference)``);
+* ``nmpc``: the NMPC baseline :class:`slmpcgen.nmpc.NmpcController` (CasADi + IPOPT, the
+  optional extra ``slmpcgen[nmpc]``).
+
+The step time of each row is what :func:`~slmpcgen.simulate.simulate` measures around
+``controller.step``, i.e. what a Python user of that controller waits for: for the generated C
+the cffi call (argument conversion included, so it is an upper bound of the C step itself, which
+``slmpcgen bench`` times without Python); for the numpy reference the Python step; for the NMPC
+the IPOPT call plus CasADi's evaluations and the warm-start shift. :data:`TIMED` says which.
+
+The figure (:func:`write_figure`, matplotlib with the Agg backend) has the panels of the paper's
+Fig. 3, generically: one per output with its reference, one per constrained state that is not an
+output with its bounds, and one with the inputs. :func:`write_figure` returns the line data read
+back from the figure's axes after saving, so a test can check that what was plotted is the run
+in the table.
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+import tempfile
+import time
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import expr as ex
+from .casadi_model import INSTALL_HINT, import_casadi
+from .emit import OutputError, generate
+from .errors import SlmpcgenError
+from .layout import Array
+from .loader import GeneratedController
+from .ltv import LtvReferenceController
+from .numeric import NumericModel
+from .simulate import (
+    Controller,
+    Metrics,
+    SimulationResult,
+    initial_conditions,
+    load_reference,
+    simulate,
+)
+from .spec import ModelSpec, load_spec
+from .symbolic import build_symbolic
+
+#: The controllers :func:`run_compare` knows, in the order of the table.
+CONTROLLERS: tuple[str, ...] = ("slmpc", "ltv", "nmpc")
+#: Row labels (the LTV one depends on whether its generated C exists, see the module docstring).
+LABELS: dict[str, str] = {"slmpc": "SLMPC (generated C)", "ltv_c": "LTV (generated C)",
+                          "ltv_numpy": "LTV (numpy reference)", "nmpc": "NMPC (CasADi + IPOPT)"}
+#: What the step time of each kind of row measures.
+TIMED: dict[str, str] = {
+    "slmpc": "cffi call of <name>_step (argument conversion included)",
+    "ltv_c": "cffi call of <name>_step (argument conversion included)",
+    "ltv_numpy": "Python step (numpy + OSQP)",
+    "nmpc": "Python step (IPOPT via CasADi, warm-start shift included)",
+}
+#: Figure size: width, and height per panel [in]; resolution [dpi].
+FIGURE_WIDTH, PANEL_HEIGHT, FIGURE_DPI = 8.0, 2.0, 100
+
+Progress = Callable[[str, Iterable[int]], Iterator[int]]
+
+
+class FigureUnavailableError(SlmpcgenError):
+    """matplotlib (the figure's optional dependency) is not installed."""
+
+
+@dataclass(frozen=True)
+class ControllerRun:
+    """One controller's closed loop.
+
+    Attributes
+    ----------
+    key
+        ``"slmpc"``, ``"ltv"`` or ``"nmpc"``.
+    label
+        The row label (:data:`LABELS`).
+    timed
+        What its step times measure (:data:`TIMED`).
+    result
+        The closed loop.
+    setup_seconds
+        Wall time to make the controller (generate and compile the C, or build the NLP).
+    loop_seconds
+        Wall time of the closed loop, plant integration included.
+    """
+
+    key: str
+    label: str
+    timed: str
+    result: SimulationResult
+    setup_seconds: float
+    loop_seconds: float
+
+
+@dataclass(frozen=True)
+class CompareResult:
+    """The runs of one comparison, in the order asked for."""
+
+    spec: ModelSpec
+    reference_file: str
+    runs: tuple[ControllerRun, ...]
+
+    def run(self, key: str) -> ControllerRun:
+        """The run of controller ``key`` (KeyError when it was not run)."""
+        for run in self.runs:
+            if run.key == key:
+                return run
+        raise KeyError(key)
+
+
+def generated_ltv_available() -> bool:
+    """Whether :func:`slmpcgen.emit.generate` selects the formulation (``mode="ltv"``)."""
+    return "mode" in inspect.signature(generate).parameters
+
+
+def require_matplotlib() -> None:
+    """Raise :class:`FigureUnavailableError` (one line, with the install command) when
+    matplotlib is missing; called before the closed loops so a figure request fails fast."""
+    try:
+        importlib.import_module("matplotlib")
+    except ImportError:
+        raise FigureUnavailableError(
+            f"the figure needs matplotlib, which is not installed: {INSTALL_HINT}") from None
+
+
+def run_compare(spec_path: str | Path, reference_csv: str | Path, duration: float | None = None,
+                controllers: Sequence[str] = CONTROLLERS,
+                progress: Progress | None = None) -> CompareResult:
+    """Run each of ``controllers`` (a subset of :data:`CONTROLLERS`, in that order) in closed
+    loop on the model of ``spec_path`` and the reference of ``reference_csv`` up to
+    ``duration`` seconds (default: the whole reference).
+
+    ``progress(label, steps)``, when given, wraps each closed loop's steps (a progress bar).
+
+    Raises
+    ------
+    NmpcUnavailableError
+        ``nmpc`` is asked for and CasADi is not installed (raised before any run).
+    SlmpcgenError
+        The model or reference file is bad, the C does not build, the loop cannot continue.
+    """
+    unknown = [c for c in controllers if c not in CONTROLLERS]
+    if unknown or not controllers or len(set(controllers)) != len(controllers):
+        raise ValueError(f"controllers must be distinct names of {CONTROLLERS}, got "
+                         f"{tuple(controllers)}")
+    if "nmpc" in controllers:
+        import_casadi()  # fail before minutes of other runs
+    spec = load_spec(spec_path)
+    model = NumericModel(build_symbolic(spec))
+    reference = load_reference(reference_csv, spec, duration)
+    x0, u0 = initial_conditions(spec)
+    runs: list[ControllerRun] = []
+    with tempfile.TemporaryDirectory(prefix="slmpcgen-compare-") as tmp:
+        for key in (c for c in CONTROLLERS if c in controllers):
+            start = time.perf_counter()
+            kind, controller = _make(key, spec, model, Path(tmp))
+            made = time.perf_counter()
+            wrap = None if progress is None else \
+                (lambda steps, label=LABELS[kind]: progress(label, steps))
+            result = simulate(spec, model, controller, reference, x0, u0, progress=wrap)
+            runs.append(ControllerRun(key=key, label=LABELS[kind], timed=TIMED[kind],
+                                      result=result, setup_seconds=made - start,
+                                      loop_seconds=time.perf_counter() - made))
+    return CompareResult(spec=spec, reference_file=str(reference_csv), runs=tuple(runs))
+
+
+def _make(key: str, spec: ModelSpec, model: NumericModel, tmp: Path) -> tuple[str, Controller]:
+    """The controller ``key`` and its kind (a key of :data:`LABELS`)."""
+    if key == "nmpc":
+        from .nmpc import NmpcController
+
+        return "nmpc", NmpcController(spec)
+    if key == "ltv" and not generated_ltv_available():
+        return "ltv_numpy", LtvReferenceController(spec, model=model)
+    folder = tmp / key / spec.name
+    # The mode explicitly when generate takes it, so that a model file's own mpc.mode does
+    # not turn the SLMPC row into LTV; passed as a dict so that this also runs (and type
+    # checks) with a generate that has no ``mode``.
+    options: dict[str, Any] = {"mode": key} if generated_ltv_available() else {}
+    generate(spec, folder, **options)
+    return ("slmpc" if key == "slmpc" else "ltv_c"), GeneratedController(folder, tmp / key /
+                                                                         "build")
+
+
+# --- the table -------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Column:
+    """One number of each row: its header and how to read and format it."""
+
+    header: str
+    value: Callable[[ControllerRun], float]
+    fmt: str
+
+
+def columns(spec: ModelSpec) -> tuple[Column, ...]:
+    """The table's numbers, in order: per output RMSE and max |error| (the model's units), per
+    constraint and bounded input the largest violation on the plant, the steps not solved, and
+    the step time median, p90 and max [us]."""
+    def m(run: ControllerRun) -> Metrics:
+        return run.result.metrics
+
+    cols: list[Column] = []
+    for j, name in enumerate(spec.output_names):
+        cols.append(Column(f"{name} RMSE", _entry(lambda r: m(r).rmse, j), ".6g"))
+        cols.append(Column(f"{name} max |error|", _entry(lambda r: m(r).max_abs_error, j),
+                           ".6g"))
+    for j, c in enumerate(spec.constraints):
+        cols.append(Column(f"{c.name} max violation", _entry(lambda r: m(r).max_violation, j),
+                           ".3g"))
+    for j in spec.bounded_inputs:
+        cols.append(Column(f"{spec.inputs[j]} (input) max violation",
+                           _entry(lambda r: m(r).max_input_violation, j), ".3g"))
+    cols += [
+        Column("not solved", lambda r: float(r.result.metrics.failures), ".0f"),
+        Column("step median [us]", lambda r: r.result.metrics.step_seconds_median * 1e6, ".1f"),
+        Column("step p90 [us]", lambda r: r.result.metrics.step_seconds_p90 * 1e6, ".1f"),
+        Column("step max [us]", lambda r: r.result.metrics.step_seconds_max * 1e6, ".1f"),
+    ]
+    return tuple(cols)
+
+
+def _entry(values: Callable[[ControllerRun], tuple[float, ...]], index: int
+           ) -> Callable[[ControllerRun], float]:
+    """Entry ``index`` of a per-output/per-constraint metric."""
+    return lambda run: values(run)[index]
+
+
+def _header(result: CompareResult) -> str:
+    run = result.runs[0].result
+    duration = run.t[-1] if len(run.t) else 0.0
+    return (f"compare: {result.spec.name}, {len(run.t)} steps ({duration:g} s) of "
+            f"{result.reference_file}; errors and violations in the model's units, measured "
+            f"on the plant")
+
+
+def _speedups(result: CompareResult) -> list[str]:
+    """How many times faster the generated SLMPC's median step is than each other row's."""
+    try:
+        base = result.run("slmpc")
+    except KeyError:
+        return []
+    fast = base.result.metrics.step_seconds_median
+    return [f"median step: {base.label} {other.result.metrics.step_seconds_median / fast:.0f}x "
+            f"faster than {other.label}" for other in result.runs
+            if other.key != "slmpc" and fast > 0.0]
+
+
+def _notes(result: CompareResult) -> list[str]:
+    return [*(f"{run.label}: step time = {run.timed}; set-up {run.setup_seconds:.2f} s, closed "
+              f"loop {run.loop_seconds:.2f} s" for run in result.runs), *_speedups(result)]
+
+
+def format_table(result: CompareResult) -> str:
+    """The plain-text table ``slmpcgen compare`` prints: one row per number, one column per
+    controller (a terminal is narrower than one row per controller would be)."""
+    cols = columns(result.spec)
+    width = max(len(c.header) for c in cols) + 2
+    cell = max(14, *(len(run.label) + 2 for run in result.runs))
+    lines = [_header(result), "",
+             " " * width + "".join(f"{run.label:>{cell}}" for run in result.runs)]
+    for col in cols:
+        lines.append(f"{col.header:<{width}}" + "".join(
+            f"{format(col.value(run), col.fmt):>{cell}}" for run in result.runs))
+    statuses = [f"{run.label}: " + ", ".join(f"{s} {n}" for s, n in
+                                             run.result.metrics.status_counts)
+                for run in result.runs]
+    return "\n".join([*lines, "", "solver status: " + "; ".join(statuses), *_notes(result)])
+
+
+def to_markdown(result: CompareResult) -> str:
+    """The table as Markdown: one row per controller, the numbers of :func:`format_table`."""
+    cols = columns(result.spec)
+    lines = [_header(result), "",
+             "| controller | " + " | ".join(c.header.replace("|", "\\|") for c in cols) + " |",
+             "|---|" + "---:|" * len(cols)]
+    for run in result.runs:
+        lines.append(f"| {run.label} | " + " | ".join(format(c.value(run), c.fmt)
+                                                      for c in cols) + " |")
+    return "\n".join([*lines, "", *(f"- {note}" for note in _notes(result))]) + "\n"
+
+
+# --- the figure ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PlottedLine:
+    """One line of a panel as the figure holds it."""
+
+    label: str
+    x: Array
+    y: Array
+
+
+@dataclass(frozen=True)
+class Panel:
+    """One panel (axes) of the figure."""
+
+    title: str
+    ylabel: str
+    lines: tuple[PlottedLine, ...]
+
+
+@dataclass(frozen=True)
+class FigureData:
+    """What :func:`write_figure` wrote: the file and the panels read back from its axes."""
+
+    path: Path
+    panels: tuple[Panel, ...]
+
+
+def constrained_states(spec: ModelSpec) -> tuple[str, ...]:
+    """States with a constraint that are not an output (an output named like the state or
+    defined as the bare state): the panels with bounds."""
+    shown = set(spec.output_names) | {e.id for _, e in spec.outputs if isinstance(e, ex.Name)}
+    return tuple(c.name for c in spec.constraints if c.kind == "state" and c.name not in shown)
+
+
+def write_figure(result: CompareResult, path: str | Path) -> FigureData:
+    """Write the comparison figure as PNG (Agg, matplotlib's default style, no metadata: the
+    same run gives the same bytes) and return the plotted data.
+
+    Panels: each output with its reference (the first run's, which every run shares), each
+    constrained state that is not an output with its finite bounds, and all inputs (zero-order
+    hold steps). Colours are per controller; in the input panel the line style is per input.
+    """
+    require_matplotlib()
+    import matplotlib.style
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    spec = result.spec
+    states = constrained_states(spec)
+    n_panels = spec.ny + len(states) + 1
+    target = Path(path)
+    styles = ("-", "--", ":", "-.")
+    with matplotlib.style.context("default"):
+        fig = Figure(figsize=(FIGURE_WIDTH, PANEL_HEIGHT * n_panels + 0.6), dpi=FIGURE_DPI,
+                     layout="constrained")
+        FigureCanvasAgg(fig)
+        axes = fig.subplots(n_panels, 1, sharex=True, squeeze=False)[:, 0]
+        first = result.runs[0].result
+        t = first.t
+        for j, name in enumerate(spec.output_names):
+            ax = axes[j]
+            ax.plot(t, first.r[:, j], "k--", linewidth=1.0, label="reference")
+            for i, run in enumerate(result.runs):
+                ax.plot(run.result.t, run.result.y[:, j], color=f"C{i}", linewidth=1.0,
+                        label=run.label)
+            ax.set_title(f"output {name}")
+            ax.set_ylabel(name)
+        for j, name in enumerate(states):
+            ax = axes[spec.ny + j]
+            index = spec.states.index(name)
+            for i, run in enumerate(result.runs):
+                ax.plot(run.result.t, run.result.x[:, index], color=f"C{i}", linewidth=1.0,
+                        label=run.label)
+            bound = next(c.bound for c in spec.constraints if c.name == name)
+            for side, value in (("lower", bound.lower), ("upper", bound.upper)):
+                if value is not None:
+                    ax.plot([t[0], t[-1]], [value, value], color="r", linestyle=":",
+                            linewidth=1.0, label=f"{side} bound")
+            ax.set_title(f"constrained state {name}")
+            ax.set_ylabel(name)
+        ax = axes[-1]
+        for i, run in enumerate(result.runs):
+            for k, name in enumerate(spec.inputs):
+                ax.step(run.result.t, run.result.u[:, k], where="post", color=f"C{i}",
+                        linestyle=styles[k % len(styles)], linewidth=1.0,
+                        label=f"{name} {run.label}")
+        ax.set_title("inputs " + ", ".join(spec.inputs))
+        ax.set_ylabel("input")
+        ax.set_xlabel("t [s]")
+        for ax in axes:
+            ax.grid(True, linewidth=0.3)
+            ax.legend(loc="upper right", fontsize="x-small",
+                      ncol=len(result.runs) if ax is axes[-1] else 2)
+        try:
+            fig.savefig(target, format="png", metadata={"Software": None})
+        except OSError as exc:
+            raise OutputError(f"{target}: cannot write the figure ({exc.strerror})") from None
+        panels = tuple(
+            Panel(title=ax.get_title(), ylabel=ax.get_ylabel(), lines=tuple(
+                PlottedLine(label=str(line.get_label()),
+                            x=np.asarray(line.get_xdata(), dtype=float),
+                            y=np.asarray(line.get_ydata(), dtype=float))
+                for line in ax.get_lines()))
+            for ax in axes)
+    return FigureData(path=target, panels=panels)
+
+
+def check_output(path: str | Path) -> None:
+    """:class:`OutputError` unless ``path``'s folder exists (checked before the closed loops,
+    so that a typo does not cost the minutes of an NMPC run)."""
+    folder = Path(path).parent
+    if not folder.is_dir():
+        raise OutputError(f"{path}: the folder {folder} does not exist")
+
+
+def write_markdown(result: CompareResult, path: str | Path) -> None:
+    """Write :func:`to_markdown` to ``path`` (:class:`OutputError` when it cannot)."""
+    try:
+        Path(path).write_text(to_markdown(result), encoding="utf-8")
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot write the table ({exc.strerror})") from None
