@@ -25,6 +25,7 @@ How the numbers are made:
 
 from __future__ import annotations
 
+import dataclasses
 import datetime
 import math
 import os
@@ -47,9 +48,18 @@ import scipy
 
 from . import __version__
 from .cbuild import render
-from .emit import folder_backend, folder_sources, generate, workspace_bytes
+from .creal import PRECISION_OF, Real
+from .emit import (
+    folder_backend,
+    folder_mode,
+    folder_real,
+    folder_sources,
+    generate,
+    workspace_bytes,
+)
 from .errors import BuildError, ReferenceFileError, SlmpcgenError
 from .layout import Array, make_layout
+from .ltv import LtvReferenceController, LtvStepResult
 from .numeric import NumericModel
 from .osqp_backend import OSQP_INCLUDES, _static_bytes
 from .reference import CondensedQP, ReferenceController, StepResult
@@ -257,6 +267,8 @@ class BenchResult:
     max_input_deviation: float
     recording: Recording
     replay: CReplay
+    precision: str = "double"
+    mode: str = "slmpc"
 
     def row(self, label: str) -> Percentiles:
         """The statistics of the row named ``label``."""
@@ -323,18 +335,18 @@ def truncate(reference: Reference, steps: int | None) -> Reference:
 class _Recorder:
     """A reference controller that records what every step received and took."""
 
-    def __init__(self, inner: ReferenceController) -> None:
+    def __init__(self, inner: ReferenceController | LtvReferenceController) -> None:
         self.inner = inner
         self.x: list[Array] = []
         self.preview: list[Array] = []
         self.u_prev: list[Array] = []
         self.seconds: list[float] = []
-        self.results: list[StepResult] = []
+        self.results: list[StepResult | LtvStepResult] = []
 
     def reset(self, u_prev: Array) -> None:
         self.inner.reset(u_prev)
 
-    def step(self, x: Array, preview: Array) -> StepResult:
+    def step(self, x: Array, preview: Array) -> StepResult | LtvStepResult:
         self.x.append(np.array(x, dtype=float))
         self.preview.append(np.array(preview, dtype=float))
         self.u_prev.append(self.inner.u_prev.copy())
@@ -355,8 +367,16 @@ def closed_loop_qps(spec: ModelSpec, model: NumericModel,
     return tuple(r.qp for r in recorder.results)
 
 
+def reference_controller(spec: ModelSpec, model: NumericModel,
+                         mode: str = "slmpc") -> ReferenceController | LtvReferenceController:
+    """The numpy reference of the generated controller's mode."""
+    if mode == "ltv":
+        return LtvReferenceController(spec, model=model)
+    return ReferenceController(spec, model=model)
+
+
 def record(spec: ModelSpec, model: NumericModel, reference: Reference, repeat: int = 1,
-           progress: Progress | None = None) -> Recording:
+           progress: Progress | None = None, mode: str = "slmpc") -> Recording:
     """Run the reference closed loop on ``reference`` and record every step, then replay the
     recorded steps ``repeat - 1`` times through a fresh reference controller for more timings.
 
@@ -376,7 +396,7 @@ def record(spec: ModelSpec, model: NumericModel, reference: Reference, repeat: i
     Recording
     """
     x0, u0 = initial_conditions(spec)
-    recorder = _Recorder(ReferenceController(spec, model=model))
+    recorder = _Recorder(reference_controller(spec, model, mode))
     simulate(spec, model, recorder, reference, x0, u0, progress=progress)
     recording = Recording(
         u_init=np.array(u0, dtype=float), x=np.array(recorder.x),
@@ -385,11 +405,12 @@ def record(spec: ModelSpec, model: NumericModel, reference: Reference, repeat: i
         iterations=np.array([r.iterations for r in recorder.results]),
         statuses=tuple(r.status for r in recorder.results),
         seconds=np.array([recorder.seconds]))
-    replays = [replay_reference(spec, model, recording) for _ in range(repeat - 1)]
+    replays = [replay_reference(spec, model, recording, mode) for _ in range(repeat - 1)]
     return replace(recording, seconds=np.vstack([recording.seconds, *replays]))
 
 
-def replay_reference(spec: ModelSpec, model: NumericModel, recording: Recording) -> Array:
+def replay_reference(spec: ModelSpec, model: NumericModel, recording: Recording,
+                     mode: str = "slmpc") -> Array:
     """Time the reference controller on the recorded steps (previous input set each step, the
     OSQP warm start carried over as in the closed loop).
 
@@ -398,7 +419,7 @@ def replay_reference(spec: ModelSpec, model: NumericModel, recording: Recording)
     Array
         ``(steps,)``: seconds of each ``ReferenceController.step``.
     """
-    controller = ReferenceController(spec, model=model)
+    controller = reference_controller(spec, model, mode)
     controller.reset(recording.u_init)
     seconds = np.zeros(recording.steps)
     for k in range(recording.steps):
@@ -630,7 +651,8 @@ def describe_machine(cc: Sequence[str]) -> Machine:
 
 def run_bench(model_file: str | Path, reference_file: str | Path | None = None,
               steps: int | None = None, repeat: int = 3, generated: str | Path | None = None,
-              progress: Progress | None = None, backend: Backend | None = None) -> BenchResult:
+              progress: Progress | None = None, backend: Backend | None = None,
+              real: Real | None = None, mode: str | None = None) -> BenchResult:
     """Measure the generated C controller of ``model_file`` against the reference controller.
 
     Parameters
@@ -673,26 +695,31 @@ def run_bench(model_file: str | Path, reference_file: str | Path | None = None,
     cc = compiler_command()
     machine = describe_machine(cc)
     numeric = NumericModel(build_symbolic(spec))
-    recording = record(spec, numeric, reference, repeat, progress)
+    chosen = folder_mode(folder, spec.name) if folder is not None else (mode or spec.mpc.mode)
+    recording = record(spec, numeric, reference, repeat, progress, chosen)
     layout = make_layout(spec)
     with tempfile.TemporaryDirectory(prefix="slmpcgen-bench-") as tmp:
         if folder is None:
             folder = Path(tmp) / spec.name
-            made = generate(spec, folder, backend=backend)
+            made = generate(spec, folder, real=real, backend=backend, mode=mode)
             ws_bytes, solver_bytes = made.workspace_bytes, made.solver_bytes
         else:
             # the numbers generate reports, from the same functions
             used = folder_backend(folder, spec.name)
-            ws_bytes = workspace_bytes(spec, layout, "double", used)
-            solver_bytes = _static_bytes(folder / "osqp" / f"{spec.name}_osqp_workspace.c") \
+            ws_bytes = workspace_bytes(spec, layout, folder_real(folder, spec.name), used,
+                                       folder_mode(folder, spec.name))
+            solver_bytes = _static_bytes(folder / "osqp" / f"{spec.name}_osqp_workspace.c",
+                                         folder_real(folder, spec.name)) \
                 if used == "osqp" else 0
         exe = build_harness(folder, spec.name, Path(tmp) / "build", cc)
         data = Path(tmp) / "recording.bin"
         write_recording(data, recording)
         replay = replay_c(exe, data, recording.steps, spec.nu, repeat)
         used = folder_backend(folder, spec.name)
-    return summarize(spec, str(model_file), str(reference_path), recording, replay, machine,
-                     ws_bytes, solver_bytes, used)
+        built = (PRECISION_OF[folder_real(folder, spec.name)], folder_mode(folder, spec.name))
+    result = summarize(spec, str(model_file), str(reference_path), recording, replay, machine,
+                       ws_bytes, solver_bytes, used)
+    return dataclasses.replace(result, precision=built[0], mode=built[1])
 
 
 def summarize(spec: ModelSpec, model_file: str, reference_file: str, recording: Recording,
@@ -744,6 +771,10 @@ def format_table(result: BenchResult) -> str:
         f"bench: {result.model}, {result.steps} steps ({duration:g} s) of "
         f"{result.reference_file}, {result.repeat} replay{'s' if result.repeat != 1 else ''}"
         f" of each, per-step minimum",
+        f"controller: backend {result.backend}, {result.precision}, mode {result.mode}"
+        + ("  (ltv: C condense includes the N interval linearizations and discretizations; "
+           "C linearize/discretize are the single-point stages, not part of the step)"
+           if result.mode == "ltv" else ""),
         f"QP: {result.n_var} variables, {result.n_con} constraint rows; static RAM: workspace "
         f"{result.workspace_bytes} B + solver data {result.solver_bytes} B = {ram} B "
         f"({ram / 1024:.1f} KiB)",
@@ -751,7 +782,8 @@ def format_table(result: BenchResult) -> str:
         f"{m.date}",
         f"C: {m.compiler}; {m.compiler_command} {m.flags} (OSQP files: + their silencers); "
         f"clock_gettime(CLOCK_MONOTONIC), resolution {result.replay.clock_resolution_ns} ns",
-        f"reference: {m.python}; time.perf_counter around ReferenceController.step",
+        f"reference: {m.python}; time.perf_counter around "
+        f"{'LtvReferenceController' if result.mode == 'ltv' else 'ReferenceController'}.step",
         "C stages: one replay timing each stage; C step: a separate replay timing the whole "
         "step",
         "",

@@ -234,14 +234,18 @@ def metrics_table(spec: ModelSpec, result: SimulationResult,
               help="Benchmark this generated folder (default: generate into a temporary one).")
 @click.option("--backend", type=click.Choice(BACKEND_NAMES), default=None,
               help="QP solver to generate and time (default: the model file's).")
+@_precision_option
+@_mode_option
 def bench_command(model: str, reference_csv: str | None, steps: int | None, repeat: int,
-                  generated: str | None, backend: Backend | None) -> None:
+                  generated: str | None, backend: Backend | None, precision: str | None,
+                  mode: str | None) -> None:
     """Time one control step of the generated C, stage by stage, against the reference."""
     from .bench import format_table, run_bench
 
     show = sys.stderr.isatty()
     result = _run(lambda: run_bench(model, reference_csv, steps, repeat, generated,
-                                    progress=_progress if show else None, backend=backend))
+                                    progress=_progress if show else None, backend=backend,
+                                    real=_real(precision), mode=mode))
     click.echo(format_table(result))
 
 

@@ -309,6 +309,22 @@ def folder_backend(folder: Path, prefix: str) -> Backend:
     raise OutputError(f"{header}: no known solver backend is declared")
 
 
+_LTV_MACRO = re.compile(r"#define (\w+)_LTV ([01])\b")
+
+
+def folder_mode(folder: Path, prefix: str) -> str:
+    """The mode (``slmpc`` or ``ltv``) a generated folder was built with."""
+    header = folder / f"{prefix}.h"
+    try:
+        text = header.read_text(encoding="utf-8", errors="replace")
+    except OSError as exc:
+        raise OutputError(f"{header}: cannot read ({exc.strerror})") from None
+    for name, value in _LTV_MACRO.findall(text):
+        if name == prefix.upper():
+            return "ltv" if value == "1" else "slmpc"
+    return "slmpc"
+
+
 _REAL_TYPEDEF = re.compile(r"^typedef (double|float) (\w+)_real;", re.M)
 
 

@@ -53,6 +53,25 @@ def test_active_set_backend_is_timed_without_solver_data() -> None:
     assert "C status: solved 10;" in out
 
 
+def test_ltv_and_float_builds_are_timed_against_their_own_reference(tmp_path: Path) -> None:
+    """--mode ltv times the LTV controller against the numpy LTV reference; --precision float32
+    the float build (its workspace: half the double one)."""
+    spec, _ = example("cartpole")
+    code, out, err = _invoke(CARTPOLE, "--steps", "12", "--repeat", "1", "--mode", "ltv")
+    assert code == 0, out + err
+    assert "controller: backend active_set, double, mode ltv" in out
+    assert "around LtvReferenceController.step" in out
+    assert "C status: solved 12; reference status: solved 12" in out
+    made = generate(spec, tmp_path / "ltv" / spec.name, mode="ltv")
+    assert f"workspace {made.workspace_bytes} B" in out
+    code, out, err = _invoke(CARTPOLE, "--steps", "12", "--repeat", "1", "--precision",
+                             "float32")
+    assert code == 0, out + err
+    assert "controller: backend active_set, float32, mode slmpc" in out
+    made = generate(spec, tmp_path / "f32" / spec.name, real="float")
+    assert f"workspace {made.workspace_bytes} B" in out
+
+
 @pytest.fixture(scope="module")
 def vsa_folder(tmp_path_factory: pytest.TempPathFactory) -> Generated:
     spec, _ = example("vsa_reaction_wheel")
