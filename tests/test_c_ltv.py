@@ -30,11 +30,22 @@ from slmpcgen.spec import load_spec
 RTOL = 1e-10
 
 
-def _rel(ours: np.ndarray, ref: np.ndarray) -> float:
+def _rel(ours: np.ndarray, ref: np.ndarray, *terms: np.ndarray) -> float:
+    """Largest difference relative to the largest finite entry of ``ref`` or of the ``terms``
+    it is a difference of (q is ``Y'Q yf - Y'Q r``: near an equilibrium it is ~0 while its
+    terms are not, and its rounding is that of the terms, as in slmpcgen.validate)."""
     ref = np.clip(ref, -OSQP_INFTY, OSQP_INFTY)
     finite = np.abs(ref) < OSQP_INFTY
-    scale = max(float(np.abs(ref[finite]).max(initial=0.0)), 1e-300)
+    scale = max([float(np.abs(ref[finite]).max(initial=0.0)),
+                 *(float(np.abs(t).max(initial=0.0)) for t in terms), 1e-300])
     return float(np.abs(ours - ref).max(initial=0.0)) / scale
+
+
+def _q_terms(layout: object, pred: object, preview: np.ndarray) -> tuple[np.ndarray, ...]:
+    dense = pred.dense()  # type: ignore[attr-defined]
+    weights = np.tile(layout.output_weights, layout.horizon)  # type: ignore[attr-defined]
+    return (dense.Sy.T @ (weights * dense.y_free),
+            dense.Sy.T @ (weights * np.asarray(preview).reshape(-1)))
 
 
 @pytest.fixture(scope="module", params=EXAMPLE_MODELS)
@@ -139,3 +150,47 @@ def test_mode_from_the_model_file_and_the_command_line(tmp_path: Path) -> None:
     result = runner.invoke(main, ["check", str(bad)])
     assert result.exit_code == 2
     assert result.output.strip().endswith("mpc.mode: unknown mode 'nmpc' (allowed: slmpc, ltv)")
+
+
+class _Recorder:
+    """The LTV reference in a closed loop, keeping what each step saw and built."""
+
+    def __init__(self, inner: LtvReferenceController) -> None:
+        self.inner = inner
+        self.seen: list[tuple[np.ndarray, np.ndarray, np.ndarray, Plan | None, object]] = []
+
+    def reset(self, u_prev: np.ndarray) -> None:
+        self.inner.reset(u_prev)
+
+    def step(self, x: np.ndarray, preview: np.ndarray) -> object:
+        u_prev, plan = self.inner.u_prev.copy(), self.inner.plan
+        result = self.inner.step(x, preview)
+        self.seen.append((np.array(x), np.array(preview), u_prev, plan, result.qp))
+        return result
+
+
+def test_ltv_qp_at_recorded_closed_loop_states(tmp_path: Path) -> None:
+    """The issue's check: at states (and plans) of the reference LTV closed loop, through the
+    first transient with constraints active, the C's QP is the reference's to 1e-10."""
+    spec, model = example("vsa_reaction_wheel")
+    layout = make_layout(spec)
+    reference = load_reference(EXAMPLES / "vsa_reference_16s.csv", spec, 3.0)
+    x0, u0 = initial_conditions(spec)
+    recorder = _Recorder(LtvReferenceController(spec, model=model))
+    simulate(spec, model, recorder, reference, x0, u0)
+    folder = generate(spec, tmp_path / spec.name, mode="ltv").folder
+    c = GeneratedController(folder, tmp_path / "build")
+    worst, warm = 0.0, 0
+    for x, preview, u_prev, plan, qp in recorder.seen[::10]:
+        c.reset(u_prev)
+        c.set_plan(None if plan is None else plan.u)
+        warm += plan is not None
+        ours = c.condense(x, preview, layout.p_pattern(), layout.a_pattern())
+        pred = build_ltv_qp(layout, model, x, u_prev, preview, plan)[3]
+        for name in ("P", "q", "A", "l", "u"):
+            terms = _q_terms(layout, pred, preview) if name == "q" else ()
+            err = _rel(getattr(ours, name), getattr(qp, name), *terms)  # type: ignore[attr-defined]
+            worst = max(worst, err)
+            assert err <= RTOL, (name, err)
+    assert warm >= 25  # the plans of the closed loop, not cold starts
+    print(f"\nLTV QP at {len(recorder.seen[::10])} recorded states: worst {worst:.2e}")
