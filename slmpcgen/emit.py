@@ -296,13 +296,18 @@ def workspace_bytes(spec: ModelSpec, layout: QpLayout, real: Real, backend: Back
 _BACKEND_MACRO = re.compile(r"#define (\w+)_BACKEND_(\w+) 1")
 
 
-def folder_backend(folder: Path, prefix: str) -> Backend:
-    """The solver backend a generated folder was built with (declared in its header)."""
+def _header(folder: Path, prefix: str) -> tuple[Path, str]:
+    """A generated folder's header and its text (what it was built with is declared there)."""
     header = folder / f"{prefix}.h"
     try:
-        text = header.read_text(encoding="utf-8", errors="replace")
+        return header, header.read_text(encoding="utf-8", errors="replace")
     except OSError as exc:
         raise OutputError(f"{header}: cannot read ({exc.strerror})") from None
+
+
+def folder_backend(folder: Path, prefix: str) -> Backend:
+    """The solver backend a generated folder was built with (declared in its header)."""
+    header, text = _header(folder, prefix)
     for name, value in _BACKEND_MACRO.findall(text):
         if name == prefix.upper() and value.lower() in BACKEND_FILES:
             return cast(Backend, value.lower())
@@ -314,11 +319,7 @@ _LTV_MACRO = re.compile(r"#define (\w+)_LTV ([01])\b")
 
 def folder_mode(folder: Path, prefix: str) -> str:
     """The mode (``slmpc`` or ``ltv``) a generated folder was built with."""
-    header = folder / f"{prefix}.h"
-    try:
-        text = header.read_text(encoding="utf-8", errors="replace")
-    except OSError as exc:
-        raise OutputError(f"{header}: cannot read ({exc.strerror})") from None
+    _, text = _header(folder, prefix)
     for name, value in _LTV_MACRO.findall(text):
         if name == prefix.upper():
             return "ltv" if value == "1" else "slmpc"
@@ -330,11 +331,7 @@ _REAL_TYPEDEF = re.compile(r"^typedef (double|float) (\w+)_real;", re.M)
 
 def folder_real(folder: Path, prefix: str) -> Real:
     """The floating type a generated folder was built with (its header's ``<prefix>_real``)."""
-    header = folder / f"{prefix}.h"
-    try:
-        text = header.read_text(encoding="utf-8", errors="replace")
-    except OSError as exc:
-        raise OutputError(f"{header}: cannot read ({exc.strerror})") from None
+    header, text = _header(folder, prefix)
     for ctype, name in _REAL_TYPEDEF.findall(text):
         if name == prefix:
             return cast(Real, ctype)

@@ -153,6 +153,8 @@ from .reference import (
     Linearization,
     Prediction,
     ReferenceController,
+    check_qp_finite,
+    check_step_inputs,
     discretize,
     linearize,
     soften,
@@ -381,23 +383,16 @@ class LtvReferenceController:
         """One control step: ``preview`` holds the references at ``k+1..k+N`` (N x n_y)."""
         x = np.asarray(x, dtype=float)
         preview = np.asarray(preview, dtype=float)
-        if preview.shape != (self.layout.horizon, self.layout.ny):
-            raise ValueError(f"preview must be {self.layout.horizon} x {self.layout.ny}")
-        if not np.all(np.isfinite(x)) or not np.all(np.isfinite(preview)):
-            raise SimulationError("the measured state or the reference is not finite")
+        check_step_inputs(self.layout, x, preview)
         try:
             points, lins, discs, pred, qp = build_ltv_qp(self.layout, self.model, x,
                                                          self.u_prev, preview, self.plan)
         except np.linalg.LinAlgError:
             raise SimulationError("the mass matrix is singular at an operating point of the "
                                   "horizon") from None
-        for name in ("P", "q", "A", "l", "u"):
-            value = getattr(qp, name)
-            if np.any(np.isnan(value)) or (name in "PqA" and not np.all(np.isfinite(value))):
-                raise SimulationError(f"the QP array {name} is not finite (the model is "
-                                      "undefined at an operating point of the horizon)")
+        check_qp_finite(qp, "(the model is undefined at an operating point of the horizon)")
         start = time.perf_counter()
-        du, status, iterations = self._qp_solver._solve(qp)
+        du, status, iterations = self._qp_solver.solve_qp(qp)
         elapsed = time.perf_counter() - start
         u = np.clip(self.u_prev + du[: self.layout.nu], self.u_lower, self.u_upper)
         plan = plan_from(du[: self.layout.n_du], self.u_prev, self.u_lower, self.u_upper) \

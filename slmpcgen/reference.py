@@ -225,6 +225,22 @@ def csc_pattern(mask: Mask, values: Array) -> sparse.csc_matrix:
     return sparse.csc_matrix((values, rows, indptr), shape=mask.shape)
 
 
+def check_step_inputs(layout: QpLayout, x: Array, preview: Array) -> None:
+    """A reference step's inputs: ``preview`` is ``N x n_y`` and both are finite."""
+    if preview.shape != (layout.horizon, layout.ny):
+        raise ValueError(f"preview must be {layout.horizon} x {layout.ny}")
+    if not np.all(np.isfinite(x)) or not np.all(np.isfinite(preview)):
+        raise SimulationError("the measured state or the reference is not finite")
+
+
+def check_qp_finite(qp: CondensedQP, where: str) -> None:
+    """No NaN in the QP and finite ``P``, ``q``, ``A`` (bounds may be infinite)."""
+    for name in ("P", "q", "A", "l", "u"):
+        value = getattr(qp, name)
+        if np.any(np.isnan(value)) or (name in "PqA" and not np.all(np.isfinite(value))):
+            raise SimulationError(f"the QP array {name} is not finite {where}")
+
+
 class ReferenceController:
     """Stateful reference controller: remembers the last input and OSQP's warm start.
 
@@ -266,27 +282,22 @@ class ReferenceController:
         """One control step: ``preview`` holds the references at ``k+1..k+N`` (N x n_y)."""
         x = np.asarray(x, dtype=float)
         preview = np.asarray(preview, dtype=float)
-        if preview.shape != (self.layout.horizon, self.layout.ny):
-            raise ValueError(f"preview must be {self.layout.horizon} x {self.layout.ny}")
-        if not np.all(np.isfinite(x)) or not np.all(np.isfinite(preview)):
-            raise SimulationError("the measured state or the reference is not finite")
+        check_step_inputs(self.layout, x, preview)
         try:
             lin, disc, pred, qp = self.build_qp(x, preview)
         except np.linalg.LinAlgError:
             raise SimulationError("the mass matrix is singular at the measured state") from None
-        for name in ("P", "q", "A", "l", "u"):
-            value = getattr(qp, name)
-            if np.any(np.isnan(value)) or (name in "PqA" and not np.all(np.isfinite(value))):
-                raise SimulationError(f"the QP array {name} is not finite at the measured state "
-                                      "(the model is undefined there)")
+        check_qp_finite(qp, "at the measured state (the model is undefined there)")
         start = time.perf_counter()
-        du, status, iterations = self._solve(qp)
+        du, status, iterations = self.solve_qp(qp)
         elapsed = time.perf_counter() - start
         u = np.clip(self.u_prev + du[: self.layout.nu], self.u_lower, self.u_upper)
         self.u_prev = u
         return StepResult(lin, disc, pred, qp, du, status, iterations, u.copy(), elapsed)
 
-    def _solve(self, qp: CondensedQP) -> tuple[Array, str, int]:
+    def solve_qp(self, qp: CondensedQP) -> tuple[Array, str, int]:
+        """Solve ``qp`` with this controller's OSQP (set up at the first call, then updated and
+        warm-started): the solution (zeros when unusable), OSQP's status and iterations."""
         px = csc_values(qp.P, self._p_mask)
         ax = csc_values(qp.A, self._a_mask)
         low = np.maximum(qp.l, -OSQP_INFTY)
