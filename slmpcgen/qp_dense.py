@@ -17,16 +17,28 @@ the active constraints, dropping an active constraint whenever its multiplier wo
 negative (a "partial step"). Every row side is turned into ``n'x >= b``: the lower side is
 ``a'x >= lb`` (``n = a``), the upper side ``-a'x >= -ub`` (``n = -a``).
 
-The factorization is kept as in the paper's Section 4: ``J = L^-T`` (``H = L L'``) and an upper
+A warm start (the previous active set of a sequence of similar QPs) is a hot start: its rows are
+factorized at once as equalities, which costs only the rotations of the factor updates, and
+rows whose multiplier comes out negative are dropped until the point is dual feasible, a valid
+start of the method. Adding them one by one by primal-dual steps would cost a full iteration
+each (the step direction, the ratio test, the refresh of ``x`` and ``u``) and would try only the
+rows violated at the moment they are reached, so that the others come back later through the
+main loop.
+
+The factorization is kept as in the paper's Section 4, ``J J' = H^-1`` and an upper
 triangular ``R`` with ``J' N = [R; 0]`` for the matrix ``N`` of active normals, both updated with
-Givens rotations. Here ``J`` is stored transposed (``Jt``, its rows are the columns of ``J``),
-the layout of the C code, so this module can be compared with it step for step:
+Givens rotations. ``H = V'V`` is factorized from the last variable to the first, so that
+``J = V^-1`` is lower triangular: the C skips the structural zeros of ``J`` that this gives (and
+that the rotations keep) in its products and rotations, which only leaves out exact zeros; this
+module computes the dense products. Here ``J`` is stored transposed (``Jt``, its rows are the
+columns of ``J``), the layout of the C code, so this module can be compared with it step for step:
 :func:`render_qp_dense` renders the C templates ``qp_dense.h.j2`` and ``qp_dense.c.j2``, which
 carry out the same operations in the same order, with the same tolerances and tie-breaks.
 
 Active set encoding (shared with the C): the upper side of row ``i`` is ``i``, the lower side
 ``-(i + 1)`` (:func:`encode_side`, :func:`decode_side`). An equality row is active on the side
-its residual had when it was added; its multiplier is free.
+its residual had when it was added (or that its warm-start code names); its multiplier is
+free.
 """
 
 from __future__ import annotations
@@ -155,12 +167,16 @@ class _DualActiveSet:
         self.norms = np.sqrt(np.einsum("ij,ij->i", A, A))
         self.max_iter = max_iter
         self.iterations = 0
-        L = np.linalg.cholesky(H)  # raises LinAlgError when H is not positive definite
-        # The unconstrained minimum -H^-1 g = -J J'g with J'g = L^-1 g (two triangular solves;
-        # the C inverts L only when a first row is added).
-        self.jtg = scipy.linalg.solve_triangular(L, g, lower=True)  # J'g, rotated along with J
-        self.x = -scipy.linalg.solve_triangular(L.T, self.jtg)
-        self.Jt = scipy.linalg.solve_triangular(L, np.eye(self.n), lower=True)  # J' = L^-1
+        # H = V'V with V lower triangular: the Cholesky factorization taken from the last
+        # variable to the first (that of H reversed, reversed back), so that J = V^-1 is lower
+        # triangular and J' upper triangular (see the C's lo). Raises LinAlgError when H is not
+        # positive definite.
+        V = np.linalg.cholesky(H[::-1, ::-1]).T[::-1, ::-1]
+        # The unconstrained minimum -H^-1 g = -J J'g with J'g = V^-T g (two triangular solves;
+        # the C inverts V only when a first row is added).
+        self.jtg = scipy.linalg.solve_triangular(V, g, lower=True, trans="T")  # J'g, rotated
+        self.x = -scipy.linalg.solve_triangular(V, self.jtg, lower=True)
+        self.Jt = scipy.linalg.solve_triangular(V, np.eye(self.n), lower=True).T  # J' = V^-T
         self.R = np.zeros((self.n, self.n))
         self.u = np.zeros(self.n)  # multipliers of the active rows, u >= 0 for inequalities
         self.active: list[int] = []  # codes, in the order of R's columns
@@ -174,10 +190,6 @@ class _DualActiveSet:
         if upper:
             return -self.A[row], -float(self.ub[row])
         return self.A[row].copy(), float(self.lb[row])
-
-    def tolerance(self, bound: float, row: int) -> float:
-        """The slack below which a row side counts as violated (see :data:`FEAS_TOL`)."""
-        return FEAS_TOL * (abs(bound) + float(self.norms[row]) * float(np.linalg.norm(self.x)))
 
     # ------------------------------------------------------------------ the method
 
@@ -222,12 +234,13 @@ class _DualActiveSet:
                 self.drop(drop)
                 continue
             self.append(code, d, t_added)
+            self.refresh()
             return None
 
     def append(self, code: int, d: Array, multiplier: float) -> None:
         """Add a column to the factors (paper, Section 4.1): rotate ``d`` from the bottom so
         that only ``d[:q+1]`` is nonzero, apply the rotations to the columns of ``J``, and append
-        ``d[:q+1]`` to ``R``."""
+        ``d[:q+1]`` to ``R``. ``x`` and ``u[:q]`` are left as they are (see :meth:`refresh`)."""
         q = len(self.active)
         for j in range(self.n - 1, q, -1):
             if d[j] != 0.0:
@@ -239,7 +252,6 @@ class _DualActiveSet:
         self.u[q] = multiplier
         self.active.append(code)
         self.side[decode_side(code)[0]] = 1 if code >= 0 else -1
-        self.refresh()
 
     def rotate_j(self, j: int, c: float, s: float) -> None:
         """Rotate columns ``j, j+1`` of ``J`` (rows of ``Jt``) and the entries of ``J'g``."""
@@ -257,6 +269,7 @@ class _DualActiveSet:
         ``N'x = b`` is ``R'w1 = b`` and ``Hx + g = N u`` is ``w2 = -J2'g``,
         ``R u = w1 + J1'g``; so ``x = J w`` and ``u`` cost two triangular solves and one
         product with ``J``, and errors no longer accumulate from one addition to the next.
+        The hot start (:meth:`hot`) computes its point the same way.
         """
         q = len(self.active)
         b = np.array([self.normal(code)[1] for code in self.active])
@@ -284,38 +297,13 @@ class _DualActiveSet:
         self.u[q - 1] = 0.0
         del self.active[k]
 
-    def violation(self, code: int, slack: float) -> tuple[float, float] | None:
-        """``(v, tie)`` of a row side: its normalized violation ``v = -slack / ||a||`` and the
-        tolerance in the same units, ``tie = tol / ||a||``; ``None`` when not violated. A zero
-        row that is violated (it is infeasible) gets ``v = inf``."""
-        row, _ = decode_side(code)
-        _, bound = self.normal(code)
-        tol = self.tolerance(bound, row)
-        if not slack < -tol:
-            return None
-        norm = float(self.norms[row])
-        return (-slack / norm, tol / norm) if norm > 0.0 else (math.inf, 0.0)
-
-    def candidates(self, row: int, ax: float) -> list[tuple[int, float]]:
-        """The violated sides of a row that are not active, lower side first, with their slack
-        ``n'x - b``."""
-        out: list[tuple[int, float]] = []
-        if self.equality[row]:
-            if self.side[row] == 0:
-                out.append((encode_side(row, False), ax - float(self.lb[row])))
-                out.append((encode_side(row, True), float(self.ub[row]) - ax))
-            return out
-        if self.has_lb[row] and self.side[row] != -1:
-            out.append((encode_side(row, False), ax - float(self.lb[row])))
-        if self.has_ub[row] and self.side[row] != 1:
-            out.append((encode_side(row, True), float(self.ub[row]) - ax))
-        return out
-
     def most_violated(self) -> int | None:
-        """The side with the largest normalized violation (:meth:`violation` of every
-        :meth:`candidates`, vectorized). One that exceeds the best so far by no more than its
-        own tolerance is a tie, which the lower row (then the lower side) wins, so that
-        rounding-level differences (duplicate rows) do not decide."""
+        """The inactive side with the largest normalized violation ``-slack / ||a_i||`` among
+        those violated beyond :data:`FEAS_TOL` (a violated zero row, which is infeasible, gets
+        ``inf``); ``None`` when none is. One that exceeds the best so far by no more than its
+        own tolerance (``tol / ||a_i||``) is a tie, which the lower row (then the lower side)
+        wins, so that rounding-level differences (duplicate rows) do not decide. An equality
+        row is a candidate on neither side once active."""
         ax = self.A @ self.x
         x_norm = float(np.linalg.norm(self.x))
         free = self.side == 0
@@ -340,15 +328,49 @@ class _DualActiveSet:
                 best, best_v = int(k), float(v_all[k])
         return None if best is None else encode_side(best // 2, best % 2 == 1)
 
-    def warm(self, code: int) -> QpStatus | None:
-        """Try one side of the previous active set: add it if violated."""
-        row, upper = decode_side(code)
-        ax = float(self.A[row] @ self.x)
-        for candidate, slack in self.candidates(row, ax):
-            if (self.equality[row] or decode_side(candidate)[1] == upper) and \
-                    self.violation(candidate, slack) is not None:
-                return self.add(candidate)
-        return None
+    def hot(self, warm: Sequence[int]) -> QpStatus | None:
+        """Hot start from the previous active set ``warm`` (tried in order).
+
+        Instead of adding its rows one by one by primal-dual steps, the factors are built for
+        all of them at once, as if they were equalities: every code naming a present bound of
+        a row not yet active, whose normal is independent of those before it (the test of
+        :meth:`add`), is appended by the rotations of :meth:`append` alone. ``x`` and ``u`` are
+        then the minimum and the multipliers subject to these rows as equalities
+        (:meth:`refresh`): a valid start of the dual method once every inequality multiplier is
+        ``>= 0``. While one is negative, the most negative in the units of its row
+        (``u_j ||a_j||``) is dropped and ``x``, ``u`` recomputed. Every append and every drop is
+        an iteration. Returns ``None`` or the ending status (``MAX_ITER``).
+        """
+        for code in warm:
+            if self.iterations >= self.max_iter:
+                break
+            row, upper = decode_side(code)
+            present = self.equality[row] or (self.has_ub[row] if upper else self.has_lb[row])
+            if self.side[row] != 0 or not present:
+                continue  # already active (a repeated code), or an absent bound
+            normal, _ = self.normal(code)
+            q = len(self.active)
+            d = self.Jt @ normal
+            if float(d[q:] @ d[q:]) <= DEP_TOL**2 * float(d @ d):
+                continue  # dependent on the rows before it (or a zero row)
+            self.append(code, d, 0.0)
+            self.iterations += 1
+        if not self.active:
+            return None
+        while True:
+            self.refresh()
+            drop, worst = -1, 0.0
+            for j, code in enumerate(self.active):
+                row = decode_side(code)[0]
+                v = float(self.u[j]) * float(self.norms[row])
+                if not self.equality[row] and v < worst:
+                    drop, worst = j, v
+            if drop < 0:
+                return None
+            if self.iterations >= self.max_iter:
+                return QpStatus.MAX_ITER
+            self.drop(drop)
+            self.iterations += 1
 
     def y(self) -> Array:
         """Multipliers in OSQP's sign convention (m entries)."""
@@ -375,8 +397,10 @@ def solve_qp_dual(H: Array, g: Array, A: Array, lb: Array, ub: Array,
     lb, ub
         Row bounds; ``|bound| >= 1e30`` (or infinite) is absent, ``lb_i == ub_i`` an equality.
     active
-        Warm start: codes (:func:`encode_side`) tried first, in order, each added by an
-        ordinary step when it is violated; codes naming an absent bound are skipped.
+        Warm start (:meth:`_DualActiveSet.hot`): codes (:func:`encode_side`), typically the
+        previous solve's active set, factorized in order as equalities (codes naming an absent
+        bound, an active row or a dependent normal are skipped), then rows with a negative
+        multiplier dropped; the method goes on from there.
     max_iter
         Bound on the number of constraint additions plus drops.
 
@@ -420,11 +444,11 @@ def solve_qp_dual(H: Array, g: Array, A: Array, lb: Array, ub: Array,
 
 
 def _run(state: _DualActiveSet, warm: Sequence[int]) -> QpStatus:
-    """Warm-start rows first, then the most violated row until none is left (Step 1)."""
-    for code in warm:
-        done = state.warm(code)
-        if done is not None:
-            return done
+    """The hot start from the warm rows, then the most violated row until none is left
+    (Step 1)."""
+    done = state.hot(warm)
+    if done is not None:
+        return done
     while True:
         chosen = state.most_violated()
         if chosen is None:

@@ -11,17 +11,19 @@ import osqp
 import pytest
 import scipy.sparse as sparse
 from conftest import (
+    EXAMPLES,
     example,
     random_points,
     vsa_closed_loop_against_reference,
 )
 
+from slmpcgen.bench import record
 from slmpcgen.emit import generate
-from slmpcgen.layout import make_layout
+from slmpcgen.layout import QpLayout, make_layout
 from slmpcgen.loader import GeneratedController
-from slmpcgen.qp_dense import QpStatus, kkt, solve_qp_dual
+from slmpcgen.qp_dense import QpStatus, decode_side, encode_side, kkt, solve_qp_dual
 from slmpcgen.reference import OSQP_INFTY, ReferenceController
-from slmpcgen.simulate import initial_conditions
+from slmpcgen.simulate import initial_conditions, load_reference
 
 NAMES = ("vsa_reaction_wheel", "cartpole", "sea_arm")
 
@@ -101,6 +103,61 @@ def test_vsa_closed_loop_matches_the_reference(built: dict[str, GeneratedControl
     assert dict(ours.metrics.status_counts) == {"solved": 1601}
     assert ours.metrics.max_input_violation == (0.0, 0.0, 0.0)
     assert max(ours.metrics.max_violation) <= 5e-3
+
+
+def shifted(layout: QpLayout, active: tuple[int, ...]) -> list[int]:
+    """The previous active set one step later, as the generated solver shifts it: a row of
+    step i becomes the row of step i - 1, the first step's rows leave (no soft constraints)."""
+    out = []
+    nb = len(layout.bounded_inputs)
+    for code in active:
+        row, upper = decode_side(code)
+        per_step, first = (layout.ng, 0) if row < layout.n_g_rows else (nb, layout.n_g_rows)
+        if row - first >= per_step:
+            out.append(encode_side(row - per_step, upper))
+    return out
+
+
+def test_hot_start_follows_the_twin_through_the_transients(
+        built: dict[str, GeneratedController]) -> None:
+    """The first 130 steps of the VSA closed loop (its first transient, at steps 79-116, keeps
+    up to 57 rows active), replayed from the reference's recorded states and previous inputs:
+    the generated controller, hot-started from its own previous active set shifted by one
+    step, takes the path of the numpy twin hot-started from the same shifted set on the
+    reference's QP: the same iterations and final active set every step, the first input to
+    1e-8 (the QPs agree to about 1e-10)."""
+    spec, model = example("vsa_reaction_wheel")
+    layout = make_layout(spec)
+    assert layout.n_soft == 0
+    steps = 130
+    reference = load_reference(EXAMPLES / "vsa_reference_16s.csv", spec,
+                               (steps - 1) * spec.mpc.sample_time)
+    recording = record(spec, model, reference)
+    c = built["vsa_reaction_wheel"]
+    c.reset(recording.u_init)
+    twin_active: tuple[int, ...] = ()
+    warm_sizes = []
+    for k in range(steps):
+        for i in range(spec.nu):
+            c.ws.u_prev[i] = recording.u_prev[k][i]
+        controller = ReferenceController(spec, model=model)
+        controller.reset(recording.u_prev[k])
+        *_, qp = controller.build_qp(recording.x[k], recording.preview[k])
+        warm = shifted(layout, twin_active)
+        twin = solve_qp_dual(qp.P, qp.q, qp.A, qp.l, qp.u, active=warm,
+                             max_iter=spec.solver.max_iter)
+        assert twin.status == QpStatus.OK, k
+        ours = c.step(recording.x[k], recording.preview[k])
+        assert ours.status == "solved", (k, ours)
+        assert ours.iterations == twin.iterations, (k, ours.iterations, twin.iterations)
+        assert tuple(c.ws.active[0:c.ws.n_active[0]]) == twin.active, k
+        expected = np.clip(recording.u_prev[k] + twin.x[: spec.nu], layout.u_lower,
+                           layout.u_upper)
+        width = np.maximum(np.abs(expected), 1.0)
+        assert np.all(np.abs(ours.u - expected) <= 1e-8 * width), (k, ours.u, expected)
+        twin_active = twin.active
+        warm_sizes.append(len(warm))
+    assert max(warm_sizes) >= 50  # the hot start carries most of the transient's rows
 
 
 @pytest.mark.parametrize("backend", ["osqp", "active_set"])

@@ -416,15 +416,146 @@ def test_ill_conditioned_random_qps(qp: CSolver) -> None:
 
 def test_random_qps_warm_started_from_their_solution(qp: CSolver) -> None:
     """Warm-started with its own active set (in order and reversed) a problem ends where it
-    started, and the C and the reference still agree step for step. (Not necessarily in fewer
-    steps: adding the rows in the warm order can force drops that the cold path avoided.)"""
+    started, in one iteration per row: the hot start factorizes them, no multiplier comes out
+    negative and no row is violated. The C and the reference agree step for step."""
     for p in random_problems(seed=1961, count=60):
         cold = qp.solve(p.H, p.g, p.A, p.lb, p.ub)
         for warm_set in (cold.active, cold.active[::-1]):
             ref = solve_qp_dual(p.H, p.g, p.A, p.lb, p.ub, active=warm_set)
             warm = qp.solve(p.H, p.g, p.A, p.lb, p.ub, active=warm_set)
             assert_same_path(warm, ref, p.label)
+            assert warm.active == warm_set and warm.iterations == len(warm_set), p.label
             assert scaled_gap(warm.x, cold.x) <= TOL_REFERENCE, p.label
+
+
+def test_rows_that_end_early(qp: CSolver) -> None:
+    """Rows zero after a random last entry, as the condensed MPC rows (the row of a step
+    involves the inputs up to that step) and with zeros inside: the C skips the columns of J
+    that are zero on such a row and starts its rotations at the row's last entry. The same
+    path as the reference, which multiplies densely, cold and hot-started from the active set
+    of a nearby problem; the KKT conditions."""
+    rng = np.random.default_rng(1990)
+    for p in random_problems(seed=1990, count=60):
+        n, m = p.g.size, p.A.shape[0]
+        ends = rng.integers(1, n + 1, size=m)
+        A = np.where(np.arange(n) < ends[:, None], p.A, 0.0)
+        A = np.where(rng.random(size=A.shape) < 0.2, 0.0, A)
+        # Feasible by construction again: the finite bounds around A x_f, equalities at it.
+        lb, ub = p.lb.copy(), p.ub.copy()
+        ax = A @ rng.normal(size=n)
+        for bound, sign in ((lb, -1.0), (ub, 1.0)):
+            finite = np.abs(bound) < QP_INFTY
+            bound[finite] = ax[finite] + sign * rng.exponential(size=int(finite.sum()))
+        equality = p.lb == p.ub
+        lb[equality] = ub[equality] = ax[equality]
+        q = Problem(p.H, p.g, A, lb, ub, f"{p.label} rows ending early")
+        cold = qp.solve(q.H, q.g, q.A, q.lb, q.ub)
+        assert cold.status == QpStatus.OK, q.label
+        assert_same_path(cold, solve_qp_dual(q.H, q.g, q.A, q.lb, q.ub), q.label)
+        assert_kkt(q, cold.x, cold.y, q.label)
+        nearby = qp.solve(q.H, q.g * 1.1, q.A, q.lb, q.ub)
+        warm = qp.solve(q.H, q.g, q.A, q.lb, q.ub, active=nearby.active)
+        assert_same_path(warm, solve_qp_dual(q.H, q.g, q.A, q.lb, q.ub,
+                                             active=nearby.active), q.label)
+        assert scaled_gap(warm.x, cold.x) <= TOL_REFERENCE, q.label
+
+
+def random_warm_codes(rng: np.random.Generator, p: Problem) -> list[int]:
+    """Up to n random side codes of ``p``: any row and side, so some name an absent bound,
+    repeat a row (same or other side) or are far from active at the solution."""
+    n, m = p.g.size, p.A.shape[0]
+    if m == 0:
+        return []
+    count = int(rng.integers(0, n + 1))
+    return [encode_side(int(rng.integers(0, m)), bool(rng.integers(0, 2))) for _ in range(count)]
+
+
+def test_hot_start_from_random_active_sets(qp: CSolver) -> None:
+    """Hot-started from random active sets, C and the reference take the same steps (the
+    appends, the drops of negative multipliers, the main loop) and end at the cold solution."""
+    rng = np.random.default_rng(1962)
+    for p in random_problems(seed=1962, count=60):
+        cold = qp.solve(p.H, p.g, p.A, p.lb, p.ub)
+        for trial in range(3):
+            warm_set = random_warm_codes(rng, p)
+            label = f"{p.label} warm {trial}"
+            ref = solve_qp_dual(p.H, p.g, p.A, p.lb, p.ub, active=warm_set)
+            warm = qp.solve(p.H, p.g, p.A, p.lb, p.ub, active=warm_set)
+            assert warm.status == QpStatus.OK, label
+            assert_same_path(warm, ref, label)
+            assert_kkt(p, warm.x, warm.y, label)
+            assert scaled_gap(warm.x, cold.x) <= TOL_REFERENCE, label
+
+
+def equality_minimum(p: Problem, codes: Sequence[int]) -> tuple[Array, Array]:
+    """``(x, u)``: the minimum subject to the sides ``codes`` as equalities and their
+    multipliers (``Hx + g = N u``, ``N'x = b``, n'x >= b form), by one dense KKT solve."""
+    n = p.g.size
+    normals, bounds = [], []
+    for code in codes:
+        row, upper = decode_side(code)
+        normals.append(-p.A[row] if upper else p.A[row])
+        bounds.append(-p.ub[row] if upper else p.lb[row])
+    N = np.array(normals).reshape(len(codes), n).T
+    k = np.block([[p.H, -N], [N.T, np.zeros((len(codes), len(codes)))]])
+    solution = np.linalg.solve(k, np.concatenate([-p.g, bounds]))
+    return solution[:n], solution[n:]
+
+
+def test_hot_start_point_is_the_minimum_on_the_warm_rows(qp: CSolver) -> None:
+    """Stopped right after the hot start, x is the minimum subject to the warm rows as
+    equalities, the multipliers are those of that KKT system (one dense solve, independent of
+    the factors), and a point with a negative multiplier loses the row whose u_j ||a_j|| is the
+    most negative. Well-conditioned problems (cond(H) <= 1e3, rows over 1e-1..1e1), rows in
+    general position: 1e-9 relative."""
+    rng = np.random.default_rng(1983)
+    dropped = kept = 0
+    for p in random_problems(seed=1984, count=80, log_cond=(0.0, 3.0), spread=1.0):
+        n, m = p.g.size, p.A.shape[0]
+        sides = [encode_side(i, upper) for i in range(m) for upper in (False, True)
+                 if abs((p.ub if upper else p.lb)[i]) < QP_INFTY]
+        if not sides:
+            continue
+        picked = rng.permutation(len(sides))[: int(rng.integers(1, n + 1))]
+        codes: list[int] = []
+        for j in picked:  # distinct rows, normals in general position
+            row = decode_side(sides[j])[0]
+            rows = [decode_side(c)[0] for c in codes] + [row]
+            if row not in rows[:-1] and np.linalg.matrix_rank(p.A[rows], tol=1e-6) == len(rows):
+                codes.append(sides[j])
+        if not codes:
+            continue
+        x, u = equality_minimum(p, codes)
+        c = qp.solve(p.H, p.g, p.A, p.lb, p.ub, active=codes, max_iter=len(codes))
+        label = f"{p.label}: after the appends"
+        assert_same_path(c, solve_qp_dual(p.H, p.g, p.A, p.lb, p.ub, active=codes,
+                                          max_iter=len(codes)), label)
+        assert c.active == tuple(codes), label
+        assert scaled_gap(c.x, x) <= 1e-9, f"{label}: {scaled_gap(c.x, x):.1e}"
+        y = np.zeros(m)
+        for j, code in enumerate(codes):
+            y[decode_side(code)[0]] = u[j] if code >= 0 else -u[j]
+        assert scaled_gap(c.y, y) <= 1e-9, f"{label}: y {scaled_gap(c.y, y):.1e}"
+        kept += 1
+        rows = [decode_side(code)[0] for code in codes]
+        negative = [j for j, row in enumerate(rows) if u[j] < 0 and p.lb[row] != p.ub[row]]
+        if not negative:
+            continue
+        # One more iteration: the drop, then x is the minimum on the other rows (and the main
+        # loop, if it is reached, stops before its first step).
+        norms = np.linalg.norm(p.A[rows], axis=1)
+        worst = min(negative, key=lambda j: float(u[j] * norms[j]))
+        rest = [code for j, code in enumerate(codes) if j != worst]
+        c = qp.solve(p.H, p.g, p.A, p.lb, p.ub, active=codes, max_iter=len(codes) + 1)
+        label = f"{p.label}: after one drop"
+        assert_same_path(c, solve_qp_dual(p.H, p.g, p.A, p.lb, p.ub, active=codes,
+                                          max_iter=len(codes) + 1), label)
+        assert c.active == tuple(rest), label
+        x_rest = equality_minimum(p, rest)[0] if rest else np.linalg.solve(p.H, -p.g)
+        assert scaled_gap(c.x, x_rest) <= 1e-9, f"{label}: {scaled_gap(c.x, x_rest):.1e}"
+        dropped += 1
+    # both paths are exercised (measured: 70 drops over 79 hot starts)
+    assert dropped >= 50 and kept >= 70, (dropped, kept)
 
 
 def test_infeasible_qps_are_reported_by_both(qp: CSolver) -> None:

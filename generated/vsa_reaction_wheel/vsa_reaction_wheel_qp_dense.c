@@ -10,12 +10,28 @@
  * x optimal for the active rows, with a "partial step" dropping an active row whenever its
  * multiplier would turn negative (the paper's Step 2).
  *
- * Factors (the paper's Section 4): H = L L', J = L^-T and R upper triangular with J'N = [R; 0]
+ * Factors (the paper's Section 4): J with J J' = H^-1 and R upper triangular with J'N = [R; 0]
  * for the matrix N of active normals; J1 and J2 are the first q and the last n - q columns of J.
  * J is kept transposed (jt, row j = column j of J, in H's storage) so that every update works on
  * contiguous rows. Adding a row rotates d = J'n from the bottom (Givens rotations, applied to
  * the columns of J) and appends d[0..q] to R; dropping one deletes its column of R and restores
  * the triangle with rotations of adjacent rows, applied to the same columns of J.
+ *
+ * Structure. H = V'V is factorized from the last variable to the first, so that J = V^-1 is
+ * lower triangular: column j of J starts with j zeros, and a rotation of columns j, j + 1
+ * leaves both zero before the first nonzero of either, which st->lo tracks; products with J and
+ * rotations skip those zeros (exact zeros: the results are those of the dense loops). The
+ * condensed MPC rows have the same shape: the row of a step involves the inputs up to that
+ * step only, the first entries of x. Then d = J'n is zero beyond the last nonzero of n in
+ * every column of J not yet rotated, and the rotations of an addition start there instead of
+ * at n - 1. On the VSA example this cuts the instructions of the rotations 3.5x.
+ *
+ * Warm start (hot). The previous active set is factorized at once as equalities (rotations
+ * only: no step, no ratio test, no refresh per row), x and u are computed from the factors, and
+ * rows with a negative multiplier are dropped until the point is dual feasible, a valid start
+ * of the method. Adding those rows by primal-dual steps instead cost a full iteration each and
+ * tried only the rows violated at the moment, the others coming back later through the main
+ * loop.
  *
  * slmpcgen/qp_dense.py is the numpy transcription of this file: same steps in the same order,
  * same tolerances and tie-breaks, so the two can be compared step for step.
@@ -62,7 +78,9 @@ typedef struct {
     vsa_reaction_wheel_qp_work *w;
     int max_iter;
     int iter;
-    int inverted; /* jt holds J' = L^-1 (else still L) */
+    int inverted; /* jt holds J' = V^-T (else still V) */
+    int nnz;      /* nonzeros of w->normal, listed in w->nz */
+    int lo[VSA_REACTION_WHEEL_QP_MAX_N]; /* row j of jt is zero before column lo[j] (once inverted) */
 } vsa_reaction_wheel_qp_state;
 
 static double vsa_reaction_wheel_qp_dot(int n, const double *a, const double *b)
@@ -121,44 +139,64 @@ static void vsa_reaction_wheel_qp_rotate(int n, double *restrict x, double *rest
     }
 }
 
-/* Rotate columns j, j + 1 of J (rows of jt) and the same entries of J'g. */
+/*
+ * Rotate columns j, j + 1 of J (rows of jt) and the same entries of J'g. Both rows are zero
+ * before column lo = min(lo[j], lo[j + 1]) and stay so: only columns lo..n-1 are rotated.
+ */
 static void vsa_reaction_wheel_qp_rotate_j(vsa_reaction_wheel_qp_state *st, int j, double c, double s)
 {
-    double *jtg = st->w->jtg;
+    vsa_reaction_wheel_qp_work *w = st->w;
+    double *jtg = w->jtg;
     const double a = jtg[j];
-    vsa_reaction_wheel_qp_rotate(st->n, st->jt + j * st->n, st->jt + (j + 1) * st->n, c, s);
+    const int n = st->n;
+    const int lo = st->lo[j] < st->lo[j + 1] ? st->lo[j] : st->lo[j + 1];
+    vsa_reaction_wheel_qp_rotate(n - lo, st->jt + j * n + lo, st->jt + (j + 1) * n + lo, c, s);
+    st->lo[j] = lo;
+    st->lo[j + 1] = lo;
     jtg[j] = c * a + s * jtg[j + 1];
     jtg[j + 1] = c * jtg[j + 1] - s * a;
 }
 
 /*
- * H = L L' in place (lower triangle read and overwritten; the upper one is left as it is).
- * Returns 0, or -1 when a pivot is not positive and finite (H not positive definite, or not
- * finite: a NaN or infinity in the lower triangle reaches a later pivot).
+ * H = V'V with V lower triangular, in place (lower triangle read and overwritten; the upper one
+ * is left as it is). This is the Cholesky factorization taken from the last variable to the
+ * first (H = U U' with U = V' upper triangular): row j of V is finished at step j, then the
+ * leading j x j block loses its outer product. Then J = V^-1 is lower triangular, so that
+ * column j of J (row j of jt) is zero before entry j: see lo in the solve state. Returns 0,
+ * or -1 when a pivot is not positive and finite (H not positive definite, or not finite: a NaN
+ * or infinity in the lower triangle reaches a later pivot).
  */
 static int vsa_reaction_wheel_qp_cholesky(int n, double *h)
 {
-    for (int j = 0; j < n; ++j) {
-        double *lj = h + j * n;
-        const double pivot = lj[j] - vsa_reaction_wheel_qp_dot(j, lj, lj);
+    for (int j = n - 1; j >= 0; --j) {
+        double *vj = h + j * n;
+        const double pivot = vj[j];
         if (!(pivot > 0) || !isfinite(pivot)) {
             return -1;
         }
-        lj[j] = sqrt(pivot);
-        for (int i = j + 1; i < n; ++i) {
-            double *li = h + i * n;
-            li[j] = (li[j] - vsa_reaction_wheel_qp_dot(j, li, lj)) / lj[j];
+        const double diagonal = sqrt(pivot);
+        vj[j] = diagonal;
+        for (int i = 0; i < j; ++i) {
+            vj[i] /= diagonal;
+        }
+        for (int i = 0; i < j; ++i) {
+            double *hi = h + i * n;
+            const double vji = vj[i];
+            for (int l = 0; l <= i; ++l) {
+                hi[l] -= vji * vj[l];
+            }
         }
     }
     return 0;
 }
 
 /*
- * L^-1 = J' in place, its strict upper triangle zeroed. Row i of L^-1 is
- * (e_i - sum_{k<i} L[i][k] L^-1[k]) / L[i][i], accumulated in scratch (n reals). Done on the
- * first addition only: a QP whose unconstrained minimum is feasible needs just L.
+ * J' = V^-T in place, upper triangular (its strict lower triangle zeroed), and lo[j] = j. Row i
+ * of V^-1 is (e_i - sum_{k<i} V[i][k] V^-1[k]) / V[i][i], accumulated in scratch (n reals),
+ * written over row i of V; then the triangles are swapped. Done on the first addition only: a
+ * QP whose unconstrained minimum is feasible needs just V.
  */
-static void vsa_reaction_wheel_qp_invert(int n, double *h, double *scratch)
+static void vsa_reaction_wheel_qp_invert(int n, double *h, double *scratch, int *lo)
 {
     for (int i = 0; i < n; ++i) {
         double *li = h + i * n;
@@ -177,9 +215,13 @@ static void vsa_reaction_wheel_qp_invert(int n, double *h, double *scratch)
             li[j] = -scratch[j] * inv;
         }
         li[i] = inv;
-        for (int j = i + 1; j < n; ++j) {
-            li[j] = 0;
+    }
+    for (int i = 0; i < n; ++i) {
+        for (int j = 0; j < i; ++j) {
+            h[j * n + i] = h[i * n + j];
+            h[i * n + j] = 0;
         }
+        lo[i] = i;
     }
 }
 
@@ -222,7 +264,7 @@ static int vsa_reaction_wheel_qp_violated(vsa_reaction_wheel_qp_state *st, int i
  * the minimum subject to the active rows as equalities, which the factors give directly: with
  * w = J^-1 x, N'x = b is R'w1 = b and Hx + g = N u is w2 = -J2'g, R u = w1 + J1'g. So x = J w
  * and u cost two triangular solves and one product with J, and errors do not accumulate from
- * one addition to the next.
+ * one addition to the next. The hot start computes its point the same way.
  */
 static void vsa_reaction_wheel_qp_refresh(vsa_reaction_wheel_qp_state *st)
 {
@@ -252,17 +294,21 @@ static void vsa_reaction_wheel_qp_refresh(vsa_reaction_wheel_qp_state *st)
     for (int i = 0; i < n; ++i) {
         st->x[i] = 0;
     }
-    for (int j = 0; j < n; ++j) {
+    for (int j = 0; j < n; ++j) { /* x = J w, column j of J from its first nonzero */
         const double vj = v[j];
         const double *jt_j = st->jt + j * n;
-        for (int i = 0; i < n; ++i) {
+        for (int i = st->lo[j]; i < n; ++i) {
             st->x[i] += vj * jt_j[i];
         }
     }
 }
 
-/* Append the side code to the factors (paper, Section 4.1); d = J'n is destroyed. */
-static void vsa_reaction_wheel_qp_append(vsa_reaction_wheel_qp_state *st, int code, double multiplier)
+/*
+ * Append the side code to the factors (paper, Section 4.1): rotate d = J'n from the bottom so
+ * that only d[0..q] is nonzero, applying the rotations to the columns of J, and append d[0..q]
+ * to R; d is destroyed. x and u are left as they are (see refresh).
+ */
+static void vsa_reaction_wheel_qp_factor(vsa_reaction_wheel_qp_state *st, int code, double multiplier)
 {
     vsa_reaction_wheel_qp_work *w = st->w;
     const int n = st->n;
@@ -285,7 +331,6 @@ static void vsa_reaction_wheel_qp_append(vsa_reaction_wheel_qp_state *st, int co
     w->act[q] = code;
     w->side[vsa_reaction_wheel_qp_row_of(code)] = (signed char)(code >= 0 ? 1 : -1);
     w->q = q + 1;
-    vsa_reaction_wheel_qp_refresh(st);
 }
 
 /*
@@ -327,10 +372,11 @@ static void vsa_reaction_wheel_qp_drop(vsa_reaction_wheel_qp_state *st, int k)
 }
 
 /*
- * Make the violated side code active (paper, Step 2); w->normal holds row a_i on entry.
- * Returns 0 once it is added, else the status that ends the solve.
+ * Turn row a_i in w->normal into the normal of the side code (n = a for the lower side, -a for
+ * the upper one), list its nonzeros in w->nz and return the bound b of n'x >= b. Inverts V into
+ * J' on the first call of a solve.
  */
-static int vsa_reaction_wheel_qp_add(vsa_reaction_wheel_qp_state *st, int code)
+static double vsa_reaction_wheel_qp_side_normal(vsa_reaction_wheel_qp_state *st, int code)
 {
     vsa_reaction_wheel_qp_work *w = st->w;
     const int n = st->n;
@@ -344,43 +390,77 @@ static int vsa_reaction_wheel_qp_add(vsa_reaction_wheel_qp_state *st, int code)
         bound = -st->ub[row];
     }
     if (!st->inverted) {
-        vsa_reaction_wheel_qp_invert(n, st->jt, w->z);
+        vsa_reaction_wheel_qp_invert(n, st->jt, w->z, st->lo);
         st->inverted = 1;
     }
-    /* The rows are sparse (an input bound has one entry per step up to its own): d = J'n runs
-     * over the nonzeros of n only, the same sum in the same order as the dense product. */
     int nnz = 0;
     for (int i = 0; i < n; ++i) {
         if (normal[i] != 0) {
             w->nz[nnz++] = i;
         }
     }
+    st->nnz = nnz;
+    return bound;
+}
+
+/*
+ * d = J'n into w->d; returns ||d||^2 and sets *d2 = ||d[q..n-1]||^2. The rows are sparse (an
+ * input bound has one entry per step up to its own): the products run over the nonzeros of n
+ * only, and skip the columns of J that are zero on all of them (lo), the same sum in the same
+ * order as the dense product.
+ */
+static double vsa_reaction_wheel_qp_column(vsa_reaction_wheel_qp_state *st, double *d2)
+{
+    vsa_reaction_wheel_qp_work *w = st->w;
+    const int n = st->n;
+    const int q = w->q;
+    const double *normal = w->normal;
+    const int last = st->nnz > 0 ? w->nz[st->nnz - 1] : -1;
+    double dd = 0;
+    double tail = 0;
+    for (int j = 0; j < n; ++j) {
+        const double *jt_j = st->jt + j * n;
+        double dj = 0;
+        if (st->lo[j] <= last) { /* else row j of jt is zero on the nonzeros of n */
+            for (int k = 0; k < st->nnz; ++k) {
+                dj += jt_j[w->nz[k]] * normal[w->nz[k]];
+            }
+        }
+        w->d[j] = dj;
+        dd += dj * dj;
+        if (j >= q) {
+            tail += dj * dj;
+        }
+    }
+    *d2 = tail;
+    return dd;
+}
+
+/*
+ * Make the violated side code active (paper, Step 2); w->normal holds row a_i on entry.
+ * Returns 0 once it is added, else the status that ends the solve.
+ */
+static int vsa_reaction_wheel_qp_add(vsa_reaction_wheel_qp_state *st, int code)
+{
+    vsa_reaction_wheel_qp_work *w = st->w;
+    const int n = st->n;
+    const double bound = vsa_reaction_wheel_qp_side_normal(st, code);
     double added = 0; /* the multiplier of the side being added */
     for (;;) {
         const int q = w->q;
-        double dd = 0;
-        double d2 = 0;
-        for (int j = 0; j < n; ++j) {
-            const double *jt_j = st->jt + j * n;
-            double dj = 0;
-            for (int k = 0; k < nnz; ++k) {
-                dj += jt_j[w->nz[k]] * normal[w->nz[k]];
-            }
-            w->d[j] = dj;
-            dd += dj * dj;
-            if (j >= q) {
-                d2 += dj * dj;
-            }
-        }
-        /* Primal direction z = J2 d2. */
+        double d2;
+        const double dd = vsa_reaction_wheel_qp_column(st, &d2);
+        /* Primal direction z = J2 d2 (the columns of J from their first nonzero). */
         for (int i = 0; i < n; ++i) {
             w->z[i] = 0;
         }
         for (int j = q; j < n; ++j) {
             const double dj = w->d[j];
             const double *jt_j = st->jt + j * n;
-            for (int i = 0; i < n; ++i) {
-                w->z[i] += dj * jt_j[i];
+            if (dj != 0) {
+                for (int i = st->lo[j]; i < n; ++i) {
+                    w->z[i] += dj * jt_j[i];
+                }
             }
         }
         /* Dual direction r = R^-1 d1 (back substitution by columns of the packed R). */
@@ -418,7 +498,7 @@ static int vsa_reaction_wheel_qp_add(vsa_reaction_wheel_qp_state *st, int code)
         /* Full step: the side becomes active. The slack is negative in exact arithmetic (a
          * partial step stops short of it); the clamp keeps a rounding-level one from stepping
          * backwards. */
-        const double slack = vsa_reaction_wheel_qp_dot(n, normal, st->x) - bound;
+        const double slack = vsa_reaction_wheel_qp_dot(n, w->normal, st->x) - bound;
         const double t2 = dependent ? 0 : (slack < 0 ? -slack : 0) / d2;
         const int partial = dependent || (drop >= 0 && t1 < t2);
         const double t = partial ? t1 : t2;
@@ -436,7 +516,8 @@ static int vsa_reaction_wheel_qp_add(vsa_reaction_wheel_qp_state *st, int code)
             vsa_reaction_wheel_qp_drop(st, drop);
             continue;
         }
-        vsa_reaction_wheel_qp_append(st, code, added);
+        vsa_reaction_wheel_qp_factor(st, code, added);
+        vsa_reaction_wheel_qp_refresh(st);
         return 0;
     }
 }
@@ -480,35 +561,67 @@ static int vsa_reaction_wheel_qp_most_violated(vsa_reaction_wheel_qp_state *st, 
     return found;
 }
 
-/* Try one entry of the warm start: add it when violated. Returns 0 or the ending status. */
-static int vsa_reaction_wheel_qp_warm(vsa_reaction_wheel_qp_state *st, int code)
+/*
+ * Hot start from the previous active set (entries active[0..warm-1], in order). Instead of
+ * adding them one by one by primal-dual steps (each one a step along z, a ratio test and a
+ * refresh), the factors are built for all of them at once, as if they were equalities: every
+ * entry naming a present bound whose normal is independent of those before it (the test of
+ * add) is appended to J and R by the rotations of factor alone. Then x and u are the minimum
+ * and the multipliers subject to these rows as equalities (refresh). That point is a valid
+ * start of the dual method when every inequality multiplier is >= 0; while one is negative,
+ * the most negative in the units of the row (u_j ||a_j||, so that a row in metres and one in
+ * rad/s are compared alike) is dropped and x and u are recomputed. Every append and every
+ * drop counts as an iteration. Returns 0 or the ending status (MAX_ITER: x is the minimum on
+ * the rows appended so far, not yet dual feasible).
+ */
+static int vsa_reaction_wheel_qp_hot(vsa_reaction_wheel_qp_state *st, const int *active, int warm)
 {
     vsa_reaction_wheel_qp_work *w = st->w;
-    const int i = vsa_reaction_wheel_qp_row_of(code);
-    const int upper = code >= 0;
-    const int equality = vsa_reaction_wheel_qp_is_equality(st, i);
-    const int has_bound = vsa_reaction_wheel_qp_has(upper ? st->ub : st->lb, i);
-    if (equality ? w->side[i] != 0 : (!has_bound || w->side[i] == (upper ? 1 : -1))) {
-        return 0; /* an absent bound, or already active */
+    for (int k = 0; k < warm && st->iter < st->max_iter; ++k) {
+        const int code = active[k];
+        const int i = vsa_reaction_wheel_qp_row_of(code);
+        const int upper = code >= 0;
+        if (w->side[i] != 0 || !(vsa_reaction_wheel_qp_is_equality(st, i) ||
+                                 vsa_reaction_wheel_qp_has(upper ? st->ub : st->lb, i))) {
+            continue; /* already active (a repeated entry), or an absent bound */
+        }
+        st->A->row(st->A->ctx, i, w->normal);
+        if (w->norm[i] < 0) {
+            w->norm[i] = sqrt(vsa_reaction_wheel_qp_dot(st->n, w->normal, w->normal));
+        }
+        (void)vsa_reaction_wheel_qp_side_normal(st, code);
+        double d2;
+        const double dd = vsa_reaction_wheel_qp_column(st, &d2);
+        if (d2 <= VSA_REACTION_WHEEL_QP_DEP_TOL2 * dd) {
+            continue; /* dependent on the rows before it (or a zero row) */
+        }
+        vsa_reaction_wheel_qp_factor(st, code, 0);
+        st->iter += 1;
     }
-    st->A->row(st->A->ctx, i, w->normal);
-    if (w->norm[i] < 0) {
-        w->norm[i] = sqrt(vsa_reaction_wheel_qp_dot(st->n, w->normal, w->normal));
+    if (w->q == 0) {
+        return 0;
     }
-    const double ax = vsa_reaction_wheel_qp_dot(st->n, w->normal, st->x);
-    const double x_norm = sqrt(vsa_reaction_wheel_qp_dot(st->n, st->x, st->x));
-    double v;
-    double tie;
-    /* An equality is tried on the side its residual violates, whichever side code names. */
-    if ((equality || !upper) &&
-        vsa_reaction_wheel_qp_violated(st, i, st->lb[i], ax - st->lb[i], x_norm, w->d, &v, &tie)) {
-        return vsa_reaction_wheel_qp_add(st, VSA_REACTION_WHEEL_QP_LOWER(i));
+    for (;;) {
+        vsa_reaction_wheel_qp_refresh(st);
+        int drop = -1;
+        double worst = 0;
+        for (int j = 0; j < w->q; ++j) {
+            const int row = vsa_reaction_wheel_qp_row_of(w->act[j]);
+            const double v = w->u[j] * w->norm[row];
+            if (!vsa_reaction_wheel_qp_is_equality(st, row) && v < worst) {
+                drop = j;
+                worst = v;
+            }
+        }
+        if (drop < 0) {
+            return 0;
+        }
+        if (st->iter >= st->max_iter) {
+            return VSA_REACTION_WHEEL_QP_MAX_ITER;
+        }
+        vsa_reaction_wheel_qp_drop(st, drop);
+        st->iter += 1;
     }
-    if ((equality || upper) &&
-        vsa_reaction_wheel_qp_violated(st, i, st->ub[i], st->ub[i] - ax, x_norm, w->d, &v, &tie)) {
-        return vsa_reaction_wheel_qp_add(st, VSA_REACTION_WHEEL_QP_UPPER(i));
-    }
-    return 0;
 }
 
 int vsa_reaction_wheel_qp_solve(int n, int m, double *H, const double *g,
@@ -530,21 +643,21 @@ int vsa_reaction_wheel_qp_solve(int n, int m, double *H, const double *g,
     if (vsa_reaction_wheel_qp_cholesky(n, H) != 0) {
         return VSA_REACTION_WHEEL_QP_NOT_CONVEX;
     }
-    /* The unconstrained minimum x = -H^-1 g = -J J'g: J'g = L^-1 g by forward substitution,
-     * then x = -L^-T J'g by back substitution over the rows of L. */
+    /* The unconstrained minimum x = -H^-1 g = -J J'g: J'g = V^-T g by back substitution over
+     * the rows of V (column-oriented), then x = -V^-1 J'g by forward substitution. */
     for (int i = 0; i < n; ++i) {
-        const double *li = H + i * n;
-        w->jtg[i] = (g[i] - vsa_reaction_wheel_qp_dot(i, li, w->jtg)) / li[i];
-    }
-    for (int i = 0; i < n; ++i) {
-        x[i] = -w->jtg[i];
+        w->jtg[i] = g[i];
     }
     for (int i = n - 1; i >= 0; --i) {
-        const double *li = H + i * n;
-        x[i] /= li[i];
+        const double *vi = H + i * n;
+        w->jtg[i] /= vi[i];
         for (int k = 0; k < i; ++k) {
-            x[k] -= li[k] * x[i];
+            w->jtg[k] -= vi[k] * w->jtg[i];
         }
+    }
+    for (int i = 0; i < n; ++i) {
+        const double *vi = H + i * n;
+        x[i] = (-w->jtg[i] - vsa_reaction_wheel_qp_dot(i, vi, x)) / vi[i];
     }
     w->q = 0;
     for (int i = 0; i < m; ++i) {
@@ -555,10 +668,7 @@ int vsa_reaction_wheel_qp_solve(int n, int m, double *H, const double *g,
         .n = n, .m = m, .jt = H, .A = A, .lb = lb, .ub = ub, .x = x, .w = w,
         .max_iter = max_iter, .iter = 0, .inverted = 0,
     };
-    int status = VSA_REACTION_WHEEL_QP_OK;
-    for (int k = 0; k < warm && status == VSA_REACTION_WHEEL_QP_OK; ++k) {
-        status = vsa_reaction_wheel_qp_warm(&st, active[k]);
-    }
+    int status = vsa_reaction_wheel_qp_hot(&st, active, warm);
     int code = 0;
     while (status == VSA_REACTION_WHEEL_QP_OK && vsa_reaction_wheel_qp_most_violated(&st, &code)) {
         A->row(A->ctx, vsa_reaction_wheel_qp_row_of(code), w->normal);

@@ -10,11 +10,13 @@
  * lb_i == ub_i is an equality (its multiplier is free and it is never dropped).
  *
  * The constraint matrix A is an operator (row i, product A x), so a structured A needs no dense
- * copy. H is overwritten: its storage holds the Cholesky factor and then J = L^-T (transposed),
- * so apart from the caller's n x n H only vsa_reaction_wheel_qp_work is needed, about
+ * copy. H is overwritten: its storage holds the Cholesky factor V (H = V'V, V lower
+ * triangular) and then J = V^-1 (transposed), so apart from the caller's n x n H only
+ * vsa_reaction_wheel_qp_work is needed, about
  *     (n (n + 1) / 2 + 6 n + 2 m) reals + (2 n + 1) ints + m chars
  * for n variables and m rows; sizeof(vsa_reaction_wheel_qp_work) is that for n = VSA_REACTION_WHEEL_QP_MAX_N,
- * m = VSA_REACTION_WHEEL_QP_MAX_M (plus padding), see VSA_REACTION_WHEEL_QP_WORK_BYTES.
+ * m = VSA_REACTION_WHEEL_QP_MAX_M (plus padding), see VSA_REACTION_WHEEL_QP_WORK_BYTES. A solve also takes
+ * VSA_REACTION_WHEEL_QP_MAX_N ints of stack (where the columns of J start) besides a few scalars.
  *
  * No heap, no printing, no exit. Not reentrant on one work struct; distinct work structs may be
  * used concurrently.
@@ -37,7 +39,8 @@
 #define VSA_REACTION_WHEEL_QP_MAX_ITER 1    /* max_iter additions + drops done: x is the current iterate,
                                        possibly infeasible (the minimum on the active rows, but
                                        after a partial step the row being added is only part
-                                       of the way to its bound) */
+                                       of the way to its bound; during the hot start, the
+                                       minimum on the rows taken so far) */
 #define VSA_REACTION_WHEEL_QP_INFEASIBLE 2  /* a violated row cannot be satisfied with the active ones:
                                        the dual step is unbounded */
 #define VSA_REACTION_WHEEL_QP_NOT_CONVEX (-1) /* Cholesky of H broke down: H is not positive definite */
@@ -85,17 +88,22 @@ typedef struct {
  * Solve the QP with n variables (1..VSA_REACTION_WHEEL_QP_MAX_N) and m rows (0..VSA_REACTION_WHEEL_QP_MAX_M).
  *
  * H          n x n row-major, only the lower triangle is read. Overwritten: it holds the
- *            Cholesky factor L (lower triangle), then J' = L^-1 from the first addition on.
+ *            Cholesky factor V of H = V'V (lower triangle), then J' = V^-T (upper triangle)
+ *            from the first addition on.
  * g, lb, ub  n, m and m entries (finite numbers; |bound| >= VSA_REACTION_WHEEL_QP_INFTY is absent).
  * A          the rows; row() and product() are called with A->ctx.
  * x          out: the solution (the current iterate when the status is MAX_ITER or INFEASIBLE).
- * active     in: *n_active (0..n) entries, the previous active set, tried first in order: each
- *            is added by an ordinary step when it is violated, entries on an absent bound are
- *            skipped; then the most violated row is added until none is left.
+ * active     in: *n_active (0..n) entries, the previous active set: a hot start. They are
+ *            factorized in order as equalities (entries on an absent bound, on a row already
+ *            taken or with a normal dependent on those before are skipped), then rows with a
+ *            negative multiplier are dropped, the most negative u_k ||a_i|| first, until the
+ *            point is dual feasible; then the most violated row is added until none is left.
  *            out: the final active set (at most n entries: active must hold n ints).
- * max_iter   bound on additions + drops (>= 0). The work of a solve is bounded: O(n^3) for
- *            the factorization, then at most max_iter steps of O(n^2) operations each, plus
- *            at most max_iter + 1 product() calls and m + *n_active + max_iter + 1 row() calls.
+ * max_iter   bound on additions + drops (>= 0; a row factorized by the hot start is an
+ *            addition). The work of a solve is bounded: O(n^3) for the factorization and the
+ *            hot start's *n_active entries, then at most max_iter steps of O(n^2) operations
+ *            each, plus at most max_iter + 1 product() calls and m + *n_active + max_iter + 1
+ *            row() calls.
  * w          the work struct.
  * iterations out: additions + drops performed.
  * Returns a status code above. After a non-negative status, vsa_reaction_wheel_qp_multipliers gives the
