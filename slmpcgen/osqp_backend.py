@@ -22,13 +22,14 @@ import numpy as np
 import osqp
 
 from .creal import Real
-from .errors import SlmpcgenError
+from .errors import SimulationError, SlmpcgenError
 from .layout import QpLayout
 from .numeric import NumericModel
 from .reference import (
     OSQP_INFTY,
     CondensedQP,
     ReferenceController,
+    check_qp_finite,
     csc_pattern,
     csc_values,
 )
@@ -126,7 +127,18 @@ def seed_qp(spec: ModelSpec, model: SymbolicModel) -> CondensedQP:
     controller = ReferenceController(spec, model=numeric)
     x0, u0 = initial_conditions(spec)
     controller.reset(u0)
-    *_, qp = controller.build_qp(x0, np.tile(numeric.outputs(x0, u0), (spec.mpc.horizon, 1)))
+    where = (f"{spec.file}: simulation: the osqp backend is set up with the QP at the initial "
+             "state and input")
+    try:
+        with np.errstate(all="ignore"):
+            *_, qp = controller.build_qp(x0, np.tile(numeric.outputs(x0, u0),
+                                                     (spec.mpc.horizon, 1)))
+    except (np.linalg.LinAlgError, ArithmeticError, ValueError):
+        raise SolverGenerationError(f"{where}, and the model is not defined there") from None
+    try:
+        check_qp_finite(qp, "there")
+    except SimulationError as exc:
+        raise SolverGenerationError(f"{where}; {exc} (choose another initial_state)") from None
     return qp
 
 
@@ -137,11 +149,17 @@ def seeded_solver(spec: ModelSpec, model: SymbolicModel, layout: QpLayout) -> os
     p_mask, a_mask = layout.p_pattern(), layout.a_pattern()
     settings = spec.solver
     solver = osqp.OSQP()
-    solver.setup(csc_pattern(p_mask, csc_values(qp.P, p_mask)), qp.q,
-                 csc_pattern(a_mask, csc_values(qp.A, a_mask)),
-                 np.maximum(qp.l, -OSQP_INFTY), np.minimum(qp.u, OSQP_INFTY),
-                 eps_abs=settings.eps_abs, eps_rel=settings.eps_rel, max_iter=settings.max_iter,
-                 warm_starting=True, polishing=False, verbose=False)
+    try:
+        solver.setup(csc_pattern(p_mask, csc_values(qp.P, p_mask)), qp.q,
+                     csc_pattern(a_mask, csc_values(qp.A, a_mask)),
+                     np.maximum(qp.l, -OSQP_INFTY), np.minimum(qp.u, OSQP_INFTY),
+                     eps_abs=settings.eps_abs, eps_rel=settings.eps_rel,
+                     max_iter=settings.max_iter, warm_starting=True, polishing=False,
+                     verbose=False)
+    except Exception as exc:  # OSQP raises its own exception types with numeric codes
+        raise SolverGenerationError(f"{spec.file}: OSQP refused the QP at the initial state "
+                                    f"(setup error {exc}): check the model's scaling and "
+                                    "simulation.initial_state") from None
     return solver
 
 
@@ -160,6 +178,8 @@ def _check_structure(workspace: Path, p_nnz: int, a_nnz: int) -> None:
     """The generated solver must hold every structural entry (explicit zeros included)."""
     text = workspace.read_text(encoding="utf-8")
     for what, nnz in (("P", p_nnz), ("A", a_nnz)):
+        if nnz == 0 and re.search(rf"#define \w+_data_{what}_csc_x \(OSQP_NULL\)", text):
+            continue  # a QP without rows: OSQP stores no A at all
         match = re.search(rf"OSQPFloat \w+_data_{what}_csc_x\[(\d+)\]", text)
         if match is None or int(match.group(1)) != nnz:
             found = "none" if match is None else match.group(1)

@@ -668,12 +668,13 @@ def check_solver(subject: Subject, points: Sequence[Point], tolerance: float | N
     :func:`~slmpcgen.osqp_backend.seeded_solver`); for ``active_set`` the numpy twin of the C
     solver (:func:`~slmpcgen.qp_dense.solve_qp_dual`, cold-started as after ``<name>_init``).
     Either is given the QP the C step solves (``<name>_condense`` after linearize and
-    discretize, the code path of the step), so both must report the same status after the same
-    number of iterations, and the first inputs ``clip(u + du_0)`` agree to ``tolerance``
-    relative to ``max(|u|, 1)``. When both fail (an infeasible QP) the C discards the iterate
-    and keeps the previous input, so the iterations are not compared (the active-set C and its
-    twin may declare infeasibility a few iterations apart: measured on the two-link arm). The
-    qp stage ties the QP to the reference's.
+    discretize, the code path of the step), so both must report the same status (OSQP also
+    after the same number of iterations; the active set may take a few more or fewer on
+    degenerate QPs, see the code), and the first inputs ``clip(u + du_0)`` agree to
+    ``tolerance`` relative to ``max(|u|, 1)``. When both fail (an infeasible QP) the C discards
+    the iterate and keeps the previous input, so the iterations are not compared (the
+    active-set C and its twin may declare infeasibility a few iterations apart: measured on the
+    two-link arm). The qp stage ties the QP to the reference's.
 
     Why not the reference's QP, or an independent solver: an independently started OSQP would
     only show that ADMM stopped at eps 1e-5 on an ill-conditioned QP (a few 1e-3 apart). The
@@ -718,7 +719,12 @@ def check_solver(subject: Subject, points: Sequence[Point], tolerance: float | N
         if ours.status != wanted:
             worst.problems.append(f"point {p.index}: the C step returned {ours.status}, "
                                   f"{said} ({wanted})")
-        if ours.iterations != iterations and not ours.status == wanted == "err_solver":
+        # OSQP's mirror follows the C bitwise, so its iteration count must agree. The active-set
+        # twin may differ on degenerate QPs (dependent active rows at a zero multiplier: which
+        # one is kept is a tie that the summation order decides; found by the property tests,
+        # 1-3 iterations apart with the inputs equal to 3e-14), so there the inputs decide.
+        exact = subject.c.backend == "osqp"
+        if exact and ours.iterations != iterations and not ours.status == wanted == "err_solver":
             worst.problems.append(f"point {p.index}: {ours.iterations} iterations in C, "
                                   f"{iterations} in {said.split(':')[0]}")
         if wanted == "err_solver" or du is None:

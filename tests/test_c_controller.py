@@ -219,10 +219,17 @@ def test_missing_compiler_is_one_line_exit_2(monkeypatch: pytest.MonkeyPatch) ->
 
 
 def test_model_name_clashing_with_osqp_is_refused(tmp_path: Path) -> None:
-    text = (EXAMPLES / "cartpole.yaml").read_text().replace("name: cartpole", "name: osqp")
-    path = tmp_path / "osqp.yaml"
+    # 'c' is a valid name, but OSQP defines c_strcpy and friends: <name>_* would clash
+    text = (EXAMPLES / "cartpole.yaml").read_text().replace("name: cartpole", "name: c")
+    path = tmp_path / "c.yaml"
     path.write_text(text)
     result = CliRunner().invoke(main, ["build", str(path), "-o", str(tmp_path / "out"),
                                        "--backend", "osqp"])
     assert result.exit_code == 2
-    assert "clashes with OSQP's symbol osqp_" in result.stderr
+    assert "clashes with OSQP's symbol c_" in result.stderr
+    # 'osqp' is refused earlier, by the model file's check: osqp.h would shadow OSQP's header
+    text = text.replace("name: c", "name: osqp")
+    path.write_text(text)
+    result = CliRunner().invoke(main, ["check", str(path)])
+    assert result.exit_code == 2
+    assert "would make the generated header osqp.h" in result.stderr

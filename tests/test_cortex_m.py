@@ -1,8 +1,9 @@
 """The generated controller builds for a Cortex-M4F (arm-none-eabi-gcc, hard-float FPv4-SP).
 
-For the VSA example with both backends, in double and in float32: every C source compiles with the strict flags for the
-target (OSQP's with their per-file silencers), the objects make a static library, ours reference
-no heap, stdio or exit symbol, and arm-none-eabi-size gives the flash and RAM (printed; run with
+For the VSA example with both backends, in double and in float32: every C source compiles with
+the strict flags for the target (OSQP's with their per-file silencers), the objects make a
+static library, ours reference no heap, stdio or exit symbol (and in float32 no double
+routine), and arm-none-eabi-size gives the flash and RAM (printed; run with
 ``-s`` to see them). Skipped when the cross compiler is not installed (``.ci/install-arm.sh``).
 """
 
@@ -20,8 +21,8 @@ from conftest import EXAMPLES
 
 from slmpcgen import crossbuild
 from slmpcgen.cli import main
-from slmpcgen.crossbuild import CrossBuild, cross_build, tool
 from slmpcgen.creal import PRECISION_OF, Real
+from slmpcgen.crossbuild import CrossBuild, cross_build, tool
 from slmpcgen.emit import Generated, folder_sources, generate
 from slmpcgen.spec import Backend, load_spec
 
@@ -170,7 +171,8 @@ def test_the_library_links_into_example_main(built: Built, tmp_path: Path) -> No
                           check=True).stdout.splitlines()[1].split()
     text, data, bss = (int(v) for v in size[:3])
     assert bss >= built.generated.workspace_bytes  # the example's static workspace
-    print(f"\n{built.backend} {built.real}: example_main.elf text {text} B, data {data} B, bss {bss} B")
+    print(f"\n{built.backend} {built.real}: example_main.elf text {text} B, data {data} B, "
+          f"bss {bss} B")
 
 
 def test_build_prints_flash_and_ram(built: Built, tmp_path: Path) -> None:
