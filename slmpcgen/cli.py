@@ -52,6 +52,15 @@ def _precision_option(action: Callable[..., T]) -> Callable[..., T]:
         "codegen.precision, else double).")(action)
 
 
+def _reference_options(action: Callable[..., T]) -> Callable[..., T]:
+    """``--reference`` (required) and ``--duration`` of the closed-loop commands."""
+    action = click.option("--duration", type=float, default=None, help="Seconds to simulate "
+                          "(default: the whole reference).")(action)
+    return click.option("--reference", "reference_csv", required=True,
+                        type=click.Path(dir_okay=False),
+                        help="CSV with a 't' column and one column per output.")(action)
+
+
 def _mode_option(action: Callable[..., T]) -> Callable[..., T]:
     return click.option(
         "--mode", type=click.Choice(list(MODES)), default=None,
@@ -138,10 +147,7 @@ def build(model: str, output: str | None, backend: Backend | None,
 
 @main.command(name="simulate")
 @click.argument("model", type=click.Path(dir_okay=False))
-@click.option("--reference", "reference_csv", required=True, type=click.Path(dir_okay=False),
-              help="CSV with a 't' column and one column per output.")
-@click.option("--duration", type=float, default=None, help="Seconds to simulate "
-              "(default: the whole reference).")
+@_reference_options
 @click.option("--csv", "csv_out", type=click.Path(dir_okay=False), default=None,
               help="Write the trajectory to this CSV file.")
 @click.option("--controller", type=click.Choice(["reference", "c"]), default="reference",
@@ -272,10 +278,7 @@ def validate_command(model: str, points: int, seed: int, generated: str | None,
 
 @main.command(name="compare")
 @click.argument("model", type=click.Path(dir_okay=False))
-@click.option("--reference", "reference_csv", required=True, type=click.Path(dir_okay=False),
-              help="CSV with a 't' column and one column per output.")
-@click.option("--duration", type=float, default=None, help="Seconds to simulate "
-              "(default: the whole reference).")
+@_reference_options
 @click.option("--figure", "figure_out", type=click.Path(dir_okay=False), default=None,
               help="Write the outputs, constrained states and inputs of every run as PNG.")
 @click.option("--markdown", "markdown_out", type=click.Path(dir_okay=False), default=None,
