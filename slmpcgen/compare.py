@@ -6,17 +6,15 @@ reference, so the rows of the table differ only by the controller:
 
 * ``slmpc``: the generated C of the SLMPC mode (``mpc.mode: slmpc``), compiled and loaded with
   cffi (:class:`slmpcgen.loader.GeneratedController`);
-* ``ltv``: the generated C of the LTV mode when :func:`slmpcgen.emit.generate` takes a ``mode``
-  (labelled ``LTV (generated C)``), otherwise its numpy reference
-  :class:`slmpcgen.ltv.LtvReferenceController` (``LTV (numpy reference)``);
+* ``ltv``: the generated C of the LTV mode (``mpc.mode: ltv``), loaded the same way;
 * ``nmpc``: the NMPC baseline :class:`slmpcgen.nmpc.NmpcController` (CasADi + IPOPT, the
   optional extra ``slmpcgen[nmpc]``).
 
 The step time of each row is what :func:`~slmpcgen.simulate.simulate` measures around
 ``controller.step``, i.e. what a Python user of that controller waits for: for the generated C
 the cffi call (argument conversion included, so it is an upper bound of the C step itself, which
-``slmpcgen bench`` times without Python); for the numpy reference the Python step; for the NMPC
-the IPOPT call plus CasADi's evaluations and the warm-start shift. :data:`TIMED` says which.
+``slmpcgen bench`` times without Python); for the NMPC the IPOPT call plus CasADi's
+evaluations and the warm-start shift. :data:`TIMED` says which.
 
 The figure (:func:`write_figure`, matplotlib with the Agg backend) has the panels of the paper's
 Fig. 3, generically: one per output with its reference, one per constrained state that is not an
@@ -28,13 +26,11 @@ in the table.
 from __future__ import annotations
 
 import importlib
-import inspect
 import tempfile
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -44,7 +40,6 @@ from .emit import OutputError, generate
 from .errors import SlmpcgenError
 from .layout import Array
 from .loader import GeneratedController
-from .ltv import LtvReferenceController
 from .numeric import NumericModel
 from .simulate import (
     Controller,
@@ -59,14 +54,13 @@ from .symbolic import build_symbolic
 
 #: The controllers :func:`run_compare` knows, in the order of the table.
 CONTROLLERS: tuple[str, ...] = ("slmpc", "ltv", "nmpc")
-#: Row labels (the LTV one depends on whether its generated C exists, see the module docstring).
-LABELS: dict[str, str] = {"slmpc": "SLMPC (generated C)", "ltv_c": "LTV (generated C)",
-                          "ltv_numpy": "LTV (numpy reference)", "nmpc": "NMPC (CasADi + IPOPT)"}
-#: What the step time of each kind of row measures.
+#: Row labels.
+LABELS: dict[str, str] = {"slmpc": "SLMPC (generated C)", "ltv": "LTV (generated C)",
+                          "nmpc": "NMPC (CasADi + IPOPT)"}
+#: What the step time of each row measures.
 TIMED: dict[str, str] = {
     "slmpc": "cffi call of <name>_step (argument conversion included)",
-    "ltv_c": "cffi call of <name>_step (argument conversion included)",
-    "ltv_numpy": "Python step (numpy + OSQP)",
+    "ltv": "cffi call of <name>_step (argument conversion included)",
     "nmpc": "Python step (IPOPT via CasADi, warm-start shift included)",
 }
 #: Figure size: width, and height per panel [in]; resolution [dpi].
@@ -123,11 +117,6 @@ class CompareResult:
         raise KeyError(key)
 
 
-def generated_ltv_available() -> bool:
-    """Whether :func:`slmpcgen.emit.generate` selects the formulation (``mode="ltv"``)."""
-    return "mode" in inspect.signature(generate).parameters
-
-
 def require_matplotlib() -> None:
     """Raise :class:`FigureUnavailableError` (one line, with the install command) when
     matplotlib is missing; called before the closed loops so a figure request fails fast."""
@@ -168,33 +157,27 @@ def run_compare(spec_path: str | Path, reference_csv: str | Path, duration: floa
     with tempfile.TemporaryDirectory(prefix="slmpcgen-compare-") as tmp:
         for key in (c for c in CONTROLLERS if c in controllers):
             start = time.perf_counter()
-            kind, controller = _make(key, spec, model, Path(tmp))
+            controller = _make(key, spec, Path(tmp))
             made = time.perf_counter()
             wrap = None if progress is None else \
-                (lambda steps, label=LABELS[kind]: progress(label, steps))
+                (lambda steps, label=LABELS[key]: progress(label, steps))
             result = simulate(spec, model, controller, reference, x0, u0, progress=wrap)
-            runs.append(ControllerRun(key=key, label=LABELS[kind], timed=TIMED[kind],
+            runs.append(ControllerRun(key=key, label=LABELS[key], timed=TIMED[key],
                                       result=result, setup_seconds=made - start,
                                       loop_seconds=time.perf_counter() - made))
     return CompareResult(spec=spec, reference_file=str(reference_csv), runs=tuple(runs))
 
 
-def _make(key: str, spec: ModelSpec, model: NumericModel, tmp: Path) -> tuple[str, Controller]:
-    """The controller ``key`` and its kind (a key of :data:`LABELS`)."""
+def _make(key: str, spec: ModelSpec, tmp: Path) -> Controller:
+    """The controller ``key``: the NMPC baseline, or the generated C of that mode (given
+    explicitly, so that a model file's own ``mpc.mode`` does not turn the SLMPC row into LTV)."""
     if key == "nmpc":
         from .nmpc import NmpcController
 
-        return "nmpc", NmpcController(spec)
-    if key == "ltv" and not generated_ltv_available():
-        return "ltv_numpy", LtvReferenceController(spec, model=model)
+        return NmpcController(spec)
     folder = tmp / key / spec.name
-    # The mode explicitly when generate takes it, so that a model file's own mpc.mode does
-    # not turn the SLMPC row into LTV; passed as a dict so that this also runs (and type
-    # checks) with a generate that has no ``mode``.
-    options: dict[str, Any] = {"mode": key} if generated_ltv_available() else {}
-    generate(spec, folder, **options)
-    return ("slmpc" if key == "slmpc" else "ltv_c"), GeneratedController(folder, tmp / key /
-                                                                         "build")
+    generate(spec, folder, mode=key)
+    return GeneratedController(folder, tmp / key / "build")
 
 
 # --- the table -------------------------------------------------------------------------------

@@ -28,7 +28,6 @@ from slmpcgen.compare import (
     FigureData,
     constrained_states,
     format_table,
-    generated_ltv_available,
     run_compare,
     to_markdown,
     write_figure,
@@ -41,7 +40,7 @@ from slmpcgen.simulate import initial_conditions, load_reference, simulate
 VSA = "vsa_reaction_wheel"
 VSA_YAML = EXAMPLES / f"{VSA}.yaml"
 VSA_REF = EXAMPLES / "vsa_reference_16s.csv"
-LTV_LABEL = "LTV (generated C)" if generated_ltv_available() else "LTV (numpy reference)"
+LTV_LABEL = "LTV (generated C)"
 LABELS = ("SLMPC (generated C)", LTV_LABEL, "NMPC (CasADi + IPOPT)")
 #: The panels of the VSA figure: the outputs, the constrained states that are not outputs
 #: (the wheel speed and the two actuator speeds), the inputs.
@@ -100,10 +99,7 @@ def test_slmpc_row_is_the_generated_controllers_own_closed_loop(
     """The same generated C, built and run here without compare: the same trajectory to the
     bit (the C and the plant integration are deterministic)."""
     spec, model = example(VSA)
-    if generated_ltv_available():
-        generate(spec, tmp_path / VSA, mode="slmpc")
-    else:
-        generate(spec, tmp_path / VSA)
+    generate(spec, tmp_path / VSA, mode="slmpc")
     controller = GeneratedController(tmp_path / VSA, tmp_path / "build")
     x0, u0 = initial_conditions(spec)
     own = simulate(spec, model, controller, load_reference(VSA_REF, spec, None), x0, u0)
@@ -143,24 +139,27 @@ def test_generated_slmpc_step_is_50x_faster_than_the_nmpc(full: CompareResult) -
     assert ratio >= 50.0, ratio
 
 
-def test_without_generated_ltv_the_row_is_the_numpy_reference(
-        monkeypatch: pytest.MonkeyPatch) -> None:
-    """The fallback for a ``generate`` without ``mode``: the LTV row is
-    :class:`~slmpcgen.ltv.LtvReferenceController`'s own closed loop, to the bit (2 s, where the
-    robot starts to move: the LTV's plan differs from SLMPC's single model there)."""
-    import slmpcgen.compare
-
-    monkeypatch.setattr(slmpcgen.compare, "generated_ltv_available", lambda: False)
+def test_ltv_row_is_the_generated_ltv_controller_and_tracks_its_reference(
+        tmp_path: Path) -> None:
+    """The LTV row is the generated LTV C's own closed loop, to the bit, and follows its numpy
+    reference (:class:`~slmpcgen.ltv.LtvReferenceController`, OSQP at eps 1e-5) closely (2 s,
+    where the robot starts to move: the LTV's plan differs from SLMPC's single model there)."""
     result = run_compare(VSA_YAML, VSA_REF, duration=2.0, controllers=("ltv",))
     (run,) = result.runs
-    assert (run.key, run.label) == ("ltv", "LTV (numpy reference)")
-    assert run.timed == "Python step (numpy + OSQP)"
+    assert (run.key, run.label) == ("ltv", "LTV (generated C)")
     spec, model = example(VSA)
     x0, u0 = initial_conditions(spec)
-    own = simulate(spec, model, LtvReferenceController(spec, model=model),
-                   load_reference(VSA_REF, spec, 2.0), x0, u0)
+    reference = load_reference(VSA_REF, spec, 2.0)
+    generate(spec, tmp_path / VSA, mode="ltv")
+    own = simulate(spec, model, GeneratedController(tmp_path / VSA, tmp_path / "build"),
+                   reference, x0, u0)
     assert np.array_equal(own.x, run.result.x) and np.array_equal(own.u, run.result.u)
     assert np.abs(run.result.u - run.result.u[0]).max() > 0.1  # the inputs did move
+    numpy_ltv = simulate(spec, model, LtvReferenceController(spec, model=model), reference,
+                         x0, u0)
+    # OSQP stops at eps 1e-5, the active set is exact: the same tracking to 1e-3 deg
+    gap = np.degrees(abs(numpy_ltv.metrics.rmse[0] - run.result.metrics.rmse[0]))
+    assert gap <= 1e-3, gap
 
 
 # --- the tables ------------------------------------------------------------------------------
