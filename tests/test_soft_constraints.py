@@ -201,3 +201,33 @@ def test_impulse_breaks_hard_constraints_and_soft_ones_ride_through(tmp_path: Pa
           f"failed steps, soft 0; soft max violation {max(violation):.3f} rad/s, max slack "
           f"{slack.max():.3f}; late psi RMSE soft {np.degrees(late_rmse(soft)):.4f} deg, "
           f"undisturbed {np.degrees(late_rmse(calm)):.4f} deg")
+
+
+@pytest.mark.parametrize("backend", ["active_set", "osqp"])
+def test_soft_constraints_in_ltv_mode(tmp_path: Path, backend: Backend) -> None:
+    """Mode ltv shares the slack rows (condensed_tail.c.j2): its soft QP equals the numpy LTV
+    reference's (slmpcgen.ltv with reference.soften) to 1e-10 with a warm plan."""
+    from slmpcgen.ltv import Plan, build_ltv_qp
+
+    spec = soft_vsa(tmp_path)
+    _, model = example("vsa_reaction_wheel")
+    layout = make_layout(spec)
+    folder = generate(spec, tmp_path / spec.name, mode="ltv", backend=backend).folder
+    c = GeneratedController(folder, tmp_path / "build")
+    x0, u0 = initial_conditions(spec)
+    rng = np.random.default_rng(8)
+    for _ in range(3):
+        x = x0 + rng.normal(size=spec.nx) * 0.05
+        preview = rng.normal(size=(spec.mpc.horizon, spec.ny)) * 0.1
+        plan = Plan(u=np.clip(u0 + np.cumsum(rng.normal(size=(spec.mpc.horizon, spec.nu))
+                                             * 0.02, axis=0),
+                              np.asarray(layout.u_lower), np.asarray(layout.u_upper)))
+        *_, expected = build_ltv_qp(layout, model, x, u0, preview, plan)
+        c.reset(u0)
+        c.set_plan(plan.u)
+        ours = c.condense(x, preview, layout.p_pattern(), layout.a_pattern())
+        for name in ("P", "q", "A", "l", "u"):
+            a = getattr(ours, name)
+            b = np.clip(getattr(expected, name), -1e30, 1e30)
+            scale = np.abs(b[np.abs(b) < 1e30]).max()
+            assert np.abs(a - b).max() <= 1e-10 * scale, name
