@@ -8,7 +8,8 @@ reference, so the rows of the table differ only by the controller:
   cffi (:class:`slmpcgen.loader.GeneratedController`);
 * ``ltv``: the generated C of the LTV mode (``mpc.mode: ltv``), loaded the same way;
 * ``nmpc``: the NMPC baseline :class:`slmpcgen.nmpc.NmpcController` (CasADi + IPOPT, the
-  optional extra ``slmpcgen[nmpc]``).
+  optional extra ``slmpcgen[nmpc]``); it imposes every constraint hard, a model file's soft
+  constraints included.
 
 The step time of each row is what :func:`~slmpcgen.simulate.simulate` measures around
 ``controller.step``, i.e. what a Python user of that controller waits for: for the generated C
