@@ -119,9 +119,15 @@ def test_exact_penalty_changes_nothing_where_the_hard_qp_is_feasible(tmp_path: P
         nd = make_layout(spec).n_du
         np.testing.assert_allclose(soft.x[:nd], hard.x, rtol=0, atol=1e-9)
         assert np.all(np.abs(soft.x[nd:]) <= 1e-10)
-        seen_active += int(np.any(np.abs(qps[0].A @ hard.x - np.clip(qps[0].A @ hard.x,
-                                                                    qps[0].l, qps[0].u)) == 0))
-    assert seen_active
+        # the exactness is only tested where the hard solution sits on a soft constraint: count
+        # the soft constraints' rows at a bound (measured: 9-38 of 40 at these samples)
+        layout = make_layout(spec)
+        ax = qps[0].A @ hard.x
+        rows = [i * layout.ng + c for i in range(layout.horizon) for c in layout.soft]
+        at_bound = [r for r in rows if min(abs(ax[r] - qps[0].l[r]), abs(ax[r] - qps[0].u[r]))
+                    <= 1e-9 * max(1.0, abs(qps[0].u[r]))]
+        seen_active += bool(at_bound)
+    assert seen_active == 8
 
 
 @pytest.mark.parametrize("backend", ["active_set", "osqp"])
