@@ -392,16 +392,17 @@ def test_found_models_build_and_validate(tmp_path: Path, case: str) -> None:
 def test_model_undefined_at_the_initial_state_is_no_crash(tmp_path: Path) -> None:
     """The osqp backend seeds OSQP with the QP at the ``simulation`` initial state. A model
     undefined there (``1/q`` at ``q = 0``, which ``check`` cannot see, as documented) is
-    generated or refused with an SlmpcgenError (one line, exit 2), not OSQP's own exception.
+    refused with an SlmpcgenError (one line, exit 2) naming the initial state, not OSQP's own
+    exception.
     Found by the mutation property test (``0.**q`` at ``q = -0.2``; a constant 1e55)."""
     path = tmp_path / "model.yaml"
     path.write_text(_BASE.format(name="plant", extra="input_bounds:\n  f: [-1, 1]\n")
                     .replace("q: -0.2*q + 0.1*f", "q: 1/q + f"), encoding="utf-8")
     spec = load_spec(path)
-    try:
+    with pytest.raises(SlmpcgenError) as caught:
         generate(spec, tmp_path / spec.name, backend="osqp")
-    except SlmpcgenError as exc:
-        assert "\n" not in str(exc), str(exc)
+    assert "\n" not in str(caught.value), str(caught.value)
+    assert "initial state" in str(caught.value) and "not finite" in str(caught.value)
 
 
 # --------------------------------------------------------------------------- mutated files
