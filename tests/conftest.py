@@ -74,6 +74,21 @@ def vsa_closed_loop_against_reference(controller: Any) -> tuple[Any, float]:
     return ours, abs(float(np.degrees(ours.metrics.rmse[0] - theirs.metrics.rmse[0])))
 
 
+def build_examples(tmp_path_factory: pytest.TempPathFactory, names: tuple[str, ...],
+                   backend: str) -> dict[str, Any]:
+    """The examples' generated controllers with ``backend``, compiled and loaded."""
+    from slmpcgen.emit import generate
+    from slmpcgen.loader import GeneratedController
+
+    out = {}
+    for name in names:
+        spec, _ = example(name)
+        folder = tmp_path_factory.mktemp(name) / spec.name
+        generate(spec, folder, backend=backend)  # type: ignore[arg-type]
+        out[name] = GeneratedController(folder, folder.parent / "build")
+    return out
+
+
 def defined_symbols(obj: Path) -> list[str]:
     """The global symbols an object file defines (nm), sorted; skips the test without nm."""
     import subprocess

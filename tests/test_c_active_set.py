@@ -12,6 +12,7 @@ import pytest
 import scipy.sparse as sparse
 from conftest import (
     EXAMPLES,
+    build_examples,
     example,
     random_points,
     vsa_closed_loop_against_reference,
@@ -30,13 +31,7 @@ NAMES = ("vsa_reaction_wheel", "cartpole", "sea_arm")
 
 @pytest.fixture(scope="module")
 def built(tmp_path_factory: pytest.TempPathFactory) -> dict[str, GeneratedController]:
-    out = {}
-    for name in NAMES:
-        spec, _ = example(name)
-        folder = tmp_path_factory.mktemp(name) / spec.name
-        generate(spec, folder, backend="active_set")
-        out[name] = GeneratedController(folder, folder.parent / "build")
-    return out
+    return build_examples(tmp_path_factory, NAMES, "active_set")
 
 
 def exact_solution(P: np.ndarray, q: np.ndarray, A: np.ndarray, l: np.ndarray,

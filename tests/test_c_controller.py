@@ -12,6 +12,7 @@ from click.testing import CliRunner
 from conftest import (
     EXAMPLES,
     ROOT,
+    build_examples,
     defined_symbols,
     example,
     random_points,
@@ -50,13 +51,8 @@ RTOL_INPUT = TOLERANCES["solver"].value
 
 @pytest.fixture(scope="module")
 def built(tmp_path_factory: pytest.TempPathFactory) -> dict[str, GeneratedController]:
-    out = {}
-    for name in NAMES:
-        spec, _ = example(name)
-        folder = tmp_path_factory.mktemp(name) / spec.name
-        generate(spec, folder, backend="osqp")  # the default active_set: test_c_active_set.py
-        out[name] = GeneratedController(folder, folder.parent / "build")
-    return out
+    # the default active_set is tested in test_c_active_set.py
+    return build_examples(tmp_path_factory, NAMES, "osqp")
 
 
 @pytest.fixture(scope="module")
