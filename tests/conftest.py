@@ -27,6 +27,38 @@ EXAMPLES = ROOT / "examples"
 EXAMPLE_MODELS = sorted(p.stem for p in EXAMPLES.glob("*.yaml"))
 
 
+#: Under CI (``CI`` set, as ``.ci/run`` sets it) every test must run: ``.ci/run`` installs every
+#: tool the suite uses, so a test that would skip (a missing compiler, emulator or extra) fails
+#: with its reason instead. Outside CI such tests skip, with the reason.
+IN_CI = os.environ.get("CI", "").strip().lower() not in ("", "0", "false", "no")
+CI_SKIP = "skipped under CI, where every test must run (.ci/run installs its tools): "
+
+
+def _skip_reason(report: pytest.CollectReport | pytest.TestReport) -> str:
+    longrepr = report.longrepr
+    if isinstance(longrepr, tuple) and len(longrepr) == 3:
+        return str(longrepr[2])
+    return str(longrepr)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) -> Iterator[None]:
+    outcome = yield
+    report: pytest.TestReport = outcome.get_result()  # type: ignore[attr-defined]
+    if IN_CI and report.skipped and not hasattr(report, "wasxfail"):
+        report.outcome = "failed"
+        report.longrepr = CI_SKIP + _skip_reason(report)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_make_collect_report(collector: pytest.Collector) -> Iterator[None]:
+    outcome = yield
+    report: pytest.CollectReport = outcome.get_result()  # type: ignore[attr-defined]
+    if IN_CI and report.skipped:  # a module-level skip (importorskip, allow_module_level)
+        report.outcome = "failed"
+        report.longrepr = CI_SKIP + _skip_reason(report)
+
+
 @cache
 def example(name: str) -> tuple[ModelSpec, NumericModel]:
     spec = load_spec(EXAMPLES / f"{name}.yaml")
@@ -106,6 +138,53 @@ def compilers() -> Iterator[Any]:
     for cc in ("gcc", "clang"):
         yield pytest.param(cc, marks=pytest.mark.skipif(shutil.which(cc) is None,
                                                         reason=f"{cc} not installed"))
+
+
+#: Tolerance of a regenerated reference CSV against the committed one: both hold floats that
+#: numpy computed (polynomials of t, np.gradient), whose last bits differ between CPUs (numpy's
+#: power and SIMD paths: ``s**3`` is not ``s*s*s`` on every machine). The values are of order 1
+#: (rad, m, rad/s); a few ulps amplified by np.gradient's 1/dt = 100 stay below 1e-13, while any
+#: change of a script's motion changes values by far more than 1e-9.
+CSV_RTOL = 1e-12
+CSV_ATOL = 1e-12
+
+
+def csv_mismatch(ours: str, committed: str, rtol: float = CSV_RTOL,
+                 atol: float = CSV_ATOL) -> str | None:
+    """Why the CSV text ``ours`` is not ``committed`` (None when it is): the header and the
+    number of rows and fields must be equal, every field equal as a float within
+    ``atol + rtol * |committed|``."""
+    a, b = ours.splitlines(), committed.splitlines()
+    if not a or not b or a[0] != b[0]:
+        return f"headers differ: {a[:1]} != {b[:1]}"
+    if len(a) != len(b):
+        return f"{len(a) - 1} rows, the committed file has {len(b) - 1}"
+    for row, (line_a, line_b) in enumerate(zip(a[1:], b[1:]), start=2):
+        fa, fb = line_a.split(","), line_b.split(",")
+        if len(fa) != len(fb):
+            return f"line {row}: {len(fa)} fields, the committed file has {len(fb)}"
+        va, vb = np.array(fa, dtype=float), np.array(fb, dtype=float)
+        bad = ~(np.abs(va - vb) <= atol + rtol * np.abs(vb))
+        if bad.any():
+            k = int(np.argmax(bad))
+            return f"line {row}, field {k + 1}: {fa[k]} != {fb[k]}"
+    return None
+
+
+def shifted_csv(text: str, ulps: int = 1, row: int | None = None, by: float = 0.0) -> str:
+    """``text`` with every float moved by ``ulps`` ulps (away from zero, so zeros too), as
+    another CPU's numpy might write it; with ``row`` (1 = the first data row), that row's last
+    field also moved by ``by``."""
+    lines = text.splitlines()
+    out = [lines[0]]
+    for k, line in enumerate(lines[1:], start=1):
+        values = np.array(line.split(","), dtype=float)
+        for _ in range(ulps):
+            values = np.nextafter(values, np.where(values < 0, -np.inf, np.inf))
+        if k == row:
+            values[-1] += by
+        out.append(",".join(repr(float(v)) for v in values))
+    return "\n".join(out) + "\n"
 
 
 @pytest.fixture(params=EXAMPLE_MODELS)

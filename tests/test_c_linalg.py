@@ -23,7 +23,8 @@ from slmpcgen.cbuild import (
 from slmpcgen.errors import BuildError
 from slmpcgen.reference import discretize, linearize
 
-MAX_N = 16
+# the kernels' largest order: the largest example's augmented matrix, vsa_chain3's 21 + 9 + 1
+MAX_N = 32
 CDEF = """
 #define TST_LINALG_OK 0
 #define TST_LINALG_ERR_SIZE -1
@@ -279,8 +280,7 @@ def test_expm_augmented_matches_reference_discretize(kernels: Kernels, example_n
     for x, u in random_points(example_name, 5, seed=11):
         lin = linearize(model, x, u)
         aug = augmented(lin.A_c, lin.B_c, lin.K_c, ts)
-        if aug.shape[0] > MAX_N:
-            pytest.skip(f"{example_name}: augmented order {aug.shape[0]} > {MAX_N}")
+        assert aug.shape[0] <= MAX_N, (example_name, aug.shape)
         e, kappa = check_expm(kernels, aug, f"{example_name} at {x}")
         disc = discretize(lin, ts)
         nx, nu = lin.B_c.shape
@@ -349,8 +349,8 @@ def test_float_expm_against_scipy(float_kernels: FloatKernels, example_name: str
     for x, u in random_points(example_name, 3, seed=33):
         lin = linearize(model, x, u)
         aug = augmented(lin.A_c, lin.B_c, lin.K_c, spec.mpc.sample_time)
-        if aug.shape[0] <= MAX_N:
-            cases.append((aug, f"{example_name} augmented"))
+        assert aug.shape[0] <= MAX_N, (example_name, aug.shape)
+        cases.append((aug, f"{example_name} augmented"))
     worst = 0.0
     for a, label in cases:
         a = a.astype(np.float32).astype(np.float64)  # the matrix the float build sees
@@ -409,6 +409,7 @@ def test_lu_pivots_and_factors(kernels: Kernels) -> None:
         np.testing.assert_allclose(lower @ np.triu(lu), permuted, rtol=0, atol=1e-13)
     # A zero leading entry needs the swap.
     x = kernels.solve(np.array([[0.0, 1.0], [2.0, 0.0]]), np.array([[3.0], [4.0]]))
+    # exact on any CPU: 4/2 and 3/1 are exact in binary floating point
     np.testing.assert_array_equal(x, [[2.0], [3.0]])
 
 

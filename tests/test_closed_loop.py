@@ -41,6 +41,7 @@ def test_vsa_tracks_the_16s_reference(vsa: SimulationResult) -> None:
 
 def test_vsa_respects_bounds_and_constraints_on_the_plant(vsa: SimulationResult) -> None:
     m = vsa.metrics
+    # exact on any CPU: the controller clips its input to the bounds before it is applied
     assert max(m.max_input_violation) == 0.0
     # The QP holds the constraints on the linearized prediction up to the solver tolerance;
     # the plant is nonlinear, so a small violation remains: at most 5e-3 of the units.
@@ -53,5 +54,6 @@ def test_preview_is_clipped_at_the_end() -> None:
     reference = load_reference(EXAMPLES / "vsa_reference_16s.csv", spec, None)
     last = len(reference.t) - 1
     preview = reference.preview(last - 3, spec.mpc.horizon)
+    # exact: the preview copies reference rows (no arithmetic)
     np.testing.assert_array_equal(preview[:3], reference.values[last - 2:])
     np.testing.assert_array_equal(preview[3:], np.tile(reference.values[last], (17, 1)))

@@ -294,7 +294,8 @@ def test_figure_has_the_panels_and_plots_the_tables_run(full: CompareResult,
     for line, run in zip(psi_lines, full.runs):
         assert np.sqrt(np.mean((line.y - psi_ref.y) ** 2)) == pytest.approx(
             run.result.metrics.rmse[0], rel=1e-12)
-    # the same run gives the same bytes
+    # the same run gives the same bytes (rendered twice in one process from the same arrays,
+    # so the same on any CPU; the PNG carries no timestamp)
     assert write_figure(full, tmp_path / "again.png").path.read_bytes() == data
 
 

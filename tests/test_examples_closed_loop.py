@@ -7,10 +7,12 @@ pipeline shows up here without the tests depending on the last digits of one pla
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import sympy as sp
-from conftest import EXAMPLES, example, random_points
+from conftest import EXAMPLES, csv_mismatch, example, random_points, shifted_csv
 from test_closed_loop import run
 
 from slmpcgen.reference import linearize
@@ -57,6 +59,7 @@ def test_mass_matrix_is_symmetric_positive_definite(name: str) -> None:
     points = [initial_conditions(spec), *random_points(name, 20, seed=13)]
     for x, u in points:
         m = np.asarray(mass(*x, *u), dtype=float)
+        # exact on any CPU: M[i, j] and M[j, i] are the same sympy expression, evaluated alike
         np.testing.assert_array_equal(m, m.T)
         assert np.linalg.eigvalsh(m).min() > 0.0
 
@@ -67,6 +70,7 @@ def test_cartpole_state_matrix_is_singular_at_the_initial_state() -> None:
     x0, u0 = initial_conditions(spec)
     lin = linearize(model, x0, u0)
     assert np.linalg.matrix_rank(lin.A_c) < spec.nx
+    # exact: the Jacobian column is a structural (symbolic) zero
     np.testing.assert_array_equal(lin.A_c[:, spec.states.index("p")], np.zeros(spec.nx))
 
 
@@ -85,14 +89,15 @@ def test_respects_bounds_and_constraints_on_the_plant(
     name, result = closed_loop
     violation_limits = CASES[name][3]
     m = result.metrics
+    # exact on any CPU: every controller clips its input to the bounds before it is applied
     assert max(m.max_input_violation) == 0.0
     assert set(m.constraint_names) == set(violation_limits)
     for constraint, violation in zip(m.constraint_names, m.max_violation):
         assert violation <= violation_limits[constraint], (name, constraint, violation)
 
 
-def test_reference_csvs_are_what_make_references_writes(tmp_path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
-    """The committed references are byte-identical to a fresh run of the generator script."""
+def _make_references(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> dict[str, str]:
+    """The reference CSVs as a fresh run of examples/make_references.py writes them."""
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("make_references",
@@ -103,6 +108,30 @@ def test_reference_csvs_are_what_make_references_writes(tmp_path, monkeypatch) -
     monkeypatch.setattr(module, "HERE", tmp_path)
     module.cartpole()
     module.sea_arm()
-    for name in sorted(CASES):
-        csv = CASES[name][0]
-        assert (tmp_path / csv).read_bytes() == (EXAMPLES / csv).read_bytes(), csv
+    return {CASES[name][0]: (tmp_path / CASES[name][0]).read_text(encoding="utf-8")
+            for name in sorted(CASES)}
+
+
+def test_reference_csvs_are_what_make_references_writes(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The committed references are what the generator script writes, every value within
+    CSV_RTOL/CSV_ATOL (conftest: numpy's last bits differ between CPUs, so not byte for byte)."""
+    for csv, text in _make_references(tmp_path, monkeypatch).items():
+        committed = (EXAMPLES / csv).read_text(encoding="utf-8")
+        assert csv_mismatch(text, committed) is None, (csv, csv_mismatch(text, committed))
+
+
+def test_reference_csv_comparison_allows_another_cpus_last_bits(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every regenerated value one ulp (and 4 ulps) off still matches; a value 1e-9 off, a
+    missing row or another header does not."""
+    for csv, text in _make_references(tmp_path, monkeypatch).items():
+        committed = (EXAMPLES / csv).read_text(encoding="utf-8")
+        for ulps in (1, 4):
+            moved = shifted_csv(text, ulps)
+            assert moved != text
+            assert csv_mismatch(moved, committed) is None, (csv, ulps)
+        off = csv_mismatch(shifted_csv(text, 1, row=200, by=1e-9), committed)
+        assert off is not None and off.startswith("line 201, field 3: "), (csv, off)
+        assert csv_mismatch(text.rsplit("\n", 2)[0] + "\n", committed) is not None
+        assert csv_mismatch(text.replace("t,", "time,", 1), committed) is not None

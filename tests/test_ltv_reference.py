@@ -323,6 +323,7 @@ def test_operating_points_cold_start_shift_and_reset() -> None:
     controller.reset(u0)
     again = controller.step(x, preview)
     assert not again.points.warm
+    # exact: the same computation on the same data in one process (determinism, not a CPU's bits)
     np.testing.assert_array_equal(again.qp.P, cold.qp.P)
     np.testing.assert_array_equal(again.du, cold.du)
 
@@ -365,6 +366,7 @@ def test_vsa_ltv_tracks_at_least_as_well_as_slmpc(
     # operating points tried moved the LTV value by at most 1e-3 deg (ltv.py's docstring)
     assert ours.rmse[0] <= slmpc.rmse[0], (np.degrees(ours.rmse[0]), np.degrees(slmpc.rmse[0]))
     assert dict(ours.status_counts) == {"solved": 1601}
+    # exact on any CPU: the controller clips its input to the bounds before it is applied
     assert max(ours.max_input_violation) == 0.0
     # the same bound as the SLMPC test (tests/test_closed_loop.py): the plant is nonlinear.
     # Measured: as SLMPC (dth1, dth2 1.6e-3 rad/s), plus 6e-6 / 1.4e-5 m on delta1 / delta2
@@ -413,6 +415,7 @@ def test_other_examples_run_without_failures(name: str) -> None:
     ours = result.metrics
     slmpc = reference_closed_loop(name, reference_csv).metrics
     assert dict(ours.status_counts) == {"solved": samples}
+    # exact on any CPU: the controller clips its input to the bounds before it is applied
     assert max(ours.max_input_violation) == 0.0
     # the SLMPC limits (about 25% above SLMPC's own values), and within 5% of SLMPC's RMSE.
     # Measured LTV / SLMPC: cartpole p 2.673e-3 / 2.783e-3 m, theta 5.994e-2 / 6.002e-2 rad;

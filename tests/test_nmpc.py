@@ -291,6 +291,7 @@ def test_vsa_closed_loop_beats_the_slmpc_reference(
     # hold on the plant to that error: measured <= 6.2e-10 (dth2); the SLMPC's linearized
     # prediction misses them by up to 1.7e-3 rad/s.
     assert max(m.max_violation) <= 1e-8, m.max_violation
+    # exact on any CPU: the applied input is np.clip-ped to the bounds (nmpc.py)
     assert max(m.max_input_violation) == 0.0
     assert iterations.max() < IPOPT_MAX_ITER
 

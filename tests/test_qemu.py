@@ -35,7 +35,7 @@ Tolerances, absolute on inputs of size ~1 A (newlib's libm):
   there in any case: on the same window it differs from the double build by up to 3.1e-3 A.
   1e-2 is twice the measured gap.
 
-Skipped when ``arm-none-eabi-gcc`` or ``qemu-system-arm`` is missing (``.ci/install-arm.sh``
+Skipped when ``arm-none-eabi-gcc`` or ``qemu-system-arm`` is missing (``.ci/install-tools.sh``
 installs both from Debian).
 """
 
@@ -66,7 +66,7 @@ QEMU = "qemu-system-arm"
 if crossbuild.find_compiler() is None or shutil.which(QEMU) is None:
     pytest.skip("arm-none-eabi-gcc or qemu-system-arm not found: install Debian's "
                 "gcc-arm-none-eabi, libnewlib-arm-none-eabi and qemu-system-arm "
-                "(bash .ci/install-arm.sh)", allow_module_level=True)
+                "(bash .ci/install-tools.sh)", allow_module_level=True)
 
 Real = Literal["double", "float"]
 HARNESS = Path(__file__).resolve().parent / "qemu"
@@ -397,7 +397,9 @@ def test_qemu_inputs_match_the_host_build(case: Case) -> None:
     np.testing.assert_array_equal(case.qemu.code, case.host.code)
     assert gap.max() <= TOLERANCE[case.real], (worst, case.qemu.u[worst], case.host.u[worst])
     if case.real == "double":
-        # the same arithmetic up to libm's last bits: the solvers take the same path
+        # the same arithmetic up to libm's last bits: the solvers take the same path (a
+        # robustness claim, not a CPU's bits: the active-set decisions of this window are
+        # far from ties, so sin/cos values a few ulps apart do not change them)
         np.testing.assert_array_equal(case.qemu.iterations, case.host.iterations)
 
 
@@ -415,6 +417,9 @@ def test_with_the_hosts_sin_and_cos_the_target_is_bit_identical(case: Case) -> N
                 found.add(base)
     assert found <= set(TABLED + EXACT), sorted(found)
     assert set(TABLED) <= found  # the table is used: the check is not vacuous
+    # exact on any host CPU: both sides run the same C with the same sin/cos values (the
+    # host's, tabled into the target) and IEEE basic operations, correctly rounded on both;
+    # -std=c99 keeps gcc from contracting a*b+c into an FMA (-ffp-contract=off)
     np.testing.assert_array_equal(case.qemu_host_libm.u, case.host.u)
     np.testing.assert_array_equal(case.qemu_host_libm.code, case.host.code)
     np.testing.assert_array_equal(case.qemu_host_libm.iterations, case.host.iterations)

@@ -594,6 +594,7 @@ def test_equalities_and_absent_bounds(qp: CSolver) -> None:
         assert c.status == 0 and scaled_gap(c.x, x_exact) <= 1e-12, p.label
         assert sorted(decode_side(v)[0] for v in c.active) == list(range(k))
         np.testing.assert_allclose(c.y[:k], -np.linalg.solve(A @ A.T, b), rtol=1e-10)
+        # exact: the multipliers are zeroed, then only the active rows are written (qp_dense.c)
         assert np.all(c.y[k:] == 0.0)
         assert_same_path(c, solve_qp_dual(p.H, p.g, p.A, p.lb, p.ub), p.label)
         # Either side code of an equality warm-starts it.

@@ -77,6 +77,8 @@ def test_soft_qp_is_the_hard_qp_plus_slacks(tmp_path: Path) -> None:
         *_, h = hard.build_qp(x, preview)
         *_, s = ours.build_qp(x, preview)
         nd, ns, ng, n = layout.n_du, layout.n_soft, layout.ng, layout.horizon
+        # exact: the soft QP copies the hard QP's blocks and appends constants (no arithmetic
+        # on them), in one process
         np.testing.assert_array_equal(s.P[:nd, :nd], h.P)
         np.testing.assert_array_equal(s.P[nd:, nd:], np.diag([10.0, 10.0]))
         assert not s.P[:nd, nd:].any()

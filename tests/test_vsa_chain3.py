@@ -18,7 +18,7 @@ from types import ModuleType
 import numpy as np
 import pytest
 import sympy as sp
-from conftest import EXAMPLES, example, random_points
+from conftest import EXAMPLES, csv_mismatch, example, random_points, shifted_csv
 
 from slmpcgen.reference import ReferenceController
 from slmpcgen.simulate import SimulationResult, initial_conditions, load_reference, simulate
@@ -174,6 +174,7 @@ def test_mass_matrix_is_symmetric_positive_definite() -> None:
               *((x, u0) for x in configurations(50, seed=14))]
     for x, u in points:
         m = np.asarray(mass(*x, *u), dtype=float)
+        # exact on any CPU: M[i, j] and M[j, i] are the same sympy expression, evaluated alike
         np.testing.assert_array_equal(m, m.T)
         assert np.linalg.eigvalsh(m).min() > 0.0
 
@@ -243,11 +244,21 @@ def test_coriolis_terms_are_the_christoffel_terms_of_the_mass_matrix() -> None:
 
 def test_committed_files_are_what_the_generator_writes(tmp_path: Path,
                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The model file byte for byte: its numbers come from exact sympy arithmetic rounded once
+    (50 digits, then Python's correctly rounded parse) and its expressions from sympy's
+    canonical printer, the same on every CPU. The reference CSV holds np.gradient of numpy
+    polynomials, whose last bits differ between CPUs: compared within CSV_RTOL/CSV_ATOL
+    (conftest), and shown to pass one ulp off."""
     module = generator()
     monkeypatch.setattr(module, "HERE", tmp_path)
     module.main()
-    for name in (f"{NAME}.yaml", REFERENCE):
-        assert (tmp_path / name).read_bytes() == (EXAMPLES / name).read_bytes(), name
+    name = f"{NAME}.yaml"
+    assert (tmp_path / name).read_bytes() == (EXAMPLES / name).read_bytes(), name
+    ours = (tmp_path / REFERENCE).read_text(encoding="utf-8")
+    committed = (EXAMPLES / REFERENCE).read_text(encoding="utf-8")
+    assert csv_mismatch(ours, committed) is None, csv_mismatch(ours, committed)
+    assert csv_mismatch(shifted_csv(ours, 1), committed) is None
+    assert csv_mismatch(shifted_csv(ours, 1, row=100, by=1e-9), committed) is not None
 
 
 @pytest.fixture(scope="module")
@@ -269,6 +280,7 @@ def test_tracks_the_first_seconds_of_the_reference(closed_loop: SimulationResult
 
 def test_respects_bounds_and_constraints_on_the_plant(closed_loop: SimulationResult) -> None:
     m = closed_loop.metrics
+    # exact on any CPU: the controller clips its input to the bounds before it is applied
     assert max(m.max_input_violation) == 0.0
     assert len(m.constraint_names) == 15
     for constraint, violation in zip(m.constraint_names, m.max_violation):
