@@ -4,7 +4,7 @@ For the VSA example with both backends, in double and in float32: every C source
 the strict flags for the target (OSQP's with their per-file silencers), the objects make a
 static library, ours reference no heap, stdio or exit symbol (and in float32 no double
 routine), and arm-none-eabi-size gives the flash and RAM (printed; run with
-``-s`` to see them). Skipped when the cross compiler is not installed (``.ci/install-arm.sh``).
+``-s`` to see them). Skipped when the cross compiler is not installed (``.ci/install-tools.sh``).
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from slmpcgen.spec import Backend, load_spec
 
 if shutil.which("arm-none-eabi-gcc") is None:
     pytest.skip("arm-none-eabi-gcc not found: install Debian's gcc-arm-none-eabi and "
-                "libnewlib-arm-none-eabi (bash .ci/install-arm.sh)", allow_module_level=True)
+                "libnewlib-arm-none-eabi (bash .ci/install-tools.sh)", allow_module_level=True)
 
 VSA = EXAMPLES / "vsa_reaction_wheel.yaml"
 #: What the brief for the Cortex-M4F build fixes; crossbuild must compile with exactly these.
