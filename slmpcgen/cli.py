@@ -35,6 +35,8 @@ from .symbolic import build_symbolic
 
 T = TypeVar("T")
 EXIT_USAGE = 2
+#: A run that completed but failed its check (steps not solved, C inputs off the reference's).
+EXIT_FAILED = 1
 
 
 def _run(action: Callable[[], T]) -> T:
@@ -66,6 +68,13 @@ def _mode_option(action: Callable[..., T]) -> Callable[..., T]:
         "--mode", type=click.Choice(list(MODES)), default=None,
         help="slmpc: linearize once at the measured state; ltv: along the shifted previous "
         "plan (default: the model file's mpc.mode, else slmpc).")(action)
+
+
+def _allow_failures_option(action: Callable[..., T]) -> Callable[..., T]:
+    return click.option(
+        "--allow-failures", is_flag=True, default=False,
+        help="Exit 0 even when steps did not solve (for studies that expect failures); "
+        "without it such a run exits 1.")(action)
 
 
 def _real(precision: str | None) -> Real | None:
@@ -157,10 +166,16 @@ def build(model: str, output: str | None, backend: Backend | None,
               help="With --controller c: the generated QP solver (default: the model file's).")
 @_precision_option
 @_mode_option
+@_allow_failures_option
 def simulate_command(model: str, reference_csv: str, duration: float | None,
                      csv_out: str | None, controller: str, backend: Backend | None,
-                     precision: str | None, mode: str | None) -> None:
-    """Closed loop of MODEL.yaml against the nonlinear plant."""
+                     precision: str | None, mode: str | None, allow_failures: bool) -> None:
+    """Closed loop of MODEL.yaml against the nonlinear plant.
+
+    Exit status 1 when a step did not solve (an error or not-solved status), after the metrics:
+    a closed loop that ran on unsolved QPs is not a result to build on unless it is expected
+    (--allow-failures).
+    """
 
     def work() -> tuple[ModelSpec, SimulationResult]:
         spec = load_spec(model)
@@ -194,7 +209,19 @@ def simulate_command(model: str, reference_csv: str, duration: float | None,
         except OSError as exc:
             click.echo(f"error: {csv_out}: cannot write ({exc.strerror})", err=True)
             sys.exit(EXIT_USAGE)
-    click.echo(metrics_table(spec, result, label))
+    click.echo(metrics_table(spec, result, label, allow_failures))
+    if result.metrics.failures and not allow_failures:
+        sys.exit(EXIT_FAILED)
+
+
+def failures_line(failed: int, steps: int, allow_failures: bool) -> str:
+    """The last line of the ``simulate`` table: how many steps failed, and what that makes the
+    exit status."""
+    if not failed:
+        return f"every step solved ({steps} of {steps})"
+    what = f"{failed} of {steps} steps not solved (an error or not-solved status)"
+    return f"{what}; allowed by --allow-failures" if allow_failures else \
+        f"FAILED: {what}; exit status {EXIT_FAILED} (--allow-failures: 0)"
 
 
 def _progress(steps: Iterable[int]) -> Iterator[int]:
@@ -203,8 +230,9 @@ def _progress(steps: Iterable[int]) -> Iterator[int]:
 
 
 def metrics_table(spec: ModelSpec, result: SimulationResult,
-                  label: str = "reference controller (numpy + osqp)") -> str:
-    """The table ``simulate`` prints."""
+                  label: str = "reference controller (numpy + osqp)",
+                  allow_failures: bool = False) -> str:
+    """The table ``simulate`` prints; its last line counts the steps that did not solve."""
     m = result.metrics
     duration = result.t[-1] if len(result.t) else 0.0
     lines = [f"closed loop: {spec.name}, {len(result.t)} steps ({duration:g} s), "
@@ -224,7 +252,8 @@ def metrics_table(spec: ModelSpec, result: SimulationResult,
     lines += ["", "solver status: " + ", ".join(f"{s} {n}" for s, n in m.status_counts)
               + f" ({m.failures} not solved)",
               f"step time [us]: median {m.step_seconds_median * 1e6:.0f}, "
-              f"p90 {m.step_seconds_p90 * 1e6:.0f}, max {m.step_seconds_max * 1e6:.0f}"]
+              f"p90 {m.step_seconds_p90 * 1e6:.0f}, max {m.step_seconds_max * 1e6:.0f}",
+              failures_line(m.failures, len(result.t), allow_failures)]
     return "\n".join(lines)
 
 
@@ -285,9 +314,15 @@ def validate_command(model: str, points: int, seed: int, generated: str | None,
               help="Write the table as Markdown.")
 @click.option("--no-nmpc", is_flag=True, default=False,
               help="Leave out the NMPC baseline (it needs CasADi: slmpcgen[nmpc]).")
+@_allow_failures_option
 def compare_command(model: str, reference_csv: str, duration: float | None,
-                    figure_out: str | None, markdown_out: str | None, no_nmpc: bool) -> None:
-    """Closed loops of the generated SLMPC, the LTV controller and the NMPC baseline."""
+                    figure_out: str | None, markdown_out: str | None, no_nmpc: bool,
+                    allow_failures: bool) -> None:
+    """Closed loops of the generated SLMPC, the LTV controller and the NMPC baseline.
+
+    Exit status 1 when a closed loop has steps that did not solve, after the table and the
+    files (the rule of simulate; --allow-failures keeps 0).
+    """
     from . import compare
     from .casadi_model import NmpcUnavailableError
 
@@ -312,12 +347,21 @@ def compare_command(model: str, reference_csv: str, duration: float | None,
 
     result = _run(work)
     click.echo(compare.format_table(result))
+    failed = compare.failed_steps(result)
+    steps = len(result.runs[0].result.t)
+    what = "steps not solved (an error or not-solved status): " + "; ".join(
+        f"{label} {n} of {steps}" for label, n in failed)
+    click.echo(f"every step of every closed loop solved ({steps} steps each)" if not failed
+               else f"{what}; allowed by --allow-failures" if allow_failures
+               else f"FAILED: {what}; exit status {EXIT_FAILED} (--allow-failures: 0)")
     if markdown_out is not None:
         _run(lambda: compare.write_markdown(result, markdown_out))
         click.echo(f"wrote {markdown_out}")
     if figure_out is not None:
         _run(lambda: compare.write_figure(result, figure_out))
         click.echo(f"wrote {figure_out}")
+    if failed and not allow_failures:
+        sys.exit(EXIT_FAILED)
 
 
 if __name__ == "__main__":  # pragma: no cover

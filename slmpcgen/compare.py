@@ -181,6 +181,14 @@ def _make(key: str, spec: ModelSpec, tmp: Path) -> Controller:
     return GeneratedController(folder, tmp / key / "build")
 
 
+def failed_steps(result: CompareResult) -> tuple[tuple[str, int], ...]:
+    """The exit rule of ``slmpcgen compare``, that of ``simulate``: the runs whose closed loop
+    has steps that did not solve (an error or a not-solved status, the table's ``not solved``
+    row), as (label, count); empty when every step of every run solved."""
+    return tuple((run.label, run.result.metrics.failures) for run in result.runs
+                 if run.result.metrics.failures)
+
+
 # --- the table -------------------------------------------------------------------------------
 
 
