@@ -150,7 +150,13 @@ def build(model: str, output: str | None, backend: Backend | None,
     click.echo(f"static RAM: workspace {result.workspace_bytes} B + solver data "
                f"{result.solver_bytes} B = {total} B ({total / 1024:.1f} KiB)")
     click.echo(f"generated in {result.seconds:.2f} s")
-    cross = _run(lambda: cross_build(result.folder, spec.name))  # Cortex-M4F flash and RAM
+    # Cortex-M4F flash and RAM: an optional measurement of a controller already written, so a
+    # cross toolchain that cannot build (no newlib, a broken install) is a warning, not exit 2
+    try:
+        cross = cross_build(result.folder, spec.name)
+    except (SlmpcgenError, OSError) as exc:
+        click.echo(f"warning: Cortex-M4F size not measured: {exc}", err=True)
+        return
     click.echo(cross.summary() if cross else f"Cortex-M4F: {tool('gcc')} not found, no flash/RAM")
 
 
