@@ -39,18 +39,39 @@ def test_prediction_reproduces_step_by_step_simulation(example_name: str) -> Non
             assert np.linalg.norm(got - expected) <= TOL * max(1.0, np.linalg.norm(expected))
 
 
-def test_affine_output_and_constraint_maps_are_exact_for_linear_functions(
-        example_name: str) -> None:
-    """At the operating point the linearized outputs reproduce the nonlinear ones."""
-    _spec, model = example(example_name)
+# The affine models must be the first-order Taylor expansion of the nonlinear functions at the
+# operating point. Their error at (x + h dx, u + h du) is E(h) = b h^2 + c h^3 + ... for the
+# tangent; the Richardson combination 4 E(h/2) - E(h) removes the h^2 term and leaves -c h^3 / 2,
+# while a constant off by d leaves 3 d and a Jacobian off by J' leaves -h J' [dx; du]. At h = 1e-4
+# on unit-size random directions the combination measured at most 3.4e-12 of the size of the
+# terms (sea_arm's dynamics; it scales as h^3 from h = 1e-2, so rounding is below it): 1e-10
+# leaves a margin of 30 and sees a constant off by 3e-11 of the terms (1e-6 on the VSA's K_c).
+TAYLOR_STEP = 1.0e-4
+TAYLOR_RTOL = 1.0e-10
+
+
+def test_affine_maps_are_first_order_taylor_expansions(example_name: str) -> None:
+    """A_c, B_c, K_c; C_c, D_c, y_c; G_c, H_c, g_c against the nonlinear dynamics, outputs and
+    constraint functions evaluated at nearby points (not at the operating point, where
+    ``K_c = F - A_c x - B_c u`` and the others hold by their definition)."""
+    spec, model = example(example_name)
+    rng = np.random.default_rng(13)
     for x, u in random_points(example_name, 5, seed=8):
         lin = linearize(model, x, u)
-        np.testing.assert_allclose(lin.C_c @ x + lin.D_c @ u + lin.y_c, model.outputs(x, u),
-                                   rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(lin.G_c @ x + lin.H_c @ u + lin.g_c,
-                                   model.constraints(x, u), rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(lin.A_c @ x + lin.B_c @ u + lin.K_c, lin.xdot,
-                                   rtol=1e-12, atol=1e-12)
+        dx, du = rng.normal(size=spec.nx), rng.normal(size=spec.nu)
+        maps = (("dynamics", model.dynamics, lin.A_c, lin.B_c, lin.K_c),
+                ("outputs", model.outputs, lin.C_c, lin.D_c, lin.y_c),
+                ("constraints", model.constraints, lin.G_c, lin.H_c, lin.g_c))
+        for name, fn, jac_x, jac_u, const in maps:
+            if const.size == 0:
+                continue
+            far, near = (fn(x + h * dx, u + h * du)
+                         - (jac_x @ (x + h * dx) + jac_u @ (u + h * du) + const)
+                         for h in (TAYLOR_STEP, TAYLOR_STEP / 2))
+            terms = (np.linalg.norm(fn(x, u)) + np.linalg.norm(jac_x @ x)
+                     + np.linalg.norm(jac_u @ u) + np.linalg.norm(const) + 1.0)
+            third = np.linalg.norm(4.0 * near - far)
+            assert third <= TAYLOR_RTOL * terms, (name, third / terms)
 
 
 def test_cost_equals_the_definition(example_name: str) -> None:
