@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import re
 import shutil
 import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from click.testing import CliRunner
 from conftest import (
     EXAMPLES,
@@ -69,8 +71,53 @@ def subjects(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Subject]:
 
 
 def test_tolerances_are_the_documented_ones() -> None:
-    assert (RTOL_MODEL, TOLERANCES["linearization"].value, RTOL_DISCRETE, RTOL_QP,
-            RTOL_INPUT) == (1e-12, 1e-12, 1e-11, 1e-10, 1e-6)
+    """The README's table of validate's stages, read from README.md (not restated here), gives
+    the tolerances slmpcgen.validate checks with."""
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    section = text.split("## Validating a generated controller", 1)[1].split("\n## ", 1)[0]
+    documented = {stage: float(value) for stage, value in
+                  re.findall(r"^\| `(\w+)` \| .+ \| ([-+.\deE]+) \|$", section, re.M)}
+    assert documented == {stage: TOLERANCES[stage].value for stage in STAGES}
+
+
+def _c_arrays(text: str, prefix: str) -> dict[str, list[float]]:
+    """The ``static const <prefix>_real <prefix>_<name>[n] = { ... };`` arrays of a C file."""
+    return {name: [float(v) for v in values.split(",")] for name, values in re.findall(
+        rf"^static const {prefix}_real {prefix}_(\w+)\[\d+\] = \{{ ([^}}]*) \}};", text, re.M)}
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_generated_constants_are_the_model_files(tmp_path: Path, name: str) -> None:
+    """Sizes, sample time, weights and bounds of the generated C against the model file read
+    on its own with yaml.safe_load (not through slmpcgen's spec)."""
+    data = yaml.safe_load((EXAMPLES / f"{name}.yaml").read_text(encoding="utf-8"))
+    prefix = data["name"]
+    folder = generate(example(name)[0], tmp_path / prefix).folder
+    header = (folder / f"{prefix}.h").read_text(encoding="utf-8")
+    table = (folder / f"{prefix}_data.h").read_text(encoding="utf-8")
+    macros = dict(re.findall(rf"^#define {prefix.upper()}_(\w+) (\S+)", header + table, re.M))
+    constraints = data.get("constraints") or {}
+    horizon, nu = data["mpc"]["horizon"], len(data["inputs"])
+    bounded = sum(1 for b in (data.get("input_bounds") or {}).values() if b is not None)
+    assert {key: int(macros[key]) for key in ("NX", "NU", "NY", "NG", "N", "NVAR", "NCON")} == {
+        "NX": len(data["states"]), "NU": nu, "NY": len(data["outputs"]),
+        "NG": len(constraints), "N": horizon, "NVAR": horizon * nu,
+        "NCON": horizon * (len(constraints) + bounded)}
+    assert float(macros["TS"]) == data["mpc"]["sample_time"]
+    arrays = _c_arrays(table, prefix)
+    assert arrays["q_weight"] == [float(w) for w in data["mpc"]["output_weights"]]
+    assert arrays["r_weight"] == [float(w) for w in data["mpc"]["input_rate_weights"]]
+    infinity = float(macros["INFTY"])
+
+    def bounds(entries: list[object]) -> tuple[list[float], list[float]]:
+        pairs = [entry["bounds"] if isinstance(entry, dict) else entry for entry in entries]
+        return ([-infinity if p is None or p[0] is None else float(p[0]) for p in pairs],
+                [infinity if p is None or p[1] is None else float(p[1]) for p in pairs])
+
+    u_bounds = data.get("input_bounds") or {}
+    assert (arrays["u_lower"], arrays["u_upper"]) == bounds(
+        [u_bounds.get(u) for u in data["inputs"]])
+    assert (arrays["g_lower"], arrays["g_upper"]) == bounds(list(constraints.values()))
 
 
 @pytest.mark.parametrize("name", NAMES)
