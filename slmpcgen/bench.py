@@ -82,6 +82,18 @@ STATUS_NAMES: dict[int, str] = {0: "solved", 1: "not solved (iterate used)", -1:
                                 -2: "singular mass matrix", -3: "discretization failed",
                                 -4: "solver error"}
 
+#: Tolerance of ``max |u_C - u_ref| / max(1, |u_ref|)``, the replayed C inputs against the
+#: recorded reference inputs, above which ``slmpcgen bench`` fails (exit 1). The reference is
+#: another solver, OSQP's Python interface stopped at ``eps`` 1e-5, and on these QPs its own
+#: error is most of the difference. Measured (``--repeat 1``; both backends, double and float32,
+#: on the four examples): at most 0.17 over the first 200 steps (cart-pole, osqp float32; 0.04
+#: VSA chain, active_set double; 0.021 VSA, active_set double) and 0.29 over whole references
+#: (cart-pole, active_set double, step 240: cond(P) 1.1e6, the C within 1e-9 of OSQP solved to
+#: eps 1e-11, the reference 0.29 off it). 1.0 leaves a margin of 3.4 and fails a C input off by
+#: its own size (a wrong sign, a held or garbage input); the fine check of the C's solver is
+#: ``slmpcgen validate`` (1e-6 against the same algorithm on the same QP).
+INPUT_TOLERANCE = 1.0
+
 Progress = Callable[[Iterable[int]], Iterator[int]]
 
 
@@ -754,8 +766,24 @@ def summarize(spec: ModelSpec, model_file: str, reference_file: str, recording: 
         max_input_deviation=deviation, recording=recording, replay=replay)
 
 
+def failures(result: BenchResult) -> tuple[str, ...]:
+    """Why ``slmpcgen bench`` fails (exit 1) on ``result``, empty when it passes: the C inputs
+    differ from the reference's beyond :data:`INPUT_TOLERANCE` (or are not finite), or a replayed
+    C step returned an error status (a negative code; a step at the iteration limit applies its
+    iterate and is not an error)."""
+    reasons = []
+    if not result.max_input_deviation <= INPUT_TOLERANCE:
+        reasons.append(f"the C inputs differ from the reference's by "
+                       f"{result.max_input_deviation:.2g} > {INPUT_TOLERANCE:g}")
+    errors = int(np.count_nonzero(np.asarray(result.replay.codes) < 0))
+    if errors:
+        reasons.append(f"{errors} of {result.steps} C steps returned an error status")
+    return tuple(reasons)
+
+
 def format_table(result: BenchResult) -> str:
-    """The table ``slmpcgen bench`` prints."""
+    """The table ``slmpcgen bench`` prints; it ends with a ``FAILED`` line when
+    :func:`failures` has reasons."""
     m = result.machine
     ram = result.workspace_bytes + result.solver_bytes
     duration = (result.steps - 1) * result.sample_time
@@ -809,6 +837,10 @@ def format_table(result: BenchResult) -> str:
         f"C status: {statuses(result.c_statuses)}; reference status: "
         f"{statuses(result.reference_statuses)}",
         f"C inputs vs reference inputs: max |u_C - u_ref| / max(1, |u_ref|) = "
-        f"{result.max_input_deviation:.2g}",
+        f"{result.max_input_deviation:.2g} (tolerance {INPUT_TOLERANCE:g}: "
+        f"{'pass' if result.max_input_deviation <= INPUT_TOLERANCE else 'FAIL'})",
     ]
+    reasons = failures(result)
+    if reasons:
+        lines.append(f"FAILED: {'; '.join(reasons)}; exit status 1")
     return "\n".join(lines)

@@ -280,14 +280,20 @@ def metrics_table(spec: ModelSpec, result: SimulationResult,
 def bench_command(model: str, reference_csv: str | None, steps: int | None, repeat: int,
                   generated: str | None, backend: Backend | None, precision: str | None,
                   mode: str | None) -> None:
-    """Time one control step of the generated C, stage by stage, against the reference."""
-    from .bench import format_table, run_bench
+    """Time one control step of the generated C, stage by stage, against the reference.
+
+    Exit status 1, after the table, when the C inputs differ from the reference's beyond the
+    printed tolerance or a C step returned an error status.
+    """
+    from . import bench
 
     show = sys.stderr.isatty()
-    result = _run(lambda: run_bench(model, reference_csv, steps, repeat, generated,
-                                    progress=_progress if show else None, backend=backend,
-                                    real=_real(precision), mode=mode))
-    click.echo(format_table(result))
+    result = _run(lambda: bench.run_bench(model, reference_csv, steps, repeat, generated,
+                                          progress=_progress if show else None,
+                                          backend=backend, real=_real(precision), mode=mode))
+    click.echo(bench.format_table(result))
+    if bench.failures(result):
+        sys.exit(EXIT_FAILED)
 
 
 @main.command(name="validate")

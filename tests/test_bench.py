@@ -6,6 +6,7 @@ finite number, that the statistics are ordered, and that the C replay solved the
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 import shutil
@@ -16,7 +17,8 @@ import pytest
 from click.testing import CliRunner
 from conftest import EXAMPLES, example
 
-from slmpcgen.bench import harness_source, truncate
+from slmpcgen import bench
+from slmpcgen.bench import BenchResult, harness_source, run_bench, truncate
 from slmpcgen.cli import main
 from slmpcgen.emit import Generated, generate
 from slmpcgen.simulate import load_reference
@@ -119,9 +121,11 @@ def test_ratio_iterations_ram_and_machine_are_reported(table: str) -> None:
 
 def test_replayed_c_inputs_equal_the_recorded_reference_inputs(table: str) -> None:
     assert f"C status: solved {STEPS}; reference status: solved {STEPS}" in table
-    deviation = re.search(r"max \|u_C - u_ref\| / max\(1, \|u_ref\|\) = (\S+)$", table, re.M)
-    assert deviation is not None
+    deviation = re.search(r"max \|u_C - u_ref\| / max\(1, \|u_ref\|\) = (\S+) \(tolerance "
+                          r"(\S+): pass\)$", table, re.M)
+    assert deviation is not None, table
     assert 0 <= float(deviation.group(1)) <= INPUT_TOL
+    assert float(deviation.group(2)) == bench.INPUT_TOLERANCE
 
 
 def test_generated_folder_is_used_and_its_ram_is_the_generated_one(
@@ -194,3 +198,51 @@ def test_harness_is_plain_c99_that_calls_every_stage() -> None:
                  "clock_gettime(CLOCK_MONOTONIC"):
         assert call in text, call
     assert "{{" not in text and "{%" not in text
+
+
+# --- the exit status -------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def short_result() -> BenchResult:
+    """A real bench result of a few cart-pole steps (every C step solved, inputs agree)."""
+    return run_bench(CARTPOLE, None, 10, 1)
+
+
+def _bench_with(monkeypatch: pytest.MonkeyPatch, result: BenchResult) -> tuple[int, str, str]:
+    """``slmpcgen bench`` as if it had measured ``result``."""
+    monkeypatch.setattr(bench, "run_bench", lambda *args, **kwargs: result)
+    return _invoke(CARTPOLE, "--steps", "10", "--repeat", "1")
+
+
+def test_c_inputs_off_the_reference_exit_1_after_the_table(
+        short_result: BenchResult, monkeypatch: pytest.MonkeyPatch) -> None:
+    assert bench.failures(short_result) == ()
+    off = dataclasses.replace(short_result, max_input_deviation=1.2)
+    code, out, err = _bench_with(monkeypatch, off)
+    assert code == 1, out + err
+    assert out.startswith("bench: cartpole, 10 steps")
+    tolerance = f"{bench.INPUT_TOLERANCE:g}"
+    assert (f"C inputs vs reference inputs: max |u_C - u_ref| / max(1, |u_ref|) = 1.2 "
+            f"(tolerance {tolerance}: FAIL)") in out.splitlines()
+    assert out.splitlines()[-1] == (f"FAILED: the C inputs differ from the reference's by 1.2 > "
+                                    f"{tolerance}; exit status 1")
+    nan = dataclasses.replace(short_result, max_input_deviation=math.nan)
+    assert _bench_with(monkeypatch, nan)[0] == 1
+
+
+def test_a_c_step_with_an_error_status_exits_1(short_result: BenchResult,
+                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    codes = short_result.replay.codes.copy()
+    codes[3] = -4  # <PREFIX>_ERR_SOLVER
+    broken = dataclasses.replace(short_result,
+                                 replay=dataclasses.replace(short_result.replay, codes=codes))
+    code, out, err = _bench_with(monkeypatch, broken)
+    assert code == 1, out + err
+    assert out.splitlines()[-1] == ("FAILED: 1 of 10 C steps returned an error status; exit "
+                                    "status 1")
+    # a step that ran into the iteration limit is not an error (its iterate is applied)
+    codes[3] = 1  # <PREFIX>_WARN_NOT_SOLVED
+    limited = dataclasses.replace(short_result,
+                                  replay=dataclasses.replace(short_result.replay, codes=codes))
+    assert _bench_with(monkeypatch, limited)[0] == 0
