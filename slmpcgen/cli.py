@@ -131,7 +131,11 @@ def summary(spec: ModelSpec) -> str:
 @_mode_option
 def build(model: str, output: str | None, backend: Backend | None,
           precision: str | None, mode: str | None) -> None:
-    """Generate the dependency-free C controller of MODEL.yaml."""
+    """Generate the dependency-free C controller of MODEL.yaml.
+
+    The output folder must not exist, be empty or hold an earlier build (its
+    .slmpcgen-manifest); no file of the user's there is replaced or removed.
+    """
 
     def work() -> tuple[ModelSpec, Generated]:
         spec = load_spec(model)
@@ -141,11 +145,15 @@ def build(model: str, output: str | None, backend: Backend | None,
     spec, result = _run(work)
     ours = [f for f in result.files if f.parent == result.folder]
     solver = [f for f in result.files if f.parent != result.folder]
-    click.echo(f"wrote {len(result.files)} files to {result.folder}/")
+    click.echo(f"wrote {len(result.files)} files to {result.folder}/ (listed with their "
+               "sha256 in its .slmpcgen-manifest)")
     for f in ours:
         click.echo(f"  {f.name}")
     if solver:
         click.echo(f"  osqp/ ({len(solver)} files: OSQP's embedded solver and its LICENSE)")
+    if result.removed:
+        click.echo(f"removed {len(result.removed)} files of the folder's previous build that "
+                   "this one does not make")
     total = result.workspace_bytes + result.solver_bytes
     click.echo(f"static RAM: workspace {result.workspace_bytes} B + solver data "
                f"{result.solver_bytes} B = {total} B ({total / 1024:.1f} KiB)")

@@ -13,7 +13,9 @@ Facts this module relies on (see the project's notes on OSQP 1.x code generation
 
 from __future__ import annotations
 
+import functools
 import importlib.metadata
+import importlib.util
 import re
 import shutil
 from pathlib import Path
@@ -90,8 +92,9 @@ def generate_osqp(spec: ModelSpec, model: SymbolicModel, layout: QpLayout,
     """
     solver = seeded_solver(spec, model, layout)
     p_mask, a_mask = layout.p_pattern(), layout.a_pattern()
-    if folder.exists():
-        shutil.rmtree(folder)
+    if folder.exists() or folder.is_symlink():  # never replace what is there (emit stages)
+        raise SolverGenerationError(f"{folder}: OSQP's code generation writes only into a new "
+                                    "folder, and this one exists")
     try:
         solver.codegen(str(folder), parameters="matrices", extension_name=None,
                        force_rewrite=True, prefix=f"{spec.name}_osqp_", use_float=real == "float",
@@ -202,11 +205,41 @@ def _static_bytes(workspace: Path, real: Real = "double") -> int:
 _DEFINITION = re.compile(r"^[A-Za-z_][\w \t\*]*?\b([A-Za-z_]\w*)\s*\(", re.M)
 
 
+@functools.lru_cache(maxsize=1)
+def osqp_functions() -> frozenset[str]:
+    """The functions OSQP's embedded sources define: those of the sources its code generation
+    copies (``osqp/codegen/codegen_src`` of the installed package), read without importing it.
+    Empty when they are not found (the check after generation still runs)."""
+    found = importlib.util.find_spec("osqp")
+    names: set[str] = set()
+    for location in (found.submodule_search_locations or ()) if found else ():
+        for path in sorted((Path(location) / "codegen" / "codegen_src").rglob("*.c")):
+            names.update(_DEFINITION.findall(path.read_text(encoding="utf-8", errors="replace")))
+    return frozenset(names)
+
+
+def name_clash(prefix: str, functions: frozenset[str] | None = None) -> str | None:
+    """The first of OSQP's functions that looks like one of ours (``<prefix>_*``, other than
+    its own ``<prefix>_osqp_*`` data), or ``None``."""
+    names = osqp_functions() if functions is None else functions
+    ours = sorted(n for n in names
+                  if n.startswith(f"{prefix}_") and not n.startswith(f"{prefix}_osqp_"))
+    return ours[0] if ours else None
+
+
+def clash_reason(prefix: str, symbol: str) -> str:
+    """The reason a model name clashing with OSQP's ``symbol`` is refused (key ``name``)."""
+    return (f"{prefix!r} clashes with OSQP's symbol {symbol} (backend osqp: OSQP's functions "
+            f"share the C namespace with the controller's {prefix}_*): choose another name")
+
+
 def _check_symbol_clash(folder: Path, prefix: str) -> None:
-    """Our symbols are ``<prefix>_*``: no function of OSQP's may look like one of them."""
+    """Our symbols are ``<prefix>_*``: no function of OSQP's may look like one of them (the
+    model file's check, :func:`name_clash`, refuses this before anything is generated; this is
+    the check on what was generated)."""
     for path in sorted(folder.rglob("*.c")):
-        for name in _DEFINITION.findall(path.read_text(encoding="utf-8")):
-            if name.startswith(f"{prefix}_") and not name.startswith(f"{prefix}_osqp_"):
-                raise SolverGenerationError(
-                    f"the model name '{prefix}' clashes with OSQP's symbol {name} "
-                    f"({path.name}): choose another name")
+        symbol = name_clash(prefix, frozenset(_DEFINITION.findall(
+            path.read_text(encoding="utf-8"))))
+        if symbol is not None:
+            raise SolverGenerationError(f"the model name '{prefix}' clashes with OSQP's symbol "
+                                        f"{symbol} ({path.name}): choose another name")
