@@ -342,6 +342,31 @@ class _Validator:
             raise self.fail(key, f"{name!r} is already declared as {_a(taken[name])}")
         taken[name] = what
 
+    def file_name_clash(self, name: str) -> None:
+        """Refuse a model name that would give two files of its generated folder one name
+        (``example_main``: its ``.c`` is the example's), for any backend and mode; the names
+        are :func:`slmpcgen.emit.output_file_names`', compared case folded."""
+        from .emit import output_file_names  # emit imports this module
+
+        for backend in BACKEND_NAMES:
+            seen: dict[str, str] = {}
+            for file in output_file_names(name, backend):
+                if file.casefold() in seen:
+                    raise self.fail("name", f"{name!r} would give two files of the generated "
+                                    f"folder the name {file} (backend {backend}): choose "
+                                    "another name")
+                seen[file.casefold()] = file
+
+    def osqp_clash(self, name: str) -> None:
+        """Refuse, for backend ``osqp``, a model name whose C symbols ``<name>_*`` look like
+        one of OSQP's functions (``c``: ``c_strcpy``); emit checks an overriding ``--backend
+        osqp`` the same way, before writing anything."""
+        from .osqp_backend import clash_reason, name_clash  # it imports this module
+
+        symbol = name_clash(name)
+        if symbol is not None:
+            raise self.fail("name", clash_reason(name, symbol))
+
     # -- sections -------------------------------------------------------------------------------
 
     def spec(self, data: Any, digest: str) -> ModelSpec:
@@ -355,6 +380,7 @@ class _Validator:
         if name in HEADER_NAMES:
             raise self.fail("name", f"{name!r} would make the generated header {name}.h, which "
                             "shadows a header of the C library or of OSQP: choose another name")
+        self.file_name_clash(name)
         self.prefix = name
         description = top.get("description", "")
         if description is None:
@@ -379,6 +405,8 @@ class _Validator:
         input_bounds = self.input_bounds(top.get("input_bounds"), inputs)
         mpc = self.mpc(top["mpc"], len(outputs), len(inputs))
         solver = self.solver(top.get("solver"))
+        if solver.backend == "osqp":
+            self.osqp_clash(name)
         codegen = self.codegen(top.get("codegen"))
         simulation = self.simulation(top.get("simulation"), len(states), len(inputs),
                                      parameters)
