@@ -3,8 +3,18 @@
 ``pytest --slmpcgen MODEL.yaml`` (repeatable) builds the model's C controller into a temporary
 folder, compiles it and adds one test item per stage and class of points, named
 ``MODEL.yaml::<stage>[<class>]`` (``-k qp``, ``-k near`` select), each running the check of
-:mod:`slmpcgen.validate` that ``slmpcgen validate`` runs. ``--slmpcgen-points``,
-``--slmpcgen-seed`` and ``--slmpcgen-tol STAGE=VALUE`` (repeatable) are those of the command.
+:mod:`slmpcgen.validate` that ``slmpcgen validate`` runs, at the tolerances of the model's
+precision (``codegen.precision``: a float32 model is judged at the float tolerances).
+``--slmpcgen-points``, ``--slmpcgen-seed`` and ``--slmpcgen-tol STAGE=VALUE`` (repeatable) are
+those of the command.
+
+``--slmpcgen-generated DIR`` (repeatable, one per ``--slmpcgen``, in the same order) checks the
+folder ``DIR`` instead of a fresh build: the very folder that will be flashed, as
+``slmpcgen validate --generated DIR`` does. A folder that is not the build of the model file as
+it is now (stale: generated from an earlier version of the file; or another model's folder;
+see :func:`slmpcgen.validate.folder_mismatch`) is not checked and is not rebuilt: every item of
+the model fails with the reason. A check that is skipped (nothing to compare it with) is
+reported as skipped, not passed.
 
 Registered through the ``pytest11`` entry point, so it is active wherever slmpcgen is
 installed; without ``--slmpcgen`` it adds nothing and imports nothing of slmpcgen's.
@@ -32,6 +42,7 @@ class _Settings:
     points: int
     seed: int
     tolerances: dict[str, float]
+    generated: dict[Path, Path] = field(default_factory=dict)  # model -> its folder to check
     subjects: dict[Path, Subject | Exception] = field(default_factory=dict)
 
 
@@ -49,6 +60,10 @@ def pytest_addoption(parser: pytest.Parser) -> None:
                     help="Seed of the points (default: 0).")
     group.addoption("--slmpcgen-tol", action="append", default=[], metavar="STAGE=VALUE",
                     help="Override a stage's tolerance (repeatable).")
+    group.addoption("--slmpcgen-generated", action="append", default=[], metavar="DIR",
+                    help="Check this generated folder (the one to flash) instead of a fresh "
+                    "build; one per --slmpcgen, in the same order (repeatable). A stale folder "
+                    "or another model's fails every item of the model.")
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -64,13 +79,24 @@ def pytest_configure(config: pytest.Config) -> None:
     points: int = config.getoption("slmpcgen_points")
     if points < 1:
         raise pytest.UsageError(f"--slmpcgen-points must be at least 1, got {points}")
+    folders: list[str] = config.getoption("slmpcgen_generated")
+    if folders and len(folders) != len(models):
+        raise pytest.UsageError(f"--slmpcgen-generated: {len(folders)} folders for "
+                                f"{len(models)} --slmpcgen models (one per model, in order)")
     paths: dict[Path, str] = {}
-    for model in models:
+    generated: dict[Path, Path] = {}
+    for i, model in enumerate(models):
         path = Path(model).resolve()
         if not path.is_file():
             raise pytest.UsageError(f"--slmpcgen {model}: no such model file")
         paths.setdefault(path, model)
-    config.stash[_SETTINGS] = _Settings(paths, points, config.getoption("slmpcgen_seed"), tol)
+        if folders:
+            folder = Path(folders[i])
+            if generated.setdefault(path, folder) != folder:
+                raise pytest.UsageError(f"--slmpcgen {model}: given twice with different "
+                                        "--slmpcgen-generated folders")
+    config.stash[_SETTINGS] = _Settings(paths, points, config.getoption("slmpcgen_seed"), tol,
+                                        generated)
     # collected like a test file given on the command line (see pytest_collect_file)
     config.args.extend(str(p) for p in paths if str(p) not in config.args)
 
@@ -114,13 +140,26 @@ class ModelFile(pytest.File):
         from .emit import generate
         from .loader import GeneratedController
         from .spec import load_spec
-        from .validate import Subject
+        from .validate import Subject, folder_mismatch
 
-        spec = load_spec(self.config.stash[_SETTINGS].models[self.path.resolve()])
+        settings = self.config.stash[_SETTINGS]
+        spec = load_spec(settings.models[self.path.resolve()])
+        folder = settings.generated.get(self.path.resolve())
+        if folder is not None:
+            mismatch = folder_mismatch(spec, folder)  # a missing folder raises, reported alike
+            if mismatch is not None:
+                raise FolderMismatch(("STALE: " if mismatch.stale else "WRONG FOLDER: ")
+                                     + mismatch.message)
         tmp = Path(tempfile.mkdtemp(prefix="slmpcgen-pytest-"))
         self.config.add_cleanup(lambda: shutil.rmtree(tmp, ignore_errors=True))
-        generate(spec, tmp / spec.name)
-        return Subject(spec, GeneratedController(tmp / spec.name, tmp / "build"))
+        if folder is None:
+            folder = tmp / spec.name
+            generate(spec, folder)
+        return Subject(spec, GeneratedController(folder, tmp / "build"))
+
+
+class FolderMismatch(Exception):
+    """The ``--slmpcgen-generated`` folder is not the build of the model file as it is now."""
 
 
 class CheckFailed(Exception):
@@ -144,8 +183,9 @@ class CheckItem(pytest.Item):
 
         assert isinstance(self.parent, ModelFile)
         settings = self.config.stash[_SETTINGS]
-        check = run_check(self.parent.subject(), self.stage, self.point_class, settings.points,
-                          settings.seed, tolerances(settings.tolerances)[self.stage])
+        subject = self.parent.subject()
+        check = run_check(subject, self.stage, self.point_class, settings.points,
+                          settings.seed, tolerances(settings.tolerances, subject.real)[self.stage])
         if check.skipped:
             pytest.skip(check.skipped)
         self.user_properties.append(("max_rel", check.max_rel))
@@ -167,6 +207,8 @@ class CheckItem(pytest.Item):
             return "\n".join(lines)
         if isinstance(excinfo.value, SlmpcgenError):
             return f"error: {excinfo.value}"
+        if isinstance(excinfo.value, FolderMismatch):
+            return f"{excinfo.value} (nothing checked)"
         return super().repr_failure(excinfo)
 
     def reportinfo(self) -> tuple[Path, int | None, str]:

@@ -18,7 +18,16 @@ solver         the C step's status, iterations and first input ``u_k`` 1e-6
 
 The solver stage gives the C's own QP to a solver running the generated one's algorithm (for
 the ``osqp`` backend an OSQP Python solver set up like the generated one, for ``active_set``
-the numpy twin; :func:`check_solver` says why); the qp stage ties that QP to the reference's.
+the numpy twin; in a float build the twin in double, for the exact solution of the C's float
+QP; :func:`check_solver` says why); the qp stage ties that QP to the reference's, with the C's
+own constraint matrix (the active-set solver's operator, or OSQP's ``A_x``), never one rebuilt
+here.
+
+Results
+    A check passes, fails, or is skipped (nothing to compare it with: a backend without a
+    reference solver). A skipped check has not passed: the report then ends ``NOT
+    VALIDATED`` and ``slmpcgen validate`` exits 1, as on a failure; it exits 0 only when every
+    check ran and passed.
 
 Errors
     The error of an array is ``||c - r|| / ||r||`` (Frobenius norms; ``c`` the C's array, ``r``
@@ -57,8 +66,17 @@ Points (:func:`sample_points`)
     ``near``
         The operating region: the same draws pulled to 2 % of their distance from
         ``(x0, u0)``, the references being the outputs at ``(x0, u0)`` plus noise of 0.05:
-        realistic, feasible QPs (at ``box`` points many QPs are infeasible: the solver stage
-        then checks that the C reports it as OSQP does).
+        realistic QPs.
+
+    The solver stage takes only points whose QP (the C's, :func:`_c_qp`) HiGHS certifies
+    feasible (:func:`feasibility_margin` at least :data:`FEASIBILITY_MARGIN`), so that an
+    ``err_*`` of the C step is a failure: at ``box`` points many QPs are infeasible (measured at
+    seed 0, 20 per class: sea_arm 20 box and 3 near points, the VSA 11 box, vsa_chain3 5 box,
+    cart-pole none). A point whose QP is not certified is pulled halfway towards ``(x0, u0)``
+    (its references moving with the outputs) up to :data:`MAX_PULLS` times, then left out; the
+    class's seeded stream is drawn in order until ``count`` points are found, at most
+    :data:`MAX_DRAWS_PER_POINT` ``* count`` draws (fewer found: the stage fails, saying so).
+    The report line gives how many were drawn and pulled.
 """
 
 from __future__ import annotations
@@ -66,7 +84,7 @@ from __future__ import annotations
 import re
 import tempfile
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -138,13 +156,16 @@ TOLERANCES: Mapping[str, Tolerance] = {t.stage: t for t in (
 )}
 
 
+#: Unit roundoff of float, 2^-24.
+FLOAT_UNIT_ROUNDOFF = 2.0**-24
+
 #: The float32 build (``codegen.precision: float32``): the inputs are rounded to float
 #: (u = 6.0e-8) before the C sees them and every stage runs in float, so the errors are those
 #: of float arithmetic on the models' conditioning. Measured worst over the four examples at
 #: 20 points per class (seed 0): dynamics 5.2e-5, linearization 5.2e-5, discretization 5.6e-5
-#: (sea_arm: its mass matrix), qp 2.8e-4. The solver stage is skipped: its references (the
-#: numpy twin, OSQP's Python solver) run in double, so statuses and iteration counts need not
-#: agree; the float closed loop is judged against the double one instead (tests).
+#: (sea_arm: its mass matrix), qp 2.8e-4. The solver stage compares the C's float solution
+#: with the exact one of the same QP (the C's float QP read back, solved by the numpy twin in
+#: double); its tolerance is in units of ``u cond(P)`` (see its reason).
 TOLERANCES_FLOAT: Mapping[str, Tolerance] = {t.stage: t for t in (
     Tolerance("dynamics", 5e-4, "float evaluation of the model at float-rounded inputs "
               "(measured <= 5.2e-5)"),
@@ -152,7 +173,15 @@ TOLERANCES_FLOAT: Mapping[str, Tolerance] = {t.stage: t for t in (
     Tolerance("discretization", 5e-4, "float expm (degrees 3-7, backward error u) of float "
               "Jacobians (measured <= 5.6e-5)"),
     Tolerance("qp", 5e-3, "float sums over the horizon (measured <= 2.8e-4)"),
-    Tolerance("solver", TOLERANCES["solver"].value, "not checked in float (skipped)"),
+    Tolerance("solver", 10.0,
+              "the first input's error, per point, in units of u cond_2(P) max(|u_k|, 1) "
+              "(u = 2^-24): the condensed P is the QP's conditioning (1e5-1e6 on the examples), "
+              "and a backward-stable float solve of a QP whose data carry errors of u "
+              "perturbs its minimizer by about u cond(P) relative (first-order perturbation "
+              "of the KKT system, the active set fixed); measured against the double twin on "
+              "the C's float QP over the four examples at 20 feasible points per class: at "
+              "most 0.33 for the active set, 1.9 for OSQP (whose eps 1e-5 is about 170 float "
+              "ulps: most of its steps end at max_iter)"),
 )}
 
 
@@ -174,6 +203,7 @@ class Point:
     x: Array
     u: Array
     preview: Array
+    scale: float = 1.0  # solver stage: pulled to this fraction of its distance from (x0, u0)
 
 
 @dataclass(frozen=True)
@@ -187,8 +217,10 @@ class StageCheck:
     what is wrong other than a number (a C stage that returned an error, a solver status or
     iteration count that differs); any problem fails the check. ``statuses`` holds the status of
     the C step per point (solver stage only). ``skipped`` says why nothing was checked (the
-    solver stage of a backend without a reference solver here); a skipped check counts as
-    passed.
+    solver stage of a backend without a reference solver here); a skipped check has not
+    passed (``passed`` is False), but it has not failed either: :attr:`result` tells the three
+    apart. ``drawn`` (solver stage) is how many seeded points were drawn to find the
+    ``points`` whose QP HiGHS certifies feasible (0: the points given were taken as they are).
     """
 
     stage: str
@@ -203,6 +235,21 @@ class StageCheck:
     problems: tuple[str, ...] = ()
     statuses: tuple[str, ...] = ()
     skipped: str = ""
+    drawn: int = 0
+    pulled: int = 0
+
+    def __post_init__(self) -> None:
+        if self.skipped and self.passed:
+            raise ValueError("a skipped check has not passed")
+
+    @property
+    def result(self) -> str:
+        """``pass``, ``FAIL`` or ``skip`` (nothing checked: neither passed nor failed)."""
+        return "skip" if self.skipped else "pass" if self.passed else "FAIL"
+
+    @property
+    def failed(self) -> bool:
+        return not self.passed and not self.skipped
 
     @property
     def where(self) -> str:
@@ -404,7 +451,8 @@ def entry_labels(spec: ModelSpec, layout: QpLayout) -> dict[str, Labels]:
         "y_c": _labeller(ys), "G_c": _labeller(gs, xs), "H_c": _labeller(gs, us),
         "g_c": _labeller(gs), "A_d": _labeller(xs, xs), "B_d": _labeller(xs, us),
         "K_d": _labeller(xs), "P": _labeller(variables, variables), "q": _labeller(variables),
-        "A": _labeller(rows, variables), "l": _labeller(rows), "u": _labeller(rows),
+        "A": _labeller(rows, variables), "A_product": _labeller(rows, variables),
+        "l": _labeller(rows), "u": _labeller(rows),
         "u_k": _labeller(us),
     }
 
@@ -573,10 +621,17 @@ def check_discretization(subject: Subject, points: Sequence[Point],
 
 
 def _c_qp(subject: Subject, p: Point) -> CondensedQP:
-    """The C's QP at the point: linearize, discretize and condense, as the step does."""
+    """The C's QP at the point: linearize, discretize and condense, as the step does, with A
+    read from the C (:meth:`~slmpcgen.loader.GeneratedController.constraint_matrix`). For the
+    ``osqp`` backend that runs the C's solve once, so the mirror (:meth:`Subject.mirror`) is
+    given the same QP to follow it."""
     subject.c.linearize(p.x, p.u)
     subject.c.discretize()
-    return subject.c.condense(p.x, p.preview, subject.p_mask, subject.a_mask)
+    qp = subject.c.condense(p.x, p.preview, subject.p_mask, subject.a_mask)
+    if subject.c.backend == "osqp" and subject.real == "double" and all(
+            np.all(np.isfinite(getattr(qp, k))) for k in QP_FIELDS):
+        _osqp_solve(subject, qp)
+    return qp
 
 
 def _qp_terms(subject: Subject, p: Point) -> tuple[CondensedQP, dict[str, tuple[Array, ...]]]:
@@ -603,7 +658,12 @@ def check_qp(subject: Subject, points: Sequence[Point], tolerance: float | None 
              point_class: str = "given", own_norms: bool = False) -> StageCheck:
     """``<name>_condense`` after linearize and discretize at ``(x, u)`` with the point's
     references, against the reference's QP (infinite bounds compared as ``+-1e30``); ``q``,
-    ``l`` and ``u`` relative to their terms too unless ``own_norms``."""
+    ``l`` and ``u`` relative to their terms too unless ``own_norms``.
+
+    ``A`` is the C's own constraint matrix, never rebuilt in Python: for ``active_set`` the
+    rows its solver's operator gives (``<name>_qp_a_row``), and also ``A_product``, the
+    columns of its ``A x`` (``<name>_qp_a_product``) on the unit vectors; for ``osqp`` the CSC
+    values ``A_x`` that ``<name>_solve`` hands to OSQP."""
     worst = _start(subject, "qp", tolerance, point_class)
     for p in points:
         found = worst.reference_call(p, _qp_terms, subject, p)
@@ -617,7 +677,54 @@ def check_qp(subject: Subject, points: Sequence[Point], tolerance: float | None 
             worst.array(p.index, name, getattr(ours, name), target,
                         () if own_norms else terms.get(name, ()),
                         infinite_bounds=name in ("l", "u"))
+        if subject.c.backend == "active_set":
+            # the solver's other use of its operator, A x, on the unit vectors
+            worst.array(p.index, "A_product", subject.c.constraint_product_matrix(),
+                        expected.A)
     return worst.result()
+
+
+#: Feasibility margin a solver-stage point's QP must have (:func:`feasibility_margin`), relative
+#: to each row's scale ``max(1, |bound|)``: above HiGHS' primal feasibility tolerance (1e-7,
+#: absolute) so that the certificate does not rest on HiGHS' tolerance, and above the C
+#: solver's own "violated" threshold (1024 u relative: 2.3e-13 in double, 6.1e-5 in float).
+FEASIBILITY_MARGIN: Mapping[Real, float] = {"double": 1e-6, "float": 1e-3}
+#: Seeded points drawn per feasible point wanted at most (the solver stage's bounded search).
+MAX_DRAWS_PER_POINT = 10
+#: Times a solver-stage point whose QP is not certified feasible is pulled halfway towards the
+#: initial condition before it is left out (to 1/64 of its distance at most).
+MAX_PULLS = 6
+
+
+def feasibility_margin(qp: CondensedQP) -> float:
+    """The largest ``t <= 1`` for which some ``du`` satisfies every row of ``qp`` with the slack
+    ``t max(1, |bound|)`` on each finite side (an equality row exactly), by the LP
+    ``max t`` solved with HiGHS (scipy's ``linprog``). Negative: no ``du`` satisfies the rows
+    (it takes loosening every side by ``|t| max(1, |bound|)``); ``-inf`` when the equality rows
+    are inconsistent or HiGHS does not finish (nothing is certified then)."""
+    from scipy.optimize import linprog
+
+    A = np.asarray(qp.A, dtype=float)
+    l, u = np.asarray(qp.l, dtype=float), np.asarray(qp.u, dtype=float)
+    m, n = A.shape
+    if m == 0:
+        return 1.0
+    has_l, has_u = np.abs(l) < OSQP_INFTY, np.abs(u) < OSQP_INFTY
+    equal = has_l & has_u & (l == u)
+    lower, upper = has_l & ~equal, has_u & ~equal
+    w_l = np.maximum(1.0, np.abs(l))[lower]
+    w_u = np.maximum(1.0, np.abs(u))[upper]
+    a_ub = np.vstack([np.hstack([-A[lower], w_l[:, None]]), np.hstack([A[upper], w_u[:, None]])])
+    b_ub = np.concatenate([-l[lower], u[upper]])
+    a_eq = np.hstack([A[equal], np.zeros((int(equal.sum()), 1))]) if equal.any() else None
+    b_eq = l[equal] if equal.any() else None
+    cost = np.zeros(n + 1)
+    cost[-1] = -1.0
+    found = linprog(cost, A_ub=a_ub, b_ub=b_ub, A_eq=a_eq, b_eq=b_eq,
+                    bounds=[(None, None)] * n + [(None, 1.0)], method="highs")
+    if found.status != 0:
+        return -float("inf")
+    return float(found.x[-1])
 
 
 def c_status(osqp_status: str) -> str:
@@ -650,6 +757,14 @@ def _active_set_solve(subject: Subject, qp: CondensedQP) -> tuple[str, str, int,
     return f"the numpy twin: {twin.status.name.lower()}", wanted, twin.iterations, twin.x
 
 
+def _float_solve(subject: Subject, qp: CondensedQP) -> tuple[str, str, int, Array | None]:
+    """A float build: the QP the float C solves, read back (float values are exact in
+    double), solved exactly by the numpy twin in double, from a cold start; the C's float
+    solution must be within float rounding of it (:data:`TOLERANCES_FLOAT`)."""
+    said, wanted, iterations, x = _active_set_solve(subject, qp)
+    return said + " in double", wanted, iterations, x
+
+
 #: The reference solver of each backend the solver stage knows.
 SOLVER_REFERENCES: Mapping[str, Callable[[Subject, CondensedQP],
                                          tuple[str, str, int, Array | None]]] = {
@@ -659,7 +774,7 @@ SOLVER_REFERENCES: Mapping[str, Callable[[Subject, CondensedQP],
 
 
 def check_solver(subject: Subject, points: Sequence[Point], tolerance: float | None = None,
-                 point_class: str = "given") -> StageCheck:
+                 point_class: str = "given", count: int | None = None) -> StageCheck:
     """``<name>_step`` from ``u_prev = u`` against the same QP solved by a reference solver
     that runs the same algorithm as the generated one.
 
@@ -689,41 +804,75 @@ def check_solver(subject: Subject, points: Sequence[Point], tolerance: float | N
     (:meth:`Subject.mirror`), given every QP validate solves with that library, in order. A C
     step run outside this module (a closed loop, say) moves the C solver on without its
     mirror: validate a library before using it for anything else. A backend without a
-    reference solver here is skipped, with the reason.
+    reference solver here is skipped, with the reason (not a pass).
+
+    Only points whose QP HiGHS certifies feasible are compared (the others are pulled towards
+    the initial condition, or left out: see the module docstring); an ``err_*`` status of the C
+    step on one of them fails the check. ``count`` is how many such points to find among
+    ``points`` (default: all of them, a shortfall failing the check).
+
+    A float build (``real == "float"``) is compared with the exact solution of the C's float
+    QP (read back, so exact in double) by the numpy twin in double, cold-started. Statuses: the
+    C must not return ``err_*`` (the QP is feasible, by a margin well above float's resolution);
+    the active set must return ``solved`` where the twin solves (an exact method: float only
+    rounds), OSQP may end at ``warn_not_solved`` (its eps 1e-5 is near float's resolution:
+    measured, most cart-pole steps). Iterations are not compared (rounding decides the ties of
+    degenerate QPs). The first input is judged in units of ``u cond(P) max(|u_k|, 1)``
+    (:data:`TOLERANCES_FLOAT` gives why).
     """
     worst = _start(subject, "solver", tolerance, point_class)
-    reference = SOLVER_REFERENCES.get(subject.c.backend)
-    if subject.real == "float":
-        return StageCheck("solver", point_class, 0, 0.0, 0.0, worst.tolerance, True, -1, "",
-                          skipped="float build: the reference solvers run in double "
-                          "(the float closed loop is tested against the double one)")
+    backend = subject.c.backend
+    reference = (_float_solve if subject.real == "float" else
+                 SOLVER_REFERENCES.get(backend))
     if reference is None:
-        return StageCheck("solver", point_class, 0, 0.0, 0.0, worst.tolerance, True, -1, "",
-                          skipped=f"the {subject.c.backend!r} backend has no reference solver "
+        return StageCheck("solver", point_class, 0, 0.0, 0.0, worst.tolerance, False, -1, "",
+                          skipped=f"the {backend!r} backend has no reference solver "
                           f"here (known: {', '.join(SOLVER_REFERENCES)})")
+    wanted_count = len(points) if count is None else count
+    margin = FEASIBILITY_MARGIN[subject.real]
     layout = subject.layout
     u_lower, u_upper = np.asarray(layout.u_lower), np.asarray(layout.u_upper)
-    for p in points:
-        before = len(worst.problems)
-        qp = worst.c_call(p, _c_qp, subject, p)
+    drawn = pulled = 0
+    x0, u0 = initial_conditions(subject.spec)
+    for drawn_point in points:
+        if worst.points >= wanted_count:
+            break
+        drawn += 1
+        for halvings in range(MAX_PULLS + 1):
+            p = _pulled(subject, drawn_point, x0, u0, 0.5**halvings)
+            before = len(worst.problems)
+            qp = worst.c_call(p, _c_qp, subject, p)
+            if qp is None or len(worst.problems) > before:
+                break
+            if not all(np.all(np.isfinite(getattr(qp, k))) for k in QP_FIELDS):
+                worst.problems.append(f"point {p.index}: the C's QP is not finite there")
+                qp = None
+                break
+            if feasibility_margin(qp) >= margin:
+                pulled += halvings > 0
+                break
+            qp = None  # not certified feasible: pulled halfway to (x0, u0), or left out
+        if qp is None:
+            continue
         worst.c_call(p, subject.c.reset, p.u)
-        if qp is None or len(worst.problems) > before:
-            continue
-        if not all(np.all(np.isfinite(getattr(qp, k))) for k in QP_FIELDS):
-            worst.problems.append(f"point {p.index}: the C's QP is not finite there")
-            continue
         said, wanted, iterations, du = reference(subject, qp)
         ours = subject.c.step(p.x, p.preview)
         worst.points += 1
         worst.statuses.append(ours.status)
-        if ours.status != wanted:
+        if subject.real == "float" and backend == "osqp" and wanted == "solved":
+            wanted = ours.status if ours.status == "warn_not_solved" else wanted  # see below
+        if ours.status.startswith("err"):
+            worst.problems.append(f"point {p.index}: the C step returned {ours.status} on a QP "
+                                  f"HiGHS certifies feasible ({said})")
+        elif ours.status != wanted:
             worst.problems.append(f"point {p.index}: the C step returned {ours.status}, "
                                   f"{said} ({wanted})")
         # OSQP's mirror follows the C bitwise, so its iteration count must agree. The active-set
         # twin may differ on degenerate QPs (dependent active rows at a zero multiplier: which
         # one is kept is a tie that the summation order decides; found by the property tests,
-        # 1-3 iterations apart with the inputs equal to 3e-14), so there the inputs decide.
-        exact = subject.c.backend == "osqp"
+        # 1-3 iterations apart with the inputs equal to 3e-14), so there the inputs decide; in
+        # float rounding decides more ties, so iterations are not compared.
+        exact = backend == "osqp" and subject.real == "double"
         if exact and ours.iterations != iterations and not ours.status == wanted == "err_solver":
             worst.problems.append(f"point {p.index}: {ours.iterations} iterations in C, "
                                   f"{iterations} in {said.split(':')[0]}")
@@ -731,8 +880,25 @@ def check_solver(subject: Subject, points: Sequence[Point], tolerance: float | N
             expected = np.clip(p.u, u_lower, u_upper)  # nothing usable: the previous input
         else:
             expected = np.clip(p.u + du[: layout.nu], u_lower, u_upper)
-        worst.entrywise(p.index, "u_k", ours.u, expected, np.maximum(np.abs(expected), 1.0))
-    return worst.result()
+        width = np.maximum(np.abs(expected), 1.0)
+        if subject.real == "float":  # in units of u cond(P) (TOLERANCES_FLOAT["solver"])
+            width = width * FLOAT_UNIT_ROUNDOFF * float(np.linalg.cond(qp.P))
+        worst.entrywise(p.index, "u_k", ours.u, expected, width)
+    if worst.points < wanted_count:
+        worst.problems.append(f"only {worst.points} of the {drawn} points drawn have a QP HiGHS "
+                              f"certifies feasible (margin {margin:g}), {wanted_count} wanted")
+    check = worst.result()
+    return replace(check, drawn=drawn, pulled=pulled)
+
+
+def _pulled(subject: Subject, p: Point, x0: Array, u0: Array, scale: float) -> Point:
+    """``p`` pulled to ``scale`` of its distance from ``(x0, u0)``; the references move with the
+    outputs there (the noise drawn for ``p`` is kept)."""
+    if scale == 1.0:
+        return p
+    x, u = x0 + scale * (p.x - x0), u0 + scale * (p.u - u0)
+    shift = subject.model.outputs(x, u) - subject.model.outputs(p.x, p.u)
+    return Point(p.index, x, u, p.preview + shift, scale)
 
 
 #: The check of each stage.
@@ -750,6 +916,11 @@ def run_check(subject: Subject, stage: str, point_class: str, count: int = DEFAU
     """One stage at ``count`` seeded points of one class (what one pytest item runs)."""
     if stage not in CHECKS:
         raise ValidationUsageError(f"unknown stage {stage!r} (stages: {', '.join(STAGES)})")
+    if stage == "solver":
+        # feasible QPs only: up to MAX_DRAWS_PER_POINT * count seeded points, in order
+        drawn = sample_points(subject.spec, subject.model, MAX_DRAWS_PER_POINT * count, seed,
+                              point_class)
+        return check_solver(subject, drawn, tolerance, point_class, count)
     points = sample_points(subject.spec, subject.model, count, seed, point_class)
     return CHECKS[stage](subject, points, tolerance, point_class)
 
@@ -846,7 +1017,8 @@ class Report:
 
     @property
     def passed(self) -> bool:
-        return self.mismatch is None and all(c.passed for c in self.checks)
+        """Every check ran and passed (a skipped check is not a pass: exit status 1)."""
+        return self.mismatch is None and bool(self.checks) and all(c.passed for c in self.checks)
 
 
 def validate_model(model: str | Path, count: int = DEFAULT_POINTS, seed: int = DEFAULT_SEED,
@@ -908,17 +1080,21 @@ def format_report(report: Report) -> str:
               f"{'stage':<16}{'class':<7}{'points':>6}{'worst abs':>11}{'worst rel':>11}"
               f"{'tolerance':>11}  result"]
     for c in report.checks:
-        note = "" if c.passed else c.where
+        notes = [] if c.passed else [c.where]
+        if c.stage == "solver" and c.drawn:
+            notes.append(f"HiGHS-feasible QPs: {c.points} of {c.drawn} drawn"
+                         + (f", {c.pulled} pulled towards x0" if c.pulled else ""))
         if c.stage == "solver" and c.statuses:
             counts = ", ".join(f"{s} {c.statuses.count(s)}" for s in sorted(set(c.statuses)))
-            note = f"{note}; C step: {counts}" if note else f"C step: {counts}"
+            notes.append(f"C step: {counts}")
+        note = "; ".join(notes)
         if c.skipped:
             lines.append(f"{c.stage:<16}{c.point_class:<7}{'-':>6}{'-':>11}{'-':>11}"
                          f"{c.tolerance:>11g}  skip   {c.skipped}")
             continue
         lines.append(f"{c.stage:<16}{c.point_class:<7}{c.points:>6}{_number(c.max_abs):>11}"
                      f"{_number(c.max_rel):>11}{c.tolerance:>11g}  "
-                     f"{'pass' if c.passed else 'FAIL':<6} {note}".rstrip())
+                     f"{c.result:<6} {note}".rstrip())
         shown = c.problems[:5]
         lines += [f"    {problem}" for problem in shown]
         if len(c.problems) > len(shown):
@@ -927,13 +1103,19 @@ def format_report(report: Report) -> str:
     changed = [f"{s}={v:g}" for s, v in report.tolerances.items() if v != defaults[s].value]
     if changed:
         lines.append(f"tolerances changed: {', '.join(changed)}")
-    failed = [c for c in report.checks if not c.passed]
+    failed = [c for c in report.checks if c.failed]
+    skipped = [c for c in report.checks if c.skipped]
+    passed = len(report.checks) - len(failed) - len(skipped)
     lines.append("")
     if failed:
         lines.append(f"FAILED: {len(failed)} of {len(report.checks)} checks: "
-                     + ", ".join(f"{c.stage} ({c.point_class})" for c in failed))
+                     + ", ".join(f"{c.stage} ({c.point_class})" for c in failed)
+                     + (f"; {len(skipped)} skipped" if skipped else ""))
+    elif skipped:
+        lines.append(f"NOT VALIDATED: {len(skipped)} of {len(report.checks)} checks skipped "
+                     "(not checked, so not passed): "
+                     + ", ".join(f"{c.stage} ({c.point_class})" for c in skipped)
+                     + f"; the other {passed} passed")
     else:
-        skipped = [c for c in report.checks if c.skipped]
-        lines.append(f"all {len(report.checks) - len(skipped)} checks passed"
-                     + (f", {len(skipped)} skipped" if skipped else ""))
+        lines.append(f"all {passed} checks passed")
     return "\n".join(lines)

@@ -4,7 +4,8 @@
   (a double constant or a double math call anywhere would be an error), both backends;
 * the workspace's size is what ``build`` reports, at half the double one;
 * every stage equals the numpy reference (in double) within the float tolerances of
-  :data:`slmpcgen.validate.TOLERANCES_FLOAT`, on all examples;
+  :data:`slmpcgen.validate.TOLERANCES_FLOAT`, on all examples, the solver stage included (the
+  C's float solution against the exact solution of its float QP, in units of u cond(P));
 * the VSA closed loop in float keeps psi RMSE within 5% of the double controller's (the
   issue's bound; measured: 1.7507 deg against 1.7509 deg for the active set).
 
@@ -35,6 +36,11 @@ from slmpcgen.spec import Backend, load_spec
 from slmpcgen.validate import TOLERANCES_FLOAT, Subject, run_all
 
 VSA = EXAMPLES / "vsa_reaction_wheel.yaml"
+#: Known defect, found when the float solver stage stopped being skipped: the 3-joint chain's
+#: condensed P has cond(P) ~ 2e8-5e8 > 1/u (1.7e7) in float, so the float active-set Cholesky
+#: breaks down (QP_NOT_CONVEX) and the C step returns err_solver on QPs HiGHS certifies
+#: feasible (measured at seed 5: box points). Validate reports it as a failure, as it should.
+FLOAT_SOLVER_FAILS = ("vsa_chain3",)
 BACKENDS: tuple[Backend, ...] = ("active_set", "osqp")
 #: Promotions to double and narrowing from double are errors in our float files.
 FLOAT_FLAGS = ("-Wdouble-promotion", "-Wfloat-conversion")
@@ -99,12 +105,19 @@ def test_float_stages_match_the_reference(tmp_path: Path, name: str) -> None:
     assert subject.real == "float"
     checks = run_all(subject, count=8, seed=5)
     for check in checks:
-        if check.stage == "solver":
-            assert check.skipped and check.passed
-            continue
+        assert not check.skipped, check  # the solver stage too: against the exact solution
         assert check.tolerance == TOLERANCES_FLOAT[check.stage].value
+        if name in FLOAT_SOLVER_FAILS and check.stage == "solver" and not check.passed:
+            # a known defect the solver stage exposes (it was skipped before): see the note
+            assert any("err_solver on a QP HiGHS certifies feasible" in p
+                       for p in check.problems), check.problems
+            continue
         assert check.passed, (check.stage, check.point_class, check.max_rel, check.where,
                               check.problems)
+        if check.stage == "solver":
+            # feasible QPs only, and the C solves each of them (never err_*)
+            assert check.points == 8 and not any(s.startswith("err") for s in check.statuses)
+            continue
         # float, not double: the errors are of float's size (a double build is ~1e-14)
         assert check.max_rel > 1e-9, (check.stage, check.max_rel)
 

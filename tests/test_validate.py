@@ -230,19 +230,27 @@ def test_solver_stage_is_skipped_for_a_backend_without_a_reference(
     spec, model = example("cartpole")
     monkeypatch.setattr(active_set_cartpole.c, "backend", "another")
     check = check_solver(active_set_cartpole, sample_points(spec, model, 3, 0, "near"))
-    assert check.passed and check.points == 0
+    assert not check.passed and not check.failed and check.result == "skip"
+    assert check.points == 0
     assert check.skipped == ("the 'another' backend has no reference solver here (known: osqp, "
                              "active_set)")
 
 
 def test_report_shows_a_skipped_check() -> None:
     spec, _ = example("cartpole")
-    skipped = StageCheck("solver", "near", 0, 0.0, 0.0, 1e-6, True, -1, "", skipped="why")
+    skipped = StageCheck("solver", "near", 0, 0.0, 0.0, 1e-6, False, -1, "", skipped="why")
     passed = StageCheck("qp", "near", 3, 1e-12, 1e-14, 1e-10, True, 1, "q[0 (du_0.F)]")
-    text = format_report(Report(spec, "", 3, 0, tolerances(), (passed, skipped), None))
+    report = Report(spec, "", 3, 0, tolerances(), (passed, skipped), None)
+    text = format_report(report)
     assert re.search(r"^solver +near +- +- +- +1e-06  skip   why$", text, re.M), text
     assert re.search(r"^qp +near +3 .* pass$", text, re.M), text
-    assert text.endswith("all 1 checks passed, 1 skipped")
+    # a skip is not a pass: neither the report nor its last line says all passed
+    assert not report.passed
+    assert "all" not in text.splitlines()[-1]
+    assert text.endswith("NOT VALIDATED: 1 of 2 checks skipped (not checked, so not passed): "
+                         "solver (near); the other 1 passed")
+    with pytest.raises(ValueError, match="a skipped check has not passed"):
+        StageCheck("solver", "near", 0, 0.0, 0.0, 1e-6, True, -1, "", skipped="why")
 
 
 # --------------------------------------------------------------------------- the plugin

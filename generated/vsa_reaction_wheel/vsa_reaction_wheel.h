@@ -133,12 +133,21 @@ int vsa_reaction_wheel_linearize(vsa_reaction_wheel_workspace *ws, const vsa_rea
 /* Exact zero-order-hold discretization: ws->A_d, ws->B_d, ws->K_d. */
 int vsa_reaction_wheel_discretize(vsa_reaction_wheel_workspace *ws);
 
-/* The condensed QP at x with references r: ws->P_x, q, A_x, l, u (OSQP's CSC values). */
+/* The condensed QP at x with references r: ws->P_x, q, l, u and the constraint blocks ws->gbl
+ * A is built from (see vsa_reaction_wheel_condense.c). */
 void vsa_reaction_wheel_condense(vsa_reaction_wheel_workspace *ws, const vsa_reaction_wheel_real *x,
                           const vsa_reaction_wheel_real *r);
 
-/* Solve the QP in ws with OSQP (warm-started): ws->du, solver_status, iterations. */
+/* Solve the QP in ws with the "active_set" solver (warm-started): ws->du, solver_status,
+ * iterations. */
 int vsa_reaction_wheel_solve(vsa_reaction_wheel_workspace *ws);
+
+/* The constraint matrix A of the QP in ws (after vsa_reaction_wheel_condense) as the active-set solver
+ * applies it, an operator over ws->gbl (A is never stored): a[0..NVAR-1] = row i of A for
+ * 0 <= i < NCON (nothing written otherwise), and ax[0..NCON-1] = A x. */
+void vsa_reaction_wheel_qp_a_row(const vsa_reaction_wheel_workspace *ws, int i, vsa_reaction_wheel_real *a);
+void vsa_reaction_wheel_qp_a_product(const vsa_reaction_wheel_workspace *ws, const vsa_reaction_wheel_real *x,
+                              vsa_reaction_wheel_real *ax);
 /* slmpcgen:api-end */
 
 #endif /* VSA_REACTION_WHEEL_H */

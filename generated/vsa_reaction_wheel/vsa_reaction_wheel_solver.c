@@ -73,6 +73,21 @@ static void vsa_reaction_wheel_product(const void *ctx, const vsa_reaction_wheel
     }
 }
 
+/* The solver's operator, exported so that its A can be read back row by row and tested (the
+ * declarations in vsa_reaction_wheel.h say what they write); the solver calls the static functions. */
+void vsa_reaction_wheel_qp_a_row(const vsa_reaction_wheel_workspace *ws, int i, vsa_reaction_wheel_real *a)
+{
+    if (i >= 0 && i < VSA_REACTION_WHEEL_NCON) {
+        vsa_reaction_wheel_row(ws, i, a);
+    }
+}
+
+void vsa_reaction_wheel_qp_a_product(const vsa_reaction_wheel_workspace *ws, const vsa_reaction_wheel_real *x,
+                              vsa_reaction_wheel_real *ax)
+{
+    vsa_reaction_wheel_product(ws, x, ax);
+}
+
 /* The horizon moved one step since the last solve: a row active at step i then is the row of
  * step i - 1 now. Shift the previous active set accordingly (rows of the first step leave) so
  * the warm start guesses the constraints that stay active. */
