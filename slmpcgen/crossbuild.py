@@ -6,7 +6,7 @@ OSQP's with the same flags and its per-file silencers) is compiled to an object 
 parallel; flash is text + data (``.rodata`` counts as text), RAM is data + bss of the objects.
 The workspace struct is not in them: the caller declares it (``static <name>_workspace ws;``),
 and ``slmpcgen build`` prints its size on its own line. Nothing here runs when the compiler is
-not installed (``.ci/install-arm.sh`` installs Debian's).
+not installed (``.ci/install-tools.sh`` installs Debian's).
 """
 
 from __future__ import annotations

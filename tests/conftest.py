@@ -93,6 +93,21 @@ def reference_closed_loop(name: str, reference_csv: str) -> Any:
     return simulate(spec, model, ReferenceController(spec, model=model), reference, x0, u0)
 
 
+#: The xdist group of the tests that use :func:`vsa_comparison`: one worker runs them all, so
+#: the 16 s NMPC closed loop (a minute or more of IPOPT) runs once per test session.
+VSA_COMPARISON_GROUP = "vsa_comparison"
+
+
+@cache
+def vsa_comparison() -> Any:
+    """``run_compare`` of the VSA example on its whole 16 s reference: the generated SLMPC, the
+    generated LTV controller and the NMPC baseline (run once per worker; its users are in the
+    xdist group :data:`VSA_COMPARISON_GROUP`)."""
+    from slmpcgen.compare import run_compare
+
+    return run_compare(EXAMPLES / "vsa_reaction_wheel.yaml", EXAMPLES / "vsa_reference_16s.csv")
+
+
 def vsa_closed_loop_against_reference(controller: Any) -> tuple[Any, float]:
     """The 16 s VSA closed loop with ``controller`` and its psi-RMSE gap to the reference
     controller's, in degrees."""

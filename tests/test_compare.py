@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from conftest import EXAMPLES, example
+from conftest import EXAMPLES, VSA_COMPARISON_GROUP, example, vsa_comparison
 
 from slmpcgen.cli import main
 from slmpcgen.compare import (
@@ -60,13 +60,17 @@ needs_matplotlib = pytest.mark.skipif(not _has("matplotlib"),
                                       reason="matplotlib (slmpcgen[nmpc]) missing")
 
 
+pytestmark = pytest.mark.xdist_group(VSA_COMPARISON_GROUP)
+
+
 @pytest.fixture(scope="module")
 def full() -> CompareResult:
-    """The three controllers on the whole 16 s reference (run once: the NMPC takes a minute)."""
+    """The three controllers on the whole 16 s reference (run once per session: the NMPC takes
+    a minute; tests/test_nmpc.py judges the same NMPC closed loop)."""
     if not _has("casadi"):
         pytest.skip("casadi (slmpcgen[nmpc]) missing")
     start = time.perf_counter()
-    result = run_compare(VSA_YAML, VSA_REF)
+    result: CompareResult = vsa_comparison()
     print(f"\n{format_table(result)}\ncompare (16 s, three controllers) took "
           f"{time.perf_counter() - start:.1f} s")
     return result

@@ -13,12 +13,18 @@ from __future__ import annotations
 
 import importlib
 import sys
-import time
 from dataclasses import dataclass
 
 import numpy as np
 import pytest
-from conftest import EXAMPLES, example, random_points, reference_closed_loop
+from conftest import (
+    EXAMPLES,
+    VSA_COMPARISON_GROUP,
+    example,
+    random_points,
+    reference_closed_loop,
+    vsa_comparison,
+)
 from scipy.integrate import solve_ivp
 from scipy.optimize import nnls
 
@@ -26,10 +32,10 @@ import slmpcgen
 from slmpcgen.casadi_model import RK4_SUBSTEPS, NmpcUnavailableError, build_casadi
 from slmpcgen.errors import SlmpcgenError
 from slmpcgen.layout import Array
-from slmpcgen.nmpc import IPOPT_MAX_ITER, InitialGuess, NmpcController, NmpcStep
+from slmpcgen.nmpc import InitialGuess, NmpcController, NmpcStep
 from slmpcgen.numeric import NumericModel
 from slmpcgen.reference import ReferenceController
-from slmpcgen.simulate import Reference, initial_conditions, load_reference, simulate
+from slmpcgen.simulate import Reference, initial_conditions, load_reference
 from slmpcgen.spec import ModelSpec
 
 pytest.importorskip("casadi")  # the optional extra slmpcgen[nmpc] (in the test extra too)
@@ -241,47 +247,24 @@ def test_first_input_matches_the_slmpc_near_an_equilibrium(
 # --- the closed loop -------------------------------------------------------------------------
 
 
-class Recording:
-    """A controller that keeps every step's result."""
-
-    def __init__(self, inner: NmpcController) -> None:
-        self.inner = inner
-        self.steps: list[NmpcStep] = []
-
-    def reset(self, u_prev: Array) -> None:
-        self.inner.reset(u_prev)
-        self.steps.clear()
-
-    def step(self, x: Array, preview: Array) -> NmpcStep:
-        result = self.inner.step(x, preview)
-        self.steps.append(result)
-        return result
-
-
-def test_vsa_closed_loop_beats_the_slmpc_reference(
-        vsa: tuple[ModelSpec, NumericModel, NmpcController], vsa_reference: Reference) -> None:
+@pytest.mark.xdist_group(VSA_COMPARISON_GROUP)
+def test_vsa_closed_loop_beats_the_slmpc_reference() -> None:
     """The 16 s reference: NMPC psi RMSE 1.6951 deg against the SLMPC's 1.7509 deg (measured),
-    every step solved, the plant's constraint violation far below the SLMPC's. Iterations
-    median 4, p90 9, max 43. On a shared 2-core machine, IPOPT per step median 29 ms, p90 66
-    ms, max 257 ms and the loop 59 s (at load 2); 45 / 108 / 487 ms and 99 s at load 4.
-    Timings are printed, not asserted."""
-    spec, model, controller = vsa
-    x0, u0 = initial_conditions(spec)
-    recording = Recording(controller)
-    start = time.perf_counter()
-    ours = simulate(spec, model, recording, vsa_reference, x0, u0)
-    elapsed = time.perf_counter() - start
+    every step solved (IPOPT's Solve_Succeeded: within its iteration limit), the plant's
+    constraint violation far below the SLMPC's. On a shared 2-core machine IPOPT per step
+    median 29 ms, p90 66 ms, max 257 ms and the loop 59 s (at load 2); 45 / 108 / 487 ms and
+    99 s at load 4. Timings are printed, not asserted. The closed loop is the NMPC run of
+    ``slmpcgen compare`` (conftest.vsa_comparison), run once for this test and
+    tests/test_compare.py: the same controller, plant, reference and initial state."""
+    ours = vsa_comparison().run("nmpc").result
     theirs = reference_closed_loop(VSA, VSA_REFERENCE)
     m = ours.metrics
     ours_deg, theirs_deg = np.degrees(m.rmse[0]), np.degrees(theirs.metrics.rmse[0])
-    seconds = np.array([s.solve_seconds for s in recording.steps])
-    iterations = np.array([s.iterations for s in recording.steps])
+    seconds = ours.step_seconds
     print(f"\nNMPC psi RMSE {ours_deg:.4f} deg (SLMPC {theirs_deg:.4f}); max violation "
-          f"{dict(zip(m.constraint_names, m.max_violation))}; IPOPT solve median "
+          f"{dict(zip(m.constraint_names, m.max_violation))}; step median "
           f"{np.median(seconds) * 1e3:.1f} ms, p90 {np.percentile(seconds, 90) * 1e3:.1f} ms, "
-          f"max {seconds.max() * 1e3:.1f} ms; iterations median {np.median(iterations):.0f}, "
-          f"p90 {np.percentile(iterations, 90):.0f}, max {iterations.max()}; "
-          f"closed loop {elapsed:.1f} s")
+          f"max {seconds.max() * 1e3:.1f} ms")
     assert len(ours.t) == 1601
     assert dict(m.status_counts) == {"solved": 1601}
     assert m.failures == 0
@@ -293,7 +276,6 @@ def test_vsa_closed_loop_beats_the_slmpc_reference(
     assert max(m.max_violation) <= 1e-8, m.max_violation
     # exact on any CPU: the applied input is np.clip-ped to the bounds (nmpc.py)
     assert max(m.max_input_violation) == 0.0
-    assert iterations.max() < IPOPT_MAX_ITER
 
 
 # --- without CasADi --------------------------------------------------------------------------
