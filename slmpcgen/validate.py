@@ -696,6 +696,18 @@ MAX_DRAWS_PER_POINT = 10
 MAX_PULLS = 6
 
 
+#: Said of a C error on a certified-feasible QP where the reference solver of the same algorithm
+#: fails the same way: the C is its algorithm, the QP is degenerate for it (e.g. an equality
+#: constraint whose gradient vanishes at the point). Still a failure of the solver stage: the
+#: controller does not solve there.
+SAME_ALGORITHM_FAILS = "the same algorithm fails there too: the QP is degenerate for it"
+
+
+#: Said when fewer solver-stage points than asked have a feasible QP: the model's QPs are
+#: infeasible around its operating point (a failure: the controller cannot solve there).
+TOO_FEW_FEASIBLE = "have a QP HiGHS certifies feasible"
+
+
 def feasibility_margin(qp: CondensedQP) -> float:
     """The largest ``t <= 1`` for which some ``du`` satisfies every row of ``qp`` with the slack
     ``t max(1, |bound|)`` on each finite side (an equality row exactly), by the LP
@@ -862,8 +874,9 @@ def check_solver(subject: Subject, points: Sequence[Point], tolerance: float | N
         if subject.real == "float" and backend == "osqp" and wanted == "solved":
             wanted = ours.status if ours.status == "warn_not_solved" else wanted  # see below
         if ours.status.startswith("err"):
+            same = (f": {SAME_ALGORITHM_FAILS}" if wanted == ours.status else "")
             worst.problems.append(f"point {p.index}: the C step returned {ours.status} on a QP "
-                                  f"HiGHS certifies feasible ({said})")
+                                  f"HiGHS certifies feasible ({said}{same})")
         elif ours.status != wanted:
             worst.problems.append(f"point {p.index}: the C step returned {ours.status}, "
                                   f"{said} ({wanted})")
@@ -885,8 +898,8 @@ def check_solver(subject: Subject, points: Sequence[Point], tolerance: float | N
             width = width * FLOAT_UNIT_ROUNDOFF * float(np.linalg.cond(qp.P))
         worst.entrywise(p.index, "u_k", ours.u, expected, width)
     if worst.points < wanted_count:
-        worst.problems.append(f"only {worst.points} of the {drawn} points drawn have a QP HiGHS "
-                              f"certifies feasible (margin {margin:g}), {wanted_count} wanted")
+        worst.problems.append(f"only {worst.points} of the {drawn} points drawn {TOO_FEW_FEASIBLE} "
+                              f"(margin {margin:g}), {wanted_count} wanted")
     check = worst.result()
     return replace(check, drawn=drawn, pulled=pulled)
 

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import hypothesis
 import numpy as np
 import osqp
 import pytest
@@ -48,7 +49,9 @@ from slmpcgen.reference import OSQP_INFTY, CondensedQP
 from slmpcgen.spec import load_spec
 from slmpcgen.symbolic import build_symbolic
 from slmpcgen.validate import (
+    SAME_ALGORITHM_FAILS,
     STAGES,
+    TOO_FEW_FEASIBLE,
     Point,
     Report,
     Subject,
@@ -274,15 +277,34 @@ def _decade(value: float) -> str:
 # --------------------------------------------------------------------------- the C
 
 
-@PROPERTY
-@given(model=random_models(), seed=st.integers(0, 2**16 - 1))
+#: The random models are checked in SHARDS tests of EXAMPLES // SHARDS models each, hypothesis
+#: seeded by the shard (reproducible: no database, a fixed seed), so that pytest-xdist spreads
+#: the compilations over the cores instead of one test running them all in a row.
+SHARDS = 4
+
+
+@pytest.mark.parametrize("shard", range(SHARDS))
 def test_generated_c_equals_the_reference_stage_by_stage(
-        tmp_path_factory: pytest.TempPathFactory, model: RandomModel, seed: int) -> None:
+        tmp_path_factory: pytest.TempPathFactory, shard: int) -> None:
     """Every stage of the C equals the reference within validate's tolerances, at ``box`` and
     ``near`` points, and the solved increments are the QP's minimizer (to the solver's
     accuracy). A fresh folder per example: its path is part of the extension's name, so every
     example compiles and loads a library of its own (the OSQP backend's solver is one static
     object per library)."""
+
+    @hypothesis.seed(shard)
+    @settings(PROPERTY, max_examples=EXAMPLES // SHARDS, derandomize=False,
+              phases=[hypothesis.Phase.generate])
+    @given(model=random_models(), seed=st.integers(0, 2**16 - 1))
+    def check(model: RandomModel, seed: int) -> None:
+        check_stage_by_stage(tmp_path_factory, model, seed)
+
+    check()
+
+
+def check_stage_by_stage(tmp_path_factory: pytest.TempPathFactory, model: RandomModel,
+                         seed: int) -> None:
+    """One random model: see test_generated_c_equals_the_reference_stage_by_stage."""
     note(model.text)
     for feature in model.features:
         event(feature)
@@ -297,8 +319,19 @@ def test_generated_c_equals_the_reference_stage_by_stage(
     report = format_report(Report(spec, "", POINTS, seed, tolerances(), checks, None))
     note(report)
     assert [c.stage for c in checks] == [s for s in STAGES for _ in range(2)]
-    assert all(c.passed for c in checks), report
-    assert all(not c.skipped and c.points == POINTS for c in checks), report
+    # The property is that the C is the reference stage by stage and its solver is its
+    # algorithm. Validate also fails the solver stage of a model whose QPs are infeasible
+    # around its operating point (a random equality constraint on a state that starts off it)
+    # or degenerate for the algorithm (an equality constraint whose gradient vanishes at the
+    # point: OSQP in Python declares it infeasible too): the controller does not solve there,
+    # which the user must hear, and the C is still right.
+    degenerate = [c for c in checks if c.stage == "solver" and not c.passed and c.problems
+                  and all(SAME_ALGORITHM_FAILS in problem or TOO_FEW_FEASIBLE in problem
+                          for problem in c.problems)]
+    for c in degenerate:
+        event(f"solver stage ({c.point_class}): degenerate QPs for the algorithm")
+    assert all(c.passed or c in degenerate for c in checks), report
+    assert all(not c.skipped and (c.points == POINTS or c in degenerate) for c in checks), report
     for c in checks:
         if c.stage == "solver":
             for status in c.statuses:
