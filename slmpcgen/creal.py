@@ -15,6 +15,9 @@ from typing import Literal
 
 import numpy as np
 
+#: Which side of an interval a bound is: the side it may not be crossed from.
+Side = Literal["lower", "upper"]
+
 #: The C floating type.
 Real = Literal["double", "float"]
 #: Model-file / command-line precision names -> the C type.
@@ -26,6 +29,9 @@ UNIT_ROUNDOFF: dict[Real, float] = {"double": 2.0**-53, "float": 2.0**-24}
 #: A bound at or beyond +-this is absent: OSQP's ``OSQP_INFTY`` for the type (1e30 would leave
 #: no headroom in float arithmetic, so OSQP's float build uses 1e17, and so do we).
 INFINITY: dict[Real, float] = {"double": 1.0e30, "float": 1.0e17}
+#: The largest finite value of each type.
+LARGEST: dict[Real, float] = {"double": float(np.finfo(np.float64).max),
+                              "float": float(np.finfo(np.float32).max)}
 
 
 def suffix(real: Real) -> str:
@@ -62,3 +68,21 @@ def literal(value: float, real: Real = "double") -> str:
     if text.endswith("."):
         text += "0"
     return text + suffix(real)
+
+
+def inward(value: float, real: Real, side: Side) -> float:
+    """``value`` as ``real``, rounded towards the inside of the interval it bounds: the nearest
+    ``real`` at or above a lower bound, at or below an upper one. A double bound is itself; a
+    float one is ``numpy.float32(value)`` moved one ulp inward when rounding to nearest took it
+    outside (``0.3`` as an upper bound is ``0.29999998f``, not ``0.3f`` = 0.300000012), so that
+    an input clipped to the C's bounds never leaves the user's. ``value`` must be finite and
+    within the type's range (absent bounds are printed as :data:`INFINITY` instead)."""
+    x = float(value)
+    if real == "double":
+        return x
+    single = np.float32(x)
+    if side == "lower" and float(single) < x:
+        single = np.nextafter(single, np.float32(np.inf))
+    elif side == "upper" and float(single) > x:
+        single = np.nextafter(single, np.float32(-np.inf))
+    return float(single)

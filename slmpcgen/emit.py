@@ -15,16 +15,21 @@ solver backend (``osqp_solver.c.j2`` with :mod:`slmpcgen.osqp_backend`) and the 
 from __future__ import annotations
 
 import hashlib
+import math
 import re
 import time
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import cast
 
+import sympy as sp
+
 from . import __version__
 from .cbuild import linalg_context, render
 from .cmodel import legend, model_functions
-from .creal import INFINITY, Real, literal
+from .cprint import CodegenError, argument_symbols, straight_line
+from .creal import INFINITY, LARGEST, PRECISION_OF, Real, Side, inward, literal
 from .errors import ModelFileError
 from .layout import QpLayout, make_layout
 from .numeric import NumericModel
@@ -109,9 +114,85 @@ class Generated:
     removed: tuple[Path, ...] = ()  # files of the folder's previous build it does not make
 
 
-def _bound(value: float, real: Real) -> str:
+def _bound(value: float, real: Real, side: Side) -> float:
+    """A bound as the C holds it: +-INFINITY[real] when absent (infinite, or at or beyond it),
+    else the nearest ``real`` on the inside (:func:`slmpcgen.creal.inward`)."""
     big = INFINITY[real]
-    return literal(max(-big, min(big, value)), real)
+    if not -big < value < big:
+        return math.copysign(big, value)
+    return inward(value, real, side)
+
+
+def _bound_lists(spec: ModelSpec, layout: QpLayout,
+                 real: Real) -> dict[str, tuple[float, ...]]:
+    """``u_lower``, ``u_upper``, ``g_lower`` and ``g_upper`` as the C holds them. A pair that
+    crosses once rounded inward (closer than one float ulp, or equal and not representable) is
+    the model file's error, naming its key."""
+    inputs = tuple(f"input_bounds.{name}" for name in spec.inputs)
+    constraints = tuple(f"constraints.{c.name}" + (".bounds" if c.soft is not None else "")
+                        for c in spec.constraints)
+    out: dict[str, tuple[float, ...]] = {}
+    for what, lowers, uppers, keys in (("u", layout.u_lower, layout.u_upper, inputs),
+                                       ("g", layout.g_lower, layout.g_upper, constraints)):
+        lower = tuple(_bound(v, real, "lower") for v in lowers)
+        upper = tuple(_bound(v, real, "upper") for v in uppers)
+        for key, low, high, user_low, user_high in zip(keys, lower, upper, lowers, uppers):
+            if low > high:
+                raise ModelFileError(
+                    spec.file, key,
+                    f"no {PRECISION_OF[real]} value lies within [{user_low!r}, {user_high!r}] "
+                    f"(the nearest inside are {literal(low, real)} > {literal(high, real)}): "
+                    "widen the bounds or build in double")
+        out[f"{what}_lower"], out[f"{what}_upper"] = lower, upper
+    return out
+
+
+def _constants(spec: ModelSpec, key: str, values: Iterable[float], real: Real,
+               names: Sequence[str] | None = None) -> str:
+    """The C literals of ``values`` (entries of the model file's ``key``), comma-separated; a
+    value beyond the type's range is the model file's error, naming the entry."""
+    out = []
+    for i, value in enumerate(values):
+        try:
+            out.append(literal(value, real))
+        except ValueError as exc:
+            entry = f"{key}.{names[i]}" if names is not None else f"{key}[{i}]"
+            raise ModelFileError(spec.file, entry, _range_reason(str(exc), real)) from None
+    return ", ".join(out)
+
+
+def _range_reason(problem: str, real: Real, note: str = "") -> str:
+    return (f"{problem} (the largest {PRECISION_OF[real]} is {LARGEST[real]:.8g}){note}; "
+            "build in double (codegen.precision, --precision) or rescale the model")
+
+
+def _model_constant_error(spec: ModelSpec, model: SymbolicModel, real: Real,
+                          error: CodegenError) -> ModelFileError:
+    """The model file's entry whose C (value or Jacobian, after sympy's folding) prints a
+    constant beyond the range of ``real``: each entry is printed alone until one fails."""
+    rename = {**argument_symbols(model.x, "x"), **argument_symbols(model.u, "u"),
+              **argument_symbols(model.v, "v")}
+    groups: list[tuple[str, list[sp.Expr]]] = [
+        (f"dynamics.{s}", [model.f[i], *model.f_x.row(i), *model.f_u.row(i)])
+        for i, s in enumerate(spec.states)]
+    if model.mass is not None:
+        assert model.mv_x is not None and model.mv_u is not None
+        groups.append(("mass_matrix.matrix", [*model.mass, *model.mv_x, *model.mv_u]))
+    groups += [(f"outputs.{name}", [model.y[i], *model.y_x.row(i), *model.y_u.row(i)])
+               for i, (name, _) in enumerate(spec.outputs)]
+    groups += [(f"{'definitions' if c.kind == 'definition' else 'constraints'}.{c.name}",
+                [model.g[i], *model.g_x.row(i), *model.g_u.row(i)])
+               for i, c in enumerate(spec.constraints)]
+    huge = [f"parameters.{name} = {value!r}" for name, value in spec.parameters
+            if abs(value) > LARGEST[real]]
+    note = f", from {', '.join(huge)}" if huge else ""
+    for key, exprs in groups:
+        try:
+            straight_line("check", "", ("x", "u", "v"), exprs, rename, real)
+        except CodegenError as exc:
+            return ModelFileError(spec.file, key, _range_reason(str(exc), real, note))
+    key = huge[0].split(" = ")[0] if huge else "codegen.precision"
+    return ModelFileError(spec.file, key, _range_reason(str(error), real))
 
 
 def workspace_members(spec: ModelSpec, layout: QpLayout, real: Real,
@@ -181,6 +262,13 @@ def emission_context(spec: ModelSpec, model: SymbolicModel, layout: QpLayout,
     mode = spec.mpc.mode if mode is None else mode
     members = workspace_members(spec, layout, real, backend, mode)
     bounded = {inp: k for k, inp in enumerate(layout.bounded_inputs)}
+    bounds = _bound_lists(spec, layout, real)
+    try:
+        functions = model_functions(model, real)
+    except CodegenError as exc:  # a constant beyond float's range, after sympy's folding
+        raise _model_constant_error(spec, model, real, exc) from None
+    soft = [spec.constraints[c] for c in layout.soft]
+    soft_keys = [f"constraints.{c.name}.soft" for c in soft]
     banner = f"{stamp(spec)} Do not edit: regenerate with slmpcgen build."
     context: dict[str, object] = {
         **linalg_context(p, real, spec.nx + spec.nu + 1),
@@ -197,22 +285,25 @@ def emission_context(spec: ModelSpec, model: SymbolicModel, layout: QpLayout,
         "soft_g": ", ".join(str(c) for c in layout.soft),
         "soft_of": ", ".join(str(layout.soft.index(c)) if c in layout.soft else "-1"
                              for c in range(layout.ng)),
-        "soft_linear": ", ".join(literal(w, real) for w in layout.soft_linear),
-        "soft_quadratic": ", ".join(literal(w, real) for w in layout.soft_quadratic),
+        "soft_linear": ", ".join(_constants(spec, k, [w], real, ["linear"])
+                                 for k, w in zip(soft_keys, layout.soft_linear)),
+        "soft_quadratic": ", ".join(_constants(spec, k, [w], real, ["quadratic"])
+                                    for k, w in zip(soft_keys, layout.soft_quadratic)),
         "soft_names": ", ".join(spec.constraints[c].name for c in layout.soft),
-        "sample_time": literal(layout.sample_time, real),
-        "q_weights": ", ".join(literal(w, real) for w in layout.output_weights),
-        "r_weights": ", ".join(literal(w, real) for w in layout.input_rate_weights),
-        "u_lower": ", ".join(_bound(v, real) for v in layout.u_lower),
-        "u_upper": ", ".join(_bound(v, real) for v in layout.u_upper),
+        "sample_time": _constants(spec, "mpc", [layout.sample_time], real, ["sample_time"]),
+        "q_weights": _constants(spec, "mpc.output_weights", layout.output_weights, real),
+        "r_weights": _constants(spec, "mpc.input_rate_weights", layout.input_rate_weights, real),
+        # rounded inward: an input clipped to them never leaves the model file's bounds
+        "u_lower": ", ".join(literal(v, real) for v in bounds["u_lower"]),
+        "u_upper": ", ".join(literal(v, real) for v in bounds["u_upper"]),
         "bounded_index": ", ".join(str(bounded.get(i, -1)) for i in range(layout.nu)),
-        "g_lower": ", ".join(_bound(v, real) for v in layout.g_lower),
-        "g_upper": ", ".join(_bound(v, real) for v in layout.g_upper),
+        "g_lower": ", ".join(literal(v, real) for v in bounds["g_lower"]),
+        "g_upper": ", ".join(literal(v, real) for v in bounds["g_upper"]),
         "g_names": ", ".join(c.name for c in spec.constraints),
         "mass_rows": ", ".join(str(i) for i in model.mass_index),
         "mass_names": ", ".join(spec.states[i] for i in model.mass_index),
         "members": members,
-        "functions": model_functions(model, real),
+        "functions": functions,
         "legend": legend(model),
         "backend": backend,
         "mode": mode, "ltv": mode == "ltv",
@@ -234,9 +325,9 @@ def emission_context(spec: ModelSpec, model: SymbolicModel, layout: QpLayout,
     }
     x0, u0 = initial_conditions(spec)
     y0 = NumericModel(model).outputs(x0, u0)
-    context["example_x0"] = ", ".join(literal(v, real) for v in x0)
-    context["example_u0"] = ", ".join(literal(v, real) for v in u0)
-    context["example_r"] = ", ".join(literal(v, real) for v in y0)
+    context["example_x0"] = _constants(spec, "simulation.initial_state", x0, real)
+    context["example_u0"] = _constants(spec, "simulation.initial_input", u0, real)
+    context["example_r"] = _constants(spec, "outputs", y0, real, spec.output_names)
     return context
 
 
