@@ -7,6 +7,16 @@
 
 #include "vsa_reaction_wheel.h"
 
+/*
+ * -ffinite-math-only (implied by -ffast-math and -Ofast) lets the compiler assume that no value
+ * is a NaN or an infinity: it removes isfinite(), so the checks of x, r and u_prev and of the QP
+ * and its solution for overflow would pass everything and a NaN could reach u. The other
+ * fast-math options keep them (-ffast-math -fno-finite-math-only is tested).
+ */
+#if defined(__FINITE_MATH_ONLY__) && __FINITE_MATH_ONLY__
+#error "vsa_reaction_wheel: -ffinite-math-only (implied by -ffast-math and -Ofast) removes the NaN and infinity checks the controller needs: drop it, or add -fno-finite-math-only"
+#endif
+
 #define VSA_REACTION_WHEEL_NZ 10          /* NX + NU: columns of the model Jacobians */
 #define VSA_REACTION_WHEEL_NAUG 11      /* order of the augmented matrix [[A, B, K], [0, 0, 0]] */
 #define VSA_REACTION_WHEEL_NS 2      /* mass-matrix states (2; at least 1 as an array size) */

@@ -14,9 +14,20 @@
  * so that its norm is at most theta_13, and the approximant is squared s times:
  * exp(A) = (exp(2^-s A))^(2^s).
  */
+#include <float.h>
 #include <math.h>
 
 #include "vsa_reaction_wheel_linalg.h"
+
+/*
+ * -ffinite-math-only (implied by -ffast-math and -Ofast) lets the compiler assume that no value
+ * is a NaN or an infinity: it removes isfinite(), so the checks of x, r and u_prev and of the QP
+ * and its solution for overflow would pass everything and a NaN could reach u. The other
+ * fast-math options keep them (-ffast-math -fno-finite-math-only is tested).
+ */
+#if defined(__FINITE_MATH_ONLY__) && __FINITE_MATH_ONLY__
+#error "vsa_reaction_wheel: -ffinite-math-only (implied by -ffast-math and -Ofast) removes the NaN and infinity checks the controller needs: drop it, or add -fno-finite-math-only"
+#endif
 
 /* One Pade degree: its threshold and the numerator coefficients b_0..b_m of Higham (2005). */
 typedef struct {
@@ -91,6 +102,8 @@ static const vsa_reaction_wheel_pade_t vsa_reaction_wheel_pade[] = {
     {.m = 13, .theta = 5.371920351148152, .b = vsa_reaction_wheel_pade_b13},
 };
 
+/* Largest binary exponent of double (the exponent of 2 bounding a finite value). */
+#define VSA_REACTION_WHEEL_MAX_EXP (sizeof(double) == sizeof(float) ? FLT_MAX_EXP : DBL_MAX_EXP)
 #define VSA_REACTION_WHEEL_PADE_COUNT ((int)(sizeof vsa_reaction_wheel_pade / sizeof vsa_reaction_wheel_pade[0]))
 
 /* Max column sum. */
@@ -159,6 +172,12 @@ static int vsa_reaction_wheel_pade_select(double norm1, int *s)
         int e;
         const double f = frexp(norm1 / vsa_reaction_wheel_pade[last].theta, &e);
         *s = (f == 0.5) ? e - 1 : e;
+        /* A finite ratio is below 2^MAX_EXP: s is at most that. Kept within [0, MAX_EXP] by
+         * integers, so that no NaN (whose exponent frexp leaves unspecified) can ask for
+         * billions of squarings. */
+        if (*s < 0 || *s > VSA_REACTION_WHEEL_MAX_EXP) {
+            *s = *s < 0 ? 0 : VSA_REACTION_WHEEL_MAX_EXP;
+        }
     }
     return last;
 }

@@ -19,6 +19,11 @@
 
 #include "vsa_reaction_wheel_model.h"
 
+/* Its values are checked for NaN and infinity in vsa_reaction_wheel.c: see vsa_reaction_wheel_data.h. */
+#if defined(__FINITE_MATH_ONLY__) && __FINITE_MATH_ONLY__
+#error "vsa_reaction_wheel: -ffinite-math-only (implied by -ffast-math and -Ofast) removes the NaN and infinity checks the controller needs: drop it, or add -fno-finite-math-only"
+#endif
+
 /* dynamics right-hand sides f(x, u), 7 */
 void vsa_reaction_wheel_model_f(const double *x, const double *u, double *out)
 {

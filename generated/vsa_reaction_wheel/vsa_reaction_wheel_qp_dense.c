@@ -41,6 +41,16 @@
 
 #include "vsa_reaction_wheel_qp_dense.h"
 
+/*
+ * -ffinite-math-only (implied by -ffast-math and -Ofast) lets the compiler assume that no value
+ * is a NaN or an infinity: it removes isfinite(), so the checks of x, r and u_prev and of the QP
+ * and its solution for overflow would pass everything and a NaN could reach u. The other
+ * fast-math options keep them (-ffast-math -fno-finite-math-only is tested).
+ */
+#if defined(__FINITE_MATH_ONLY__) && __FINITE_MATH_ONLY__
+#error "vsa_reaction_wheel: -ffinite-math-only (implied by -ffast-math and -Ofast) removes the NaN and infinity checks the controller needs: drop it, or add -fno-finite-math-only"
+#endif
+
 /* Unit roundoff of double (a constant expression for either type). */
 #define VSA_REACTION_WHEEL_QP_EPS (sizeof(double) == sizeof(float) ? (double)FLT_EPSILON \
                                                          : (double)DBL_EPSILON)
@@ -488,7 +498,11 @@ static int vsa_reaction_wheel_qp_add(vsa_reaction_wheel_qp_state *st, int code)
                 }
             }
         }
-        const int dependent = d2 <= VSA_REACTION_WHEEL_QP_DEP_TOL2 * dd;
+        /* With q = n the n active normals span everything: d2 is an empty sum (0), dependent.
+         * Said with the integers too, so that no floating comparison (a NaN in dd, or a compiler
+         * that assumes there is none) can make factor append an (n + 1)-th column past the end
+         * of R, u and act. */
+        const int dependent = q >= n || d2 <= VSA_REACTION_WHEEL_QP_DEP_TOL2 * dd;
         if (dependent && drop < 0) {
             return VSA_REACTION_WHEEL_QP_INFEASIBLE; /* nothing bounds the dual step (Step 2c) */
         }
