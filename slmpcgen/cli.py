@@ -1,28 +1,31 @@
 """The ``slmpcgen`` command line: a thin layer over the same functions a user can import.
 
-Errors the user caused (a bad model file, a bad reference) print one line and exit with 2.
+Errors the user caused (a bad model file, a bad reference, a bad option) print one line,
+``error: ...``, and exit with 2.
 """
 
 from __future__ import annotations
 
+import math
 import sys
 import tempfile
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import click
 
 from .creal import PRECISIONS, Real
 from .crossbuild import cross_build, tool
 from .emit import Generated, generate
-from .errors import SlmpcgenError
+from .errors import SlmpcgenError, escaped, one_line
 from .layout import make_layout
 from .loader import GeneratedController
 from .ltv import LtvReferenceController
 from .numeric import NumericModel
 from .reference import ReferenceController
 from .simulate import (
+    MAX_SAMPLES,
     Controller,
     SimulationResult,
     initial_conditions,
@@ -31,20 +34,73 @@ from .simulate import (
     write_trajectory,
 )
 from .spec import BACKEND_NAMES, MODES, Backend, ModelSpec, load_spec
-from .symbolic import SymbolicModel, build_symbolic, initial_state_warnings
+from .symbolic import build_symbolic
 
 T = TypeVar("T")
 EXIT_USAGE = 2
 #: A run that completed but failed its check (steps not solved, C inputs off the reference's).
 EXIT_FAILED = 1
+#: ``validate --points``: seeded points per class (each is a C call and a QP solve per stage).
+MAX_POINTS = 10_000
+#: ``bench --repeat``: replays of every step (each keeps a timing per step and stage).
+MAX_REPEAT = 100
 
 
 def _run(action: Callable[[], T]) -> T:
     try:
         return action()
     except SlmpcgenError as exc:
-        click.echo(f"error: {exc}", err=True)
+        click.echo(f"error: {exc}", err=True)  # str() of it is one escaped line
         sys.exit(EXIT_USAGE)
+
+
+class _Seconds(click.ParamType):  # type: ignore[type-arg]  # generic from click 8.2
+    """A duration: a finite number of seconds >= 0 (``nan``, ``inf`` and ``-1`` are refused
+    here, the bound on the number of samples where the sample time is known)."""
+
+    name = "seconds"
+
+    def convert(self, value: Any, param: click.Parameter | None,
+                ctx: click.Context | None) -> float:
+        if isinstance(value, float):
+            return value
+        try:
+            seconds = float(value)
+        except ValueError:
+            self.fail(f"{value!r} is not a number", param, ctx)
+        if not (math.isfinite(seconds) and seconds >= 0.0):
+            self.fail(f"{value!r} is not a finite number of seconds >= 0", param, ctx)
+        return seconds
+
+
+class _OneLineUsageError(click.UsageError):
+    """A usage error of click (a bad option value, a missing argument) printed as every input
+    error is: one line, ``error: ...``, exit status 2."""
+
+    def show(self, file: Any = None) -> None:
+        hint = f" (see '{self.ctx.command_path} --help')" if self.ctx is not None else ""
+        click.echo(f"error: {one_line(self.format_message().rstrip('.'))}{hint}", err=True)
+
+
+class _Group(click.Group):
+    """The command group whose usage errors, its own and its commands', are one line."""
+
+    def make_context(self, info_name: str | None, args: list[str],
+                     parent: click.Context | None = None, **extra: Any) -> click.Context:
+        try:
+            return super().make_context(info_name, args, parent, **extra)
+        except _OneLineUsageError:
+            raise
+        except click.UsageError as exc:
+            raise _OneLineUsageError(exc.format_message(), exc.ctx) from None
+
+    def invoke(self, ctx: click.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except _OneLineUsageError:
+            raise
+        except click.UsageError as exc:
+            raise _OneLineUsageError(exc.format_message(), exc.ctx) from None
 
 
 def _precision_option(action: Callable[..., T]) -> Callable[..., T]:
@@ -56,8 +112,10 @@ def _precision_option(action: Callable[..., T]) -> Callable[..., T]:
 
 def _reference_options(action: Callable[..., T]) -> Callable[..., T]:
     """``--reference`` (required) and ``--duration`` of the closed-loop commands."""
-    action = click.option("--duration", type=float, default=None, help="Seconds to simulate "
-                          "(default: the whole reference).")(action)
+    action = click.option("--duration", type=_Seconds(), default=None, help="Seconds to "
+                          "simulate, a finite number >= 0 (default: the whole reference); at "
+                          f"most {MAX_SAMPLES:,} samples (fewer for a large model, see "
+                          "docs/model-file.md).")(action)
     return click.option("--reference", "reference_csv", required=True,
                         type=click.Path(dir_okay=False),
                         help="CSV with a 't' column and one column per output.")(action)
@@ -81,7 +139,7 @@ def _real(precision: str | None) -> Real | None:
     return None if precision is None else PRECISIONS[precision]
 
 
-@click.group()
+@click.group(cls=_Group)
 @click.version_option(package_name="slmpcgen")
 def main() -> None:
     """slmpcgen: successive-linearization MPC from a YAML model file to embedded C."""
@@ -92,23 +150,17 @@ def main() -> None:
 def check(model: str) -> None:
     """Validate MODEL.yaml and print a summary of the model and its QP."""
 
-    def work() -> tuple[str, tuple[str, ...]]:
+    def work() -> tuple[ModelSpec, str]:
         spec = load_spec(model)
-        symbolic = build_symbolic(spec)  # symbolic checks (constants, what never works)
-        return summary(spec, symbolic), initial_state_warnings(
-            symbolic, *initial_conditions(spec))
+        return spec, summary(spec)
 
-    text, warnings = _run(work)
-    for warning in warnings:
-        click.echo(f"warning: {warning}", err=True)
+    _, text = _run(work)
     click.echo(text)
 
 
-def summary(spec: ModelSpec, symbolic: SymbolicModel | None = None) -> str:
-    """What ``check`` prints: dimensions of the model and of the condensed QP (the symbolic
-    model is built, and its checks run, unless it is given)."""
-    if symbolic is None:
-        build_symbolic(spec)  # symbolic checks (constant arithmetic, finiteness)
+def summary(spec: ModelSpec) -> str:
+    """What ``check`` prints: dimensions of the model and of the condensed QP."""
+    build_symbolic(spec)  # symbolic checks (constant arithmetic, finiteness)
     layout = make_layout(spec)
     mass = spec.mass_matrix
     lines = [
@@ -199,8 +251,8 @@ def simulate_command(model: str, reference_csv: str, duration: float | None,
 
     def work() -> tuple[ModelSpec, SimulationResult]:
         spec = load_spec(model)
+        reference = load_reference(reference_csv, spec, duration)  # before the slow part
         numeric = NumericModel(build_symbolic(spec))
-        reference = load_reference(reference_csv, spec, duration)
         x0, u0 = initial_conditions(spec)
         show = len(reference.t) > 200 and sys.stderr.isatty()
         with tempfile.TemporaryDirectory(prefix="slmpcgen-") as tmp:
@@ -227,7 +279,7 @@ def simulate_command(model: str, reference_csv: str, duration: float | None,
         try:
             write_trajectory(csv_out, spec, result)
         except OSError as exc:
-            click.echo(f"error: {csv_out}: cannot write ({exc.strerror})", err=True)
+            click.echo(f"error: {escaped(csv_out)}: cannot write ({exc.strerror})", err=True)
             sys.exit(EXIT_USAGE)
     click.echo(metrics_table(spec, result, label, allow_failures))
     if result.metrics.failures and not allow_failures:
@@ -283,7 +335,8 @@ def metrics_table(spec: ModelSpec, result: SimulationResult,
               help="Reference CSV (default: the model's sibling <name>_reference.csv).")
 @click.option("--steps", type=click.IntRange(min=1), default=None,
               help="Control steps to record and replay (default: the whole reference).")
-@click.option("--repeat", type=click.IntRange(min=1), default=3, show_default=True,
+@click.option("--repeat", type=click.IntRange(min=1, max=MAX_REPEAT), default=3,
+              show_default=True,
               help="Replays of every step on each side; the per-step minimum is kept.")
 @click.option("--generated", type=click.Path(file_okay=False), default=None,
               help="Benchmark this generated folder (default: generate into a temporary one).")
@@ -312,9 +365,10 @@ def bench_command(model: str, reference_csv: str | None, steps: int | None, repe
 
 @main.command(name="validate")
 @click.argument("model", type=click.Path(dir_okay=False))
-@click.option("--points", type=int, default=20, show_default=True,
-              help="Seeded points per class (box and near).")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the points.")
+@click.option("--points", type=click.IntRange(max=MAX_POINTS), default=20, show_default=True,
+              help=f"Seeded points per class (box and near), 1 to {MAX_POINTS:,}.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Seed of the points, an integer >= 0.")
 @click.option("--generated", type=click.Path(file_okay=False), default=None,
               help="Validate this generated folder (default: build into a temporary one).")
 @click.option("--tol", multiple=True, metavar="STAGE=VALUE",

@@ -3,13 +3,70 @@
 Every error a user can cause derives from :class:`SlmpcgenError`; the CLI prints its one-line
 message and exits with status 2. Anything else escaping is a bug in slmpcgen, not in the user's
 input, and is allowed to show a traceback.
+
+Every message is one line whatever the input: user text quoted in a message (a file name, a
+key, a CSV header or field) goes through :func:`escaped` or :func:`quoted`, and the message of
+every :class:`SlmpcgenError` passes :func:`one_line` as a last guard.
 """
 
 from __future__ import annotations
 
+#: At most this many characters of one piece of user text are shown in a message.
+MAX_SHOWN = 240
+#: A whole message is cut to this many characters (a guard: real messages are far shorter).
+MAX_MESSAGE = 2000
+_NAMED = {"\n": "\\n", "\r": "\\r", "\t": "\\t"}
+
+
+def _cut(text: str, limit: int) -> str:
+    """``text``, or its beginning and end joined by ``...`` when longer than ``limit``."""
+    if len(text) <= limit:
+        return text
+    head = max(1, (limit - 3) * 2 // 3)
+    tail = max(1, limit - 3 - head)
+    return f"{text[:head]}...{text[-tail:]}"
+
+
+def escaped(text: object, limit: int = MAX_SHOWN) -> str:
+    """User text made safe to print inside a one-line message.
+
+    Every character that is not printable (a newline, a tab, the ESC of an ANSI sequence, a
+    NUL, U+202E) is shown as its Python escape (``\\n``, ``\\x1b``, ``\\u202e``), so nothing
+    can break the line or reach the terminal as a control sequence; text longer than ``limit``
+    characters keeps its beginning and end around ``...``. Printable text is unchanged.
+    """
+    out = []
+    for ch in _cut(str(text), limit):
+        if ch.isprintable():
+            out.append(ch)
+        elif ch in _NAMED:
+            out.append(_NAMED[ch])
+        else:
+            code = ord(ch)
+            out.append(f"\\x{code:02x}" if code < 0x100 else
+                       f"\\u{code:04x}" if code < 0x10000 else f"\\U{code:08x}")
+    return "".join(out)
+
+
+def quoted(text: object, limit: int = MAX_SHOWN) -> str:
+    """User text in single quotes (``'dpsi'``), escaped and cut as by :func:`escaped`."""
+    return f"'{escaped(text, limit)}'"
+
+
+def one_line(message: str) -> str:
+    """A whole message as one printable line of at most :data:`MAX_MESSAGE` characters."""
+    return escaped(message, MAX_MESSAGE)
+
 
 class SlmpcgenError(Exception):
-    """Base of all errors caused by user input or the user's environment."""
+    """Base of all errors caused by user input or the user's environment.
+
+    ``str()`` of it is always one printable line (:func:`one_line`), whatever text the message
+    quotes.
+    """
+
+    def __str__(self) -> str:
+        return one_line(super().__str__())
 
 
 class ModelFileError(SlmpcgenError):
@@ -29,7 +86,7 @@ class ModelFileError(SlmpcgenError):
         self.file = file
         self.key = key
         self.reason = reason
-        where = f"{file}: {key}" if key else file
+        where = f"{escaped(file)}: {escaped(key)}" if key else escaped(file)
         super().__init__(f"{where}: {reason}")
 
 

@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import csv
 import math
+import re
 import time
+from array import array
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
@@ -21,13 +23,23 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from . import expr as ex
-from .errors import ReferenceFileError, SimulationError
+from .errors import ReferenceFileError, SimulationError, escaped, quoted
 from .layout import Array
 from .numeric import NumericModel
 from .spec import ModelSpec
+from .yamlio import read_limited
 
 PLANT_RTOL = 1.0e-10
 PLANT_ATOL = 1.0e-10
+#: A reference CSV is read whole. The 16 s VSA reference is 72 KB (45 bytes a row); a million
+#: rows of vsa_chain3's seven columns would be 95 MB.
+MAX_REFERENCE_BYTES = 100_000_000
+#: Samples of a closed loop: a million is 2.8 hours of simulated time at 10 ms, and hours of
+#: computing at about 1 ms per step.
+MAX_SAMPLES = 1_000_000
+#: Stored trajectory values (samples x (n_x + n_u + 2 n_y + n_g + 2)): 20 million doubles are
+#: 160 MB, which keeps a run's arrays and their temporaries below about a gigabyte.
+MAX_TRAJECTORY_VALUES = 20_000_000
 
 
 class Controller(Protocol):
@@ -99,49 +111,114 @@ class SimulationResult:
 
 def load_reference(path: str | Path, spec: ModelSpec, duration: float | None) -> Reference:
     """Read a reference CSV (``t`` and one column per output, named ``<output>`` or
-    ``<output>_ref``) and resample it linearly on the grid ``k T_s`` up to ``duration``."""
-    display = str(path)
+    ``<output>_ref``) and resample it linearly on the grid ``k T_s`` up to ``duration``.
+
+    The file is read with a bounded read (a regular file of at most
+    :data:`MAX_REFERENCE_BYTES`), and the grid is refused beyond :func:`max_samples` samples
+    before anything of its size is allocated.
+    """
+    display = escaped(str(path))
+    if duration is not None and not (math.isfinite(duration) and duration >= 0.0):
+        raise ReferenceFileError(f"--duration {duration}: must be a finite number of seconds "
+                                 ">= 0")
+
+    def fail(reason: str) -> ReferenceFileError:
+        return ReferenceFileError(f"{display}: {reason}")
+
+    raw = read_limited(Path(path), MAX_REFERENCE_BYTES, "a reference file", fail)
     try:
-        with open(path, newline="", encoding="utf-8") as handle:
-            rows = list(csv.reader(handle))
-    except OSError as exc:
-        raise ReferenceFileError(f"{display}: cannot read file ({exc.strerror})") from None
+        text = raw.decode("utf-8-sig")  # a byte order mark (spreadsheets write one) is skipped
     except UnicodeDecodeError:
-        raise ReferenceFileError(f"{display}: file is not UTF-8 text") from None
-    if len(rows) < 2:
-        raise ReferenceFileError(f"{display}: expected a header and at least one row")
-    header = [h.strip() for h in rows[0]]
-    if "t" not in header:
-        raise ReferenceFileError(f"{display}: no 't' column (columns: {', '.join(header)})")
-    columns = []
-    for name in spec.output_names:
-        for candidate in (name, f"{name}_ref"):
-            if candidate in header:
-                columns.append(header.index(candidate))
-                break
-        else:
-            raise ReferenceFileError(f"{display}: no column '{name}' or '{name}_ref' for output "
-                                     f"'{name}' (columns: {', '.join(header)})")
+        raise fail("file is not UTF-8 text") from None
+    del raw
+    reader = csv.reader(_lines(text))
     try:
-        data = np.array([[float(row[i]) for i in [header.index("t"), *columns]]
-                         for row in rows[1:] if row], dtype=float)
-    except (ValueError, IndexError):
-        raise ReferenceFileError(f"{display}: every row needs a number in each used column") \
-            from None
+        first = next(reader, None)
+        header = [h.strip() for h in first] if first is not None else []
+        if not header:
+            raise fail("expected a header and at least one row")
+        if "t" not in header:
+            raise fail(f"no 't' column (columns: {_columns(header)})")
+        columns = []
+        for name in spec.output_names:
+            for candidate in (name, f"{name}_ref"):
+                if candidate in header:
+                    columns.append(header.index(candidate))
+                    break
+            else:
+                raise fail(f"no column '{name}' or '{name}_ref' for output '{name}' "
+                           f"(columns: {_columns(header)})")
+        used = [header.index("t"), *columns]
+        values = array("d")
+        for row in reader:
+            if not row:
+                continue
+            for i in used:
+                if i >= len(row):
+                    raise fail(f"line {reader.line_num}: no value in column "
+                               f"{quoted(header[i], 60)} (the row has {len(row)} fields)")
+                try:
+                    values.append(float(row[i]))
+                except ValueError:
+                    raise fail(f"line {reader.line_num}: column {quoted(header[i], 60)}: "
+                               f"{quoted(row[i], 60)} is not a number") from None
+    except csv.Error as exc:
+        raise fail(f"line {reader.line_num}: not a CSV row ({escaped(exc, 100)})") from None
+    del text
+    if not values:
+        raise fail("expected a header and at least one row")
+    data = np.frombuffer(values, dtype=float).reshape(-1, len(used))
     if not np.all(np.isfinite(data)):
-        raise ReferenceFileError(f"{display}: non-finite value")
+        raise fail("non-finite value")
     t_ref = data[:, 0]
     if t_ref[0] != 0.0 or np.any(np.diff(t_ref) <= 0):
-        raise ReferenceFileError(f"{display}: 't' must start at 0 and increase strictly")
-    end = t_ref[-1] if duration is None else duration
-    if duration is not None and not (math.isfinite(duration) and duration >= 0.0):
-        raise ReferenceFileError(f"duration must be a non-negative number, got {duration}")
+        raise fail("'t' must start at 0 and increase strictly")
+    end = float(t_ref[-1]) if duration is None else duration
+    what = f"--duration {duration:g} s" if duration is not None else \
+        f"{display}: the last time {end:g} s"
+    n = samples(spec, end, what)
+    t = np.arange(n, dtype=np.float64) * spec.mpc.sample_time
+    resampled = np.column_stack([np.interp(t, t_ref, data[:, j + 1])
+                                 for j in range(len(columns))])
+    return Reference(t=t, values=resampled)
+
+
+def max_samples(spec: ModelSpec) -> int:
+    """The most samples a closed loop of ``spec`` may have: :data:`MAX_SAMPLES`, and fewer when
+    the model is so large that its trajectories would pass :data:`MAX_TRAJECTORY_VALUES`."""
+    per_sample = spec.nx + spec.nu + 2 * spec.ny + len(spec.constraints) + 2
+    return max(1, min(MAX_SAMPLES, MAX_TRAJECTORY_VALUES // per_sample))
+
+
+def samples(spec: ModelSpec, end: float, what: str) -> int:
+    """The number of samples ``k T_s`` in ``[0, end]``, refused (``what`` names ``end``) beyond
+    :func:`max_samples`, before any array of that size exists."""
     ts = spec.mpc.sample_time
-    n = math.floor(end / ts + 1e-9) + 1
-    t = np.arange(n, dtype=np.float64) * ts
-    values = np.column_stack([np.interp(t, t_ref, data[:, j + 1])
-                              for j in range(len(columns))])
-    return Reference(t=t, values=values)
+    limit = max_samples(spec)
+    count = end / ts + 1e-9
+    if not math.isfinite(count) or count >= limit:
+        raise ReferenceFileError(
+            f"{what} at the sample time {ts:g} s is {count + 1:.4g} samples, more than the "
+            f"{limit} a closed loop of this model may have: shorten it (--duration)")
+    return math.floor(count) + 1
+
+
+def _lines(text: str) -> Iterator[str]:
+    """The lines of ``text`` (each with its ``\\n``, ``\\r\\n`` or ``\\r``), one at a time: what
+    the csv reader would read from a file opened with ``newline=""``, without a list of them."""
+    for match in _LINE.finditer(text):
+        if match.group():
+            yield match.group()
+
+
+_LINE = re.compile(r"[^\r\n]*(?:\r\n|\r|\n|$)")
+
+
+def _columns(header: list[str]) -> str:
+    """The header of a reference CSV as one line of a message (each name escaped, at most 20)."""
+    shown = [escaped(h, 60) for h in header[:20]]
+    more = f", ... ({len(header)} columns)" if len(header) > 20 else ""
+    return ", ".join(shown) + more
 
 
 def initial_conditions(spec: ModelSpec) -> tuple[Array, Array]:

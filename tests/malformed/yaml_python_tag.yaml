@@ -1,4 +1,4 @@
-# expect:  | could not determine a constructor
+# expect: parameters.c | the tag '!!python/object/apply:os.system' is not allowed
 name: dint
 description: Double integrator with viscous friction (position x, velocity v, force f).
 parameters:
