@@ -34,7 +34,7 @@ from .simulate import (
     write_trajectory,
 )
 from .spec import BACKEND_NAMES, MODES, Backend, ModelSpec, load_spec
-from .symbolic import build_symbolic
+from .symbolic import SymbolicModel, build_symbolic, initial_state_warnings
 
 T = TypeVar("T")
 EXIT_USAGE = 2
@@ -150,17 +150,23 @@ def main() -> None:
 def check(model: str) -> None:
     """Validate MODEL.yaml and print a summary of the model and its QP."""
 
-    def work() -> tuple[ModelSpec, str]:
+    def work() -> tuple[str, tuple[str, ...]]:
         spec = load_spec(model)
-        return spec, summary(spec)
+        symbolic = build_symbolic(spec)  # symbolic checks (constants, what never works)
+        return summary(spec, symbolic), initial_state_warnings(
+            symbolic, *initial_conditions(spec))
 
-    _, text = _run(work)
+    text, warnings = _run(work)
+    for warning in warnings:
+        click.echo(f"warning: {warning}", err=True)
     click.echo(text)
 
 
-def summary(spec: ModelSpec) -> str:
-    """What ``check`` prints: dimensions of the model and of the condensed QP."""
-    build_symbolic(spec)  # symbolic checks (constant arithmetic, finiteness)
+def summary(spec: ModelSpec, symbolic: SymbolicModel | None = None) -> str:
+    """What ``check`` prints: dimensions of the model and of the condensed QP (the symbolic
+    model is built, and its checks run, unless it is given)."""
+    if symbolic is None:
+        build_symbolic(spec)  # symbolic checks (constant arithmetic, finiteness)
     layout = make_layout(spec)
     mass = spec.mass_matrix
     lines = [

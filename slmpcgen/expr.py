@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from typing import Literal, TypeVar
 
 from .errors import ExpressionError
+from .limits import LIMITS
 
 #: Accepted functions and their number of arguments.
 FUNCTIONS: dict[str, int] = {
@@ -28,19 +29,20 @@ FUNCTIONS: dict[str, int] = {
 #: Names with a fixed meaning inside expressions.
 CONSTANTS: frozenset[str] = frozenset({"pi"})
 
-#: Bounds that keep parsing and the symbolic stage fast whatever the input.
-MAX_EXPRESSION_CHARS = 20_000
-MAX_NODES = 5_000
-MAX_DEPTH = 60
+#: Bounds that keep parsing and the symbolic stage fast whatever the input (all of them live
+#: in slmpcgen/limits.py).
+MAX_EXPRESSION_CHARS = LIMITS.expression_chars
+MAX_NODES = LIMITS.expression_nodes
+MAX_DEPTH = LIMITS.expression_depth
 #: Flat chains of + - (or * /) at least this long are stored as balanced trees.
 REBALANCE_CHAIN = 16
 #: Terms of an expression once the definitions it uses are substituted (sympy works on the
 #: substituted tree: ``d1: d0*cos(d0)``, ``d2: d1*cos(d1)``, ... doubles it at each step).
-MAX_EXPANDED_NODES = 20_000
+MAX_EXPANDED_NODES = LIMITS.expanded_nodes
 #: How much of an expression an error message quotes.
 MAX_QUOTED_CHARS = 60
 #: An integer power larger than this is almost surely a typo and makes sympy expand huge terms.
-MAX_INTEGER_EXPONENT = 64
+MAX_INTEGER_EXPONENT = LIMITS.literal_exponent
 #: Integer literals must be exactly representable as doubles.
 MAX_INTEGER_LITERAL = 2**53
 

@@ -20,6 +20,7 @@ from typing import Any, Literal
 from . import expr as ex
 from .creal import PRECISIONS, Real
 from .errors import ExpressionError, ModelFileError
+from .limits import LIMITS, TreeSize, mib, tree_size
 from .yamlio import load_yaml
 
 C_KEYWORDS = frozenset([
@@ -55,8 +56,8 @@ HEADER_NAMES = frozenset({
 })
 _IDENT = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 MAX_IDENT = 63
-MAX_HORIZON = 1000
-MAX_DIMENSION = 200
+MAX_HORIZON = LIMITS.horizon
+MAX_DIMENSION = LIMITS.states
 
 TOP_KEYS = ("name", "description", "parameters", "states", "inputs", "definitions", "dynamics",
             "mass_matrix", "outputs", "constraints", "input_bounds", "mpc", "solver",
@@ -223,6 +224,9 @@ class _Validator:
         self.prefix = ""
         #: Expanded size (:func:`expr.expanded_size`) of each definition read so far.
         self.expanded: dict[str, int] = {}
+        #: Expanded size and occurrences of states and inputs of each definition read so far.
+        self.sizes: dict[str, TreeSize] = {}
+        self.variables: frozenset[str] = frozenset()
 
     def fail(self, key: str, reason: str) -> ModelFileError:
         return ModelFileError(self.file, key, reason)
@@ -394,6 +398,7 @@ class _Validator:
         parameters = self.parameters(top.get("parameters"), taken)
         states = self.names_list(top["states"], "states", taken, "state")
         inputs = self.names_list(top["inputs"], "inputs", taken, "input")
+        self.variables = frozenset(states) | frozenset(inputs)
         definitions = self.definitions(top.get("definitions"), taken)
         symbols = frozenset(taken)
         what = "parameters, states, inputs and definitions"
@@ -410,12 +415,83 @@ class _Validator:
         codegen = self.codegen(top.get("codegen"))
         simulation = self.simulation(top.get("simulation"), len(states), len(inputs),
                                      parameters)
-        return ModelSpec(
+        spec = ModelSpec(
             file=self.file, sha256=digest, name=name, description=description,
             parameters=parameters, states=states, inputs=inputs, definitions=definitions,
             dynamics=dynamics, mass_matrix=mass, outputs=outputs, constraints=constraints,
             input_bounds=input_bounds, mpc=mpc, solver=solver, simulation=simulation,
             codegen=codegen)
+        self.model_size(spec)
+        self.qp_size(spec)
+        return spec
+
+    # -- size bounds (slmpcgen/limits.py), from the sizes alone: before any heavy work ---------
+
+    def model_size(self, spec: ModelSpec) -> None:
+        """The symbolic stage's size: nodes and Jacobian work of every expression it
+        differentiates, and the number of Jacobian entries printed."""
+        entries: list[tuple[str, ex.Expr]] = [
+            (f"dynamics.{s}", t) for s, t in zip(spec.states, spec.dynamics)]
+        entries += [(f"outputs.{n}", t) for n, t in spec.outputs]
+        definitions, outputs = dict(spec.definitions), dict(spec.outputs)
+        for c in spec.constraints:
+            tree = definitions.get(c.name) if c.kind == "definition" else \
+                outputs.get(c.name) if c.kind == "output" else None
+            if tree is not None:
+                entries.append((f"constraints.{c.name}", tree))
+        ns = 0
+        if spec.mass_matrix is not None:
+            ns = len(spec.mass_matrix.states)
+            entries += [(f"mass_matrix.matrix[{i}][{j}]", e)
+                        for i, row in enumerate(spec.mass_matrix.matrix)
+                        for j, e in enumerate(row)]
+        sizes = [(key, tree_size(t, self.sizes, self.variables)) for key, t in entries]
+        nodes = sum(size.nodes for _, size in sizes)
+        if nodes > LIMITS.total_nodes:
+            key, size = max(sizes, key=lambda item: item[1].nodes)
+            raise self.fail(key, f"the model's expressions have {nodes} nodes together once "
+                            f"the definitions are substituted, more than the bound "
+                            f"{LIMITS.total_nodes} (this one has {size.nodes})")
+        work = sum(size.jacobian_work for _, size in sizes)
+        if work > LIMITS.jacobian_work:
+            key, size = max(sizes, key=lambda item: item[1].jacobian_work)
+            raise self.fail(key, f"the Jacobians' work estimate is {work} nodes (the "
+                            "expressions' and, by the chain rule, their derivatives'), more "
+                            f"than the bound {LIMITS.jacobian_work} (this expression: "
+                            f"{size.jacobian_work}, {size.nodes} nodes itself)")
+        rows = spec.nx + spec.ny + len(spec.constraints) + ns
+        jacobian = rows * (spec.nx + spec.nu)
+        if jacobian > LIMITS.jacobian_entries:
+            raise self.fail("inputs" if spec.nu > spec.nx else "states",
+                            f"the Jacobians would have {jacobian} entries ({rows} rows of "
+                            f"dynamics, outputs, constraints and mass matrix x {spec.nx} states "
+                            f"+ {spec.nu} inputs), more than the bound "
+                            f"{LIMITS.jacobian_entries}")
+
+    def qp_size(self, spec: ModelSpec) -> None:
+        """The condensed QP's dense arrays, then the generated workspace (largest over the
+        backends and modes), from the sizes: before anything allocates them."""
+        from .emit import workspace_bytes  # emit imports this module
+        from .layout import make_layout  # layout imports this module
+
+        layout = make_layout(spec)
+        n, m = layout.n_var, layout.n_con
+        dense = 8 * (n * n + m * n)
+        if dense > LIMITS.qp_dense_bytes:
+            raise self.fail("mpc.horizon", f"the condensed QP's dense arrays would need "
+                            f"{mib(dense)} (8 (n_var^2 + n_con n_var) bytes, n_var = {n} "
+                            f"variables = horizon {spec.mpc.horizon} x {spec.nu} inputs"
+                            f"{' + soft slacks' if layout.n_soft else ''}, n_con = {m} rows), "
+                            f"more than the bound {mib(LIMITS.qp_dense_bytes)}: shorten the "
+                            "horizon or use fewer inputs or constraints")
+        workspace = max(workspace_bytes(spec, layout, "double", backend, mode)
+                        for backend in BACKEND_NAMES for mode in MODES)
+        if workspace > LIMITS.workspace_bytes:
+            raise self.fail("mpc.horizon", f"the generated workspace would need "
+                            f"{mib(workspace)} of static RAM (in double, the largest over "
+                            f"the backends and modes), more than the bound "
+                            f"{mib(LIMITS.workspace_bytes)}: shorten the horizon or use fewer "
+                            "states, inputs, outputs or constraints")
 
     def parameters(self, value: Any, taken: dict[str, str]) -> tuple[tuple[str, float], ...]:
         if value is None:
@@ -443,6 +519,7 @@ class _Validator:
                                    "parameters, states, inputs and earlier definitions")
             taken[name] = "definition"
             self.expanded[name] = ex.expanded_size(tree, self.expanded)
+            self.sizes[name] = tree_size(tree, self.sizes, self.variables)
             out.append((name, tree))
         return tuple(out)
 

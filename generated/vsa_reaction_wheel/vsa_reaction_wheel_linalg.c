@@ -102,8 +102,9 @@ static const vsa_reaction_wheel_pade_t vsa_reaction_wheel_pade[] = {
     {.m = 13, .theta = 5.371920351148152, .b = vsa_reaction_wheel_pade_b13},
 };
 
-/* Largest binary exponent of double (the exponent of 2 bounding a finite value). */
-#define VSA_REACTION_WHEEL_MAX_EXP (sizeof(double) == sizeof(float) ? FLT_MAX_EXP : DBL_MAX_EXP)
+/* Largest binary exponent of double (the exponent of 2 bounding a finite value); a constant,
+ * not a <PREFIX>_ macro: a model named flt or dbl would make that float.h's FLT_MAX_EXP. */
+static const int vsa_reaction_wheel_max_exp = sizeof(double) == sizeof(float) ? FLT_MAX_EXP : DBL_MAX_EXP;
 #define VSA_REACTION_WHEEL_PADE_COUNT ((int)(sizeof vsa_reaction_wheel_pade / sizeof vsa_reaction_wheel_pade[0]))
 
 /* Max column sum. */
@@ -175,8 +176,8 @@ static int vsa_reaction_wheel_pade_select(double norm1, int *s)
         /* A finite ratio is below 2^MAX_EXP: s is at most that. Kept within [0, MAX_EXP] by
          * integers, so that no NaN (whose exponent frexp leaves unspecified) can ask for
          * billions of squarings. */
-        if (*s < 0 || *s > VSA_REACTION_WHEEL_MAX_EXP) {
-            *s = *s < 0 ? 0 : VSA_REACTION_WHEEL_MAX_EXP;
+        if (*s < 0 || *s > vsa_reaction_wheel_max_exp) {
+            *s = *s < 0 ? 0 : vsa_reaction_wheel_max_exp;
         }
     }
     return last;
