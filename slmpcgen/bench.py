@@ -59,6 +59,7 @@ from .emit import (
 )
 from .errors import BuildError, ReferenceFileError, SlmpcgenError
 from .layout import Array, make_layout
+from .limits import MAX_GENERATED_FILE_BYTES
 from .ltv import LtvReferenceController, LtvStepResult
 from .numeric import NumericModel
 from .osqp_backend import OSQP_INCLUDES, _static_bytes
@@ -66,6 +67,7 @@ from .reference import CondensedQP, ReferenceController, StepResult
 from .simulate import Reference, initial_conditions, load_reference, simulate
 from .spec import Backend, ModelSpec, load_spec
 from .symbolic import build_symbolic
+from .yamlio import read_limited
 
 #: The stages of ``<p>_step``, in the order the harness times them.
 STAGES: tuple[str, ...] = ("linearize", "discretize", "condense", "solve")
@@ -503,9 +505,16 @@ def check_folder(folder: Path, spec: ModelSpec) -> None:
         if not path.is_file():
             raise BenchError(f"{folder}: no {path.relative_to(folder)}: not the generated "
                              f"controller of {Path(spec.file).name}")
-    if f"sha256 {spec.sha256}" not in header.read_text(encoding="utf-8", errors="replace"):
+    raw = read_limited(header, MAX_GENERATED_FILE_BYTES, "a file of a generated folder",
+                       lambda reason: BenchError(f"{header}: {reason}"))
+    if f"sha256 {spec.sha256}".encode() not in raw:
         raise BenchError(f"{header}: generated from another version of {Path(spec.file).name} "
                          f"(regenerate it with slmpcgen build)")
+    for source, _ in folder_sources(folder, spec.name):  # compiled whole by the harness build
+        size = source.stat().st_size if source.is_file() else 0
+        if size > MAX_GENERATED_FILE_BYTES:
+            raise BenchError(f"{source}: file is {size} bytes, more than the "
+                             f"{MAX_GENERATED_FILE_BYTES} a file of a generated folder may have")
 
 
 def harness_source(prefix: str) -> str:

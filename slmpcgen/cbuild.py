@@ -40,6 +40,8 @@ import jinja2
 
 from .creal import Real, literal, suffix
 from .errors import BuildError
+from .limits import MAX_GENERATED_FILE_BYTES
+from .yamlio import read_limited
 
 TEMPLATES_PACKAGE = "slmpcgen.templates"
 #: The source-tree folder, used when the package resources cannot be found.
@@ -246,17 +248,21 @@ def _module_name(cdef: str, sources: Sequence[Path], headers: Sequence[str],
         data = text.encode() if isinstance(text, str) else text
         digest.update(len(data).to_bytes(8, "little") + data)
 
+    def read(path: Path) -> bytes:
+        return read_limited(path, MAX_GENERATED_FILE_BYTES, "a file of a generated folder",
+                            lambda reason: BuildError(f"{path}: {reason}"))
+
     add(cdef)
     for source in sources:
         add(str(source))
-        add(source.read_bytes())
+        add(read(source))
     for header in headers:
         add(header)
     for folder in include_dirs:
         add(str(folder))
         for path in sorted(folder.glob("*.h")):
             add(path.name)
-            add(path.read_bytes())
+            add(read(path))
     for arg in args:
         add(arg)
     add(sys.version)

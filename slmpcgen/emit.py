@@ -32,14 +32,16 @@ from .cprint import CodegenError, argument_symbols, straight_line
 from .creal import INFINITY, LARGEST, PRECISION_OF, Real, Side, inward, literal
 from .errors import ModelFileError
 from .layout import QpLayout, make_layout
+from .limits import MAX_GENERATED_FILE_BYTES
 from .numeric import NumericModel
 from .osqp_backend import OSQP_SOURCES, clash_reason, generate_osqp, name_clash, osqp_sources
-from .output import MANIFEST, check_target, install, safe_text, staging_folder
+from .output import MANIFEST, check_target, install, safe_text, shown, staging_folder
 from .output import OutputError as OutputError  # re-exported: it used to be defined here
 from .qp_dense import QP_DENSE_FILES, qp_dense_context
 from .simulate import initial_conditions
 from .spec import Backend, ModelSpec
 from .symbolic import SymbolicModel, build_symbolic
+from .yamlio import read_limited
 
 #: (template, output file name with {p} for the prefix), in the order they are written: the
 #: files every controller has, then those of its solver backend.
@@ -425,10 +427,9 @@ _BACKEND_MACRO = re.compile(r"#define (\w+)_BACKEND_(\w+) 1")
 def _header(folder: Path, prefix: str) -> tuple[Path, str]:
     """A generated folder's header and its text (what it was built with is declared there)."""
     header = folder / f"{prefix}.h"
-    try:
-        return header, header.read_text(encoding="utf-8", errors="replace")
-    except OSError as exc:
-        raise OutputError(f"{header}: cannot read ({exc.strerror})") from None
+    raw = read_limited(header, MAX_GENERATED_FILE_BYTES, "a file of a generated folder",
+                       lambda reason: OutputError(f"{shown(header)}: {reason}"))
+    return header, raw.decode("utf-8", errors="replace")
 
 
 def folder_backend(folder: Path, prefix: str) -> Backend:

@@ -139,3 +139,10 @@ def tree_size(tree: ex.Expr, definitions: Mapping[str, TreeSize],
                         sum(a.derivatives for a in args) + copies + occurrences)
 
     return ex.fold(tree, leaf, neg, binop, call)
+
+
+#: The largest file of a generated folder that slmpcgen reads back (``validate --generated``,
+#: ``bench --generated``, the loader, the manifest): OSQP's generated data of a model at the
+#: bounds above is 69 MB of C (measured: 200 inputs, horizon 5, backend osqp); a larger file is
+#: not ours, and reading it whole could exhaust memory (a sparse file of 3 GB did).
+MAX_GENERATED_FILE_BYTES = 256 * 2**20

@@ -20,9 +20,11 @@ from .creal import Real
 from .emit import folder_backend, folder_sources
 from .errors import BuildError
 from .layout import Array
+from .limits import MAX_GENERATED_FILE_BYTES
 from .osqp_backend import OSQP_INCLUDES
 from .reference import CondensedQP, Discretization, Linearization
 from .spec import Backend
+from .yamlio import read_limited
 
 _API = re.compile(r"/\* slmpcgen:api-begin[^\n]*\n(.*?)/\* slmpcgen:api-end \*/", re.S)
 
@@ -55,7 +57,9 @@ class GeneratedController:
         if len(headers) != 1:
             raise BuildError(f"{folder}: not a generated controller folder (no <name>.h)")
         self.prefix = prefix = headers[0].stem
-        match = _API.search(headers[0].read_text(encoding="utf-8"))
+        raw = read_limited(headers[0], MAX_GENERATED_FILE_BYTES, "a file of a generated folder",
+                           lambda reason: BuildError(f"{headers[0]}: {reason}"))
+        match = _API.search(raw.decode("utf-8", errors="replace"))
         if match is None:
             raise BuildError(f"{headers[0]}: no slmpcgen:api-begin/api-end section")
         self.backend: Backend = folder_backend(folder, prefix)

@@ -41,6 +41,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .errors import SlmpcgenError
+from .limits import MAX_GENERATED_FILE_BYTES
 
 #: The manifest every generated folder carries (at its top).
 MANIFEST = ".slmpcgen-manifest"
@@ -299,9 +300,15 @@ def _read_manifest(fd: int, folder: Path) -> Manifest | None:
 
 
 def _read(fd: int, name: str) -> bytes:
+    """The bytes of ``name`` in the folder ``fd``: at most :data:`MAX_GENERATED_FILE_BYTES`
+    (a longer file is not our manifest: refused, not read whole)."""
     handle = os.open(name, _READ_FLAGS, dir_fd=fd)
     with os.fdopen(handle, "rb") as stream:
-        return stream.read()
+        data = stream.read(MAX_GENERATED_FILE_BYTES + 1)
+    if len(data) > MAX_GENERATED_FILE_BYTES:
+        raise OSError(errno.EFBIG, f"larger than the {MAX_GENERATED_FILE_BYTES} bytes a "
+                      "manifest may have")
+    return data
 
 
 def _subfolder(fd: int, part: str, where: str, name: str, folder: Path,

@@ -21,7 +21,7 @@ from . import expr as ex
 from .creal import PRECISIONS, Real
 from .errors import ExpressionError, ModelFileError
 from .limits import LIMITS, TreeSize, mib, tree_size
-from .yamlio import load_yaml
+from .yamlio import parse_yaml, read_model_file
 
 C_KEYWORDS = frozenset([
     "auto", "break", "case", "char", "const", "continue", "default", "do", "double", "else",
@@ -211,8 +211,9 @@ def load_spec(path: str | Path) -> ModelSpec:
     """
     display = str(path)
     raw_path = Path(path)
-    data = load_yaml(raw_path, display)
-    digest = hashlib.sha256(raw_path.read_bytes()).hexdigest()
+    raw = read_model_file(raw_path, display)  # read once: what is parsed is what is hashed
+    data = parse_yaml(raw, display)
+    digest = hashlib.sha256(raw).hexdigest()
     return _Validator(display).spec(data, digest)
 
 

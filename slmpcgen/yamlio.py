@@ -323,8 +323,17 @@ def load_yaml(path: Path, display: str) -> Any:
 
     The file is read by :func:`read_limited` (a regular file of at most :data:`MAX_FILE_BYTES`).
     """
-    raw = read_limited(path, MAX_FILE_BYTES, "a model file",
-                       lambda reason: ModelFileError(display, "", reason))
+    return parse_yaml(read_model_file(path, display), display)
+
+
+def read_model_file(path: Path, display: str) -> bytes:
+    """The bytes of a model file (:func:`read_limited`, at most :data:`MAX_FILE_BYTES`)."""
+    return read_limited(path, MAX_FILE_BYTES, "a model file",
+                        lambda reason: ModelFileError(display, "", reason))
+
+
+def parse_yaml(raw: bytes, display: str) -> Any:
+    """Parse the bytes of a model file (see :func:`load_yaml`)."""
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError:

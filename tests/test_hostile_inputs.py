@@ -477,3 +477,28 @@ def test_output_with_a_read_only_osqp_folder(work: Path, monkeypatch: pytest.Mon
             for p, mode in modes.items():
                 p.chmod(mode)
     assert_one_error_line(answer, f"{folder}: cannot write osqp/", "(Permission denied)")
+
+
+@pytest.mark.parametrize("which", ["source", "header"])
+def test_a_huge_file_in_a_generated_folder_is_not_read_whole(work: Path, which: str) -> None:
+    """``validate --generated`` and ``bench --generated`` read the folder's files with a bound
+    (MAX_GENERATED_FILE_BYTES): a sparse file of 3 GB (no disk used) in place of a generated
+    file is one line, under a 2 GiB address-space limit (it was a MemoryError traceback)."""
+    import subprocess
+    import sys
+
+    folder = work / "gen"
+    assert run_runner(["build", str(work / "dint.yaml"), "-o", str(folder)])[0] == 0
+    target = folder / ("dint.h" if which == "header" else "dint_model.c")
+    with open(target, "r+b") as handle:
+        handle.truncate(3 * 2**30)
+    for command in (["validate", "--generated"], ["bench", "--reference", str(work / "ref.csv"),
+                                                  "--generated"]):
+        done = subprocess.run([sys.executable, "-m", "slmpcgen.cli", command[0],
+                               str(work / "dint.yaml"), *command[1:], str(folder)],
+                              capture_output=True, text=True, timeout=120,
+                              preexec_fn=_limit_memory, check=False)
+        assert "Traceback" not in done.stderr, done.stderr
+        assert done.returncode in (1, 2), (command, done.returncode, done.stdout, done.stderr)
+        said = done.stderr + done.stdout
+        assert "more than the" in said or "stale" in said.lower(), (command, said)
