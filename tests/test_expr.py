@@ -8,6 +8,7 @@ import pytest
 import sympy as sp
 
 from slmpcgen import expr as ex
+from slmpcgen.errors import ModelFileError
 from slmpcgen.expr import BinOp, Call, Name, Neg, Num, parse
 from slmpcgen.spec import Bound, Constraint, SimulationSettings, SolverSettings, load_spec
 from slmpcgen.symbolic import build_symbolic
@@ -283,13 +284,25 @@ def test_a_long_flat_sum_is_one_level_and_builds(tmp_path) -> None:  # type: ign
     assert sp.simplify(model.f[0] - expected) == 0
 
 
-def test_yaml_12_scalars(tmp_path) -> None:  # type: ignore[no-untyped-def]
-    """010 is ten and 'no' is a name, as in YAML 1.2 (PyYAML's 1.1 reads 8 and False)."""
+def test_yaml_11_and_12_differences_are_refused_not_guessed(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """010 (8 in YAML 1.1, 10 in 1.2) and an unquoted 'no' (False in 1.1, text in 1.2) are
+    refused naming the key, since a file written for either reader would silently mean
+    something else in the other; quoted or written unambiguously they are read as 1.2 reads
+    them (docs/model-file.md, "The YAML itself")."""
+    body = ("name: m\nparameters: {{k: {k}}}\nstates: [{s}]\ninputs: [f]\n"
+            "dynamics: {{{s}: k*f}}\noutputs: {{{s}: {s}}}\n"
+            "mpc: {{sample_time: 0.1, horizon: 5, output_weights: [1], "
+            "input_rate_weights: [1]}}\n")
     path = tmp_path / "m.yaml"
-    path.write_text("name: m\nparameters: {k: 010}\nstates: [no]\ninputs: [f]\n"
-                    "dynamics: {no: k*f}\noutputs: {no: no}\n"
-                    "mpc: {sample_time: 0.1, horizon: 5, output_weights: [1], "
-                    "input_rate_weights: [1]}\n")
+    path.write_text(body.format(k="010", s="x"))
+    with pytest.raises(ModelFileError, match=r"parameters\.k: line 2: '010' is 8 in YAML 1\.1 "
+                       r"but 10 in YAML 1\.2"):
+        load_spec(path)
+    path.write_text(body.format(k="10", s="no"))
+    with pytest.raises(ModelFileError, match=r"states\[0\]: line 3: 'no' is a boolean in YAML "
+                       r"1\.1 but text in YAML 1\.2: quote it"):
+        load_spec(path)
+    path.write_text(body.format(k="10", s="'no'"))
     spec = load_spec(path)
     assert spec.parameters == (("k", 10.0),)
     assert spec.states == ("no",)
