@@ -136,6 +136,15 @@ def build_examples(tmp_path_factory: pytest.TempPathFactory, names: tuple[str, .
     return out
 
 
+def cartpole_project(pytester: pytest.Pytester) -> pytest.Pytester:
+    """``pytester``'s folder as a project holding examples/cartpole.yaml (its own rootdir, no
+    other tests): where the pytest plugin's tests run an inner pytest."""
+    (pytester.path / "examples").mkdir()
+    shutil.copyfile(EXAMPLES / "cartpole.yaml", pytester.path / "examples" / "cartpole.yaml")
+    pytester.makeini("[pytest]\n")
+    return pytester
+
+
 def defined_symbols(obj: Path) -> list[str]:
     """The global symbols an object file defines (nm), sorted; skips the test without nm."""
     import subprocess

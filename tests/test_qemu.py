@@ -68,6 +68,10 @@ if crossbuild.find_compiler() is None or shutil.which(QEMU) is None:
                 "gcc-arm-none-eabi, libnewlib-arm-none-eabi and qemu-system-arm "
                 "(bash .ci/install-tools.sh)", allow_module_level=True)
 
+#: One worker runs the module: each of the four module-scoped cases (a cross build and a QEMU
+#: replay, 10-30 s) is then built once, not once per worker its tests land on.
+pytestmark = pytest.mark.xdist_group("qemu")
+
 Real = Literal["double", "float"]
 HARNESS = Path(__file__).resolve().parent / "qemu"
 MODEL = "vsa_reaction_wheel"

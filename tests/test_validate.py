@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner, Result
-from conftest import EXAMPLES, ROOT, example
+from conftest import EXAMPLES, ROOT, cartpole_project, example
 
 from slmpcgen.cli import main
 from slmpcgen.emit import generate
@@ -265,10 +265,7 @@ def test_plugin_is_registered_for_pytest() -> None:
 @pytest.fixture
 def model_dir(pytester: pytest.Pytester) -> pytest.Pytester:
     """A project holding examples/cartpole.yaml (its own rootdir, no other tests)."""
-    (pytester.path / "examples").mkdir()
-    shutil.copyfile(CARTPOLE, pytester.path / "examples" / "cartpole.yaml")
-    pytester.makeini("[pytest]\n")
-    return pytester
+    return cartpole_project(pytester)
 
 
 def test_plugin_adds_one_item_per_stage_and_point_class(model_dir: pytest.Pytester) -> None:

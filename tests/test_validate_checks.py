@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from conftest import EXAMPLES, example
+from conftest import EXAMPLES, cartpole_project, example
 
 from slmpcgen import validate
 from slmpcgen.cli import main
@@ -83,10 +83,7 @@ def test_float_solver_stage_is_checked(tmp_path: Path) -> None:
 
 @pytest.fixture
 def project(pytester: pytest.Pytester) -> pytest.Pytester:
-    (pytester.path / "examples").mkdir()
-    shutil.copyfile(CARTPOLE, pytester.path / "examples" / "cartpole.yaml")
-    pytester.makeini("[pytest]\n")
-    return pytester
+    return cartpole_project(pytester)
 
 
 def test_plugin_judges_a_float32_model_at_float_tolerances(project: pytest.Pytester) -> None:
