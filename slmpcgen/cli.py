@@ -15,6 +15,7 @@ from typing import Any, TypeVar
 
 import click
 
+from .conditioning import float32_warning
 from .creal import PRECISIONS, Real
 from .crossbuild import cross_build, tool
 from .emit import Generated, generate
@@ -153,8 +154,11 @@ def check(model: str) -> None:
     def work() -> tuple[str, tuple[str, ...]]:
         spec = load_spec(model)
         symbolic = build_symbolic(spec)  # symbolic checks (constants, what never works)
-        return summary(spec, symbolic), initial_state_warnings(
-            symbolic, *initial_conditions(spec))
+        warnings = initial_state_warnings(symbolic, *initial_conditions(spec))
+        if spec.codegen.real == "float" and not warnings:
+            found = float32_warning(spec, NumericModel(symbolic))
+            warnings += (found,) if found else ()
+        return summary(spec, symbolic), warnings
 
     text, warnings = _run(work)
     for warning in warnings:
@@ -201,12 +205,18 @@ def build(model: str, output: str | None, backend: Backend | None,
     .slmpcgen-manifest); no file of the user's there is replaced or removed.
     """
 
-    def work() -> tuple[ModelSpec, Generated]:
+    def work() -> tuple[ModelSpec, Generated, str | None]:
         spec = load_spec(model)
         folder = Path(output) if output is not None else Path("generated") / spec.name
-        return spec, generate(spec, folder, real=_real(precision), backend=backend, mode=mode)
+        real = _real(precision) or spec.codegen.real
+        result = generate(spec, folder, real=real, backend=backend, mode=mode)
+        advice = float32_warning(spec, NumericModel(build_symbolic(spec))) \
+            if real == "float" else None
+        return spec, result, advice
 
-    spec, result = _run(work)
+    spec, result, advice = _run(work)
+    if advice is not None:
+        click.echo(f"warning: {advice}", err=True)
     ours = [f for f in result.files if f.parent == result.folder]
     solver = [f for f in result.files if f.parent != result.folder]
     click.echo(f"wrote {len(result.files)} files to {result.folder}/ (listed with their "

@@ -1,0 +1,52 @@
+"""Whether a model's condensed QP can be solved in float32: a warning before it is flashed.
+
+The float32 build solves the condensed QP with single-precision arithmetic (unit roundoff
+``u = 2^-24 = 6.0e-8``). The active-set solver factorizes the Hessian ``P`` by Cholesky, which
+breaks down (or returns nothing accurate) once ``cond(P) u`` approaches 1, i.e. ``cond(P)``
+near ``1/u = 1.7e7``. Measured at the simulation's initial state: cart-pole 1.06e6, SEA arm
+9.9e5, VSA 2.2e5 (their float32 closed loops track like double), and vsa_chain3 2.6e7 (2e8 to
+5e8 along its reference), whose float32 active-set step returns a solver error at 192 of the
+first 200 steps. :data:`FLOAT_CONDITION_LIMIT` (1e7, 0.6 / u) lies between the two groups.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .numeric import NumericModel
+from .reference import ReferenceController
+from .simulate import initial_conditions
+from .spec import ModelSpec
+
+#: ``cond(P)`` at the initial state above which ``check`` and ``build`` warn about float32.
+FLOAT_CONDITION_LIMIT = 1e7
+
+
+def initial_condition_number(spec: ModelSpec, model: NumericModel) -> float:
+    """``cond_2(P)`` of the condensed QP the reference builds at the simulation's initial state
+    and input, with the references at the outputs there (the first QP of a closed loop);
+    ``inf`` when it cannot be built there (a warning of its own says why)."""
+    x0, u0 = initial_conditions(spec)
+    controller = ReferenceController(spec, model=model)
+    controller.reset(u0)
+    try:
+        preview = np.tile(model.outputs(x0, u0), (spec.mpc.horizon, 1))
+        *_, qp = controller.build_qp(x0, preview)
+        p = np.asarray(qp.P, dtype=float)
+        if not np.all(np.isfinite(p)):
+            return float("inf")
+        return float(np.linalg.cond(p))
+    except (np.linalg.LinAlgError, ValueError, FloatingPointError):
+        return float("inf")
+
+
+def float32_warning(spec: ModelSpec, model: NumericModel) -> str | None:
+    """``FILE: codegen.precision: ...`` when the float32 build is unlikely to solve its QP."""
+    cond = initial_condition_number(spec, model)
+    if not cond > FLOAT_CONDITION_LIMIT or cond == float("inf"):
+        return None
+    return (f"{spec.file}: codegen.precision: float32: the condensed QP's Hessian has the "
+            f"condition number {cond:.2g} at the simulation's initial state, above "
+            f"{FLOAT_CONDITION_LIMIT:.0e} (about 1/u of float, u = 6e-8): the float solver's "
+            "Cholesky is likely to break down (err_solver); build in double, or rescale the "
+            "weights and inputs")
