@@ -42,14 +42,16 @@ from slmpcgen.spec import Backend
 
 #: (model, backend, random steps of the driver); its special cases (a few hundred steps:
 #: 7 (NX + NR) entry cases, most followed by a nominal step, 100 far states, 3 NU refused inits)
-#: come on top. The default backend runs 10,000 random steps on both models (VSA: about 20 s
-#: under ASan + UBSan on this 2-core machine, most of it in infeasible QPs of up to ~500
-#: active-set iterations). The OSQP backend runs 100: under the sanitizers its ADMM takes about
-#: 40 ms for each of the many random steps that run to max_iter 4000 (every special case still
-#: runs), which keeps the whole module within about 60 s.
+#: come on top. The default backend runs 3,000 random steps on both models, most of their time
+#: in infeasible QPs of up to ~500 active-set iterations under ASan + UBSan. It ran 10,000: that
+#: fixture took 100 s of the suite's 15-minute CI budget on this 2-core machine (four drivers
+#: at once, taking both cores from the other xdist worker), and longer random campaigns are run
+#: outside the suite (issue 18: 2.8 million calls). The OSQP backend runs 100: under the
+#: sanitizers its ADMM takes about 40 ms for each of the many random steps that run to max_iter
+#: 4000 (every special case still runs).
 SANITIZED: tuple[tuple[str, Backend, int], ...] = (
-    ("vsa_reaction_wheel", "active_set", 10_000),
-    ("cartpole", "active_set", 10_000),
+    ("vsa_reaction_wheel", "active_set", 3_000),
+    ("cartpole", "active_set", 3_000),
     ("vsa_reaction_wheel", "osqp", 100),
     ("cartpole", "osqp", 100),
 )
