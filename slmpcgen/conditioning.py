@@ -43,7 +43,7 @@ def initial_condition_number(spec: ModelSpec, model: NumericModel) -> float:
 def float32_warning(spec: ModelSpec, model: NumericModel) -> str | None:
     """``FILE: codegen.precision: ...`` when the float32 build is unlikely to solve its QP."""
     cond = initial_condition_number(spec, model)
-    if not cond > FLOAT_CONDITION_LIMIT or cond == float("inf"):
+    if not FLOAT_CONDITION_LIMIT < cond < float("inf"):  # inf: another warning says why
         return None
     return (f"{spec.file}: codegen.precision: float32: the condensed QP's Hessian has the "
             f"condition number {cond:.2g} at the simulation's initial state, above "

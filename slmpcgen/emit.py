@@ -30,12 +30,12 @@ from .cbuild import linalg_context, render
 from .cmodel import legend, model_functions
 from .cprint import CodegenError, argument_symbols, straight_line
 from .creal import INFINITY, LARGEST, PRECISION_OF, Real, Side, inward, literal
-from .errors import ModelFileError
+from .errors import ModelFileError, escaped
 from .layout import QpLayout, make_layout
 from .limits import MAX_GENERATED_FILE_BYTES
 from .numeric import NumericModel
 from .osqp_backend import OSQP_SOURCES, clash_reason, generate_osqp, name_clash, osqp_sources
-from .output import MANIFEST, check_target, install, safe_text, shown, staging_folder
+from .output import MANIFEST, check_target, install, safe_text, staging_folder
 from .output import OutputError as OutputError  # re-exported: it used to be defined here
 from .qp_dense import QP_DENSE_FILES, qp_dense_context
 from .simulate import initial_conditions
@@ -428,7 +428,7 @@ def _header(folder: Path, prefix: str) -> tuple[Path, str]:
     """A generated folder's header and its text (what it was built with is declared there)."""
     header = folder / f"{prefix}.h"
     raw = read_limited(header, MAX_GENERATED_FILE_BYTES, "a file of a generated folder",
-                       lambda reason: OutputError(f"{shown(header)}: {reason}"))
+                       lambda reason: OutputError(f"{escaped(header)}: {reason}"))
     return header, raw.decode("utf-8", errors="replace")
 
 

@@ -40,7 +40,7 @@ from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from pathlib import Path
 
-from .errors import SlmpcgenError
+from .errors import SlmpcgenError, escaped
 from .limits import MAX_GENERATED_FILE_BYTES
 
 #: The manifest every generated folder carries (at its top).
@@ -68,9 +68,6 @@ def safe_text(text: str) -> str:
     return _UNSAFE.sub("_", text)
 
 
-def shown(path: Path | str) -> str:
-    """A path as one line of an error message (control characters escaped)."""
-    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(path))
 
 
 @dataclass(frozen=True)
@@ -112,7 +109,7 @@ def parse_manifest(text: str, folder: Path) -> Manifest:
             continue
         match = _ENTRY.match(line)
         if match is None or not valid_relative(match.group(2)):
-            raise OutputError(f"{shown(folder)}: {MANIFEST} line {number} is not "
+            raise OutputError(f"{escaped(folder)}: {MANIFEST} line {number} is not "
                               "'<sha256>  <relative path>' (edited by hand?): restore it or "
                               "choose an empty folder")
         entries.append(ManifestEntry(match.group(2), match.group(1)))
@@ -150,12 +147,12 @@ def check_target(folder: Path) -> None:
     except FileNotFoundError:
         return
     except OSError as exc:
-        raise OutputError(f"{shown(folder)}: cannot read the output folder ({exc.strerror})") \
+        raise OutputError(f"{escaped(folder)}: cannot read the output folder ({exc.strerror})") \
             from None
     if stat.S_ISLNK(info.st_mode):
         raise _link_error(folder, "")
     if not stat.S_ISDIR(info.st_mode):
-        raise OutputError(f"{shown(folder)}: exists and is not a folder")
+        raise OutputError(f"{escaped(folder)}: exists and is not a folder")
     fd = _open_folder(folder, target)
     try:
         _read_manifest(fd, folder)
@@ -172,7 +169,7 @@ def staging_folder(folder: Path) -> Iterator[Path]:
         target.parent.mkdir(parents=True, exist_ok=True)
         stage = Path(tempfile.mkdtemp(prefix=f".{target.name}.slmpcgen-", dir=target.parent))
     except OSError as exc:
-        raise OutputError(f"{shown(folder)}: cannot create a staging folder beside it "
+        raise OutputError(f"{escaped(folder)}: cannot create a staging folder beside it "
                           f"({exc.strerror})") from None
     try:
         yield stage
@@ -193,11 +190,11 @@ def install(staged: Path, folder: Path, files: Sequence[str]) -> Installed:
     names = tuple(files)
     for name in names:
         if not valid_relative(name) or name == MANIFEST:
-            raise OutputError(f"{shown(folder)}: slmpcgen would write the invalid file name "
-                              f"{shown(name)}")
+            raise OutputError(f"{escaped(folder)}: slmpcgen would write the invalid file name "
+                              f"{escaped(name)}")
     if len(set(names)) != len(names):
         twice = sorted({n for n in names if names.count(n) > 1})
-        raise OutputError(f"{shown(folder)}: slmpcgen would write {twice[0]} twice")
+        raise OutputError(f"{escaped(folder)}: slmpcgen would write {twice[0]} twice")
     new = manifest_of(staged, names)
     target = _absolute(folder)
     try:
@@ -205,7 +202,7 @@ def install(staged: Path, folder: Path, files: Sequence[str]) -> Installed:
     except FileExistsError:
         pass
     except OSError as exc:
-        raise OutputError(f"{shown(folder)}: cannot create the output folder "
+        raise OutputError(f"{escaped(folder)}: cannot create the output folder "
                           f"({exc.strerror})") from None
     fd = _open_folder(folder, target)
     try:
@@ -215,7 +212,7 @@ def install(staged: Path, folder: Path, files: Sequence[str]) -> Installed:
             old = Manifest(())
         for name in names:
             if _existing(fd, name, folder) and name not in old.paths:
-                raise OutputError(f"{shown(folder)}: {name} exists and was not written by "
+                raise OutputError(f"{escaped(folder)}: {name} exists and was not written by "
                                   f"slmpcgen build (not in {MANIFEST}): move it away or "
                                   "choose another folder")
         stale = sorted(old.paths - new.paths)
@@ -246,7 +243,7 @@ def _sha256(data: bytes) -> str:
 
 
 def _link_error(folder: Path, name: str) -> OutputError:
-    where = f"{shown(folder)}: {name}" if name else shown(folder)
+    where = f"{escaped(folder)}: {name}" if name else escaped(folder)
     return OutputError(f"{where} is a symbolic link: slmpcgen build never writes through a "
                        "link (give the real folder, or remove the link)")
 
@@ -259,8 +256,8 @@ def _open_folder(folder: Path, target: Path) -> int:
         if exc.errno in (errno.ELOOP, errno.ENOTDIR) and os.path.islink(target):
             raise _link_error(folder, "") from None
         if exc.errno == errno.ENOTDIR:
-            raise OutputError(f"{shown(folder)}: exists and is not a folder") from None
-        raise OutputError(f"{shown(folder)}: cannot open the output folder "
+            raise OutputError(f"{escaped(folder)}: exists and is not a folder") from None
+        raise OutputError(f"{escaped(folder)}: cannot open the output folder "
                           f"({exc.strerror})") from None
 
 
@@ -269,12 +266,12 @@ def _lock(fd: int, folder: Path) -> None:
     try:
         import fcntl
     except ImportError:  # not POSIX
-        raise OutputError(f"{shown(folder)}: slmpcgen build needs a POSIX system to write "
+        raise OutputError(f"{escaped(folder)}: slmpcgen build needs a POSIX system to write "
                           "an output folder safely") from None
     try:
         fcntl.flock(fd, fcntl.LOCK_EX)
     except OSError as exc:
-        raise OutputError(f"{shown(folder)}: cannot lock the output folder "
+        raise OutputError(f"{escaped(folder)}: cannot lock the output folder "
                           f"({exc.strerror})") from None
 
 
@@ -285,17 +282,17 @@ def _read_manifest(fd: int, folder: Path) -> Manifest | None:
         info = os.stat(MANIFEST, dir_fd=fd, follow_symlinks=False)
     except FileNotFoundError:
         if os.listdir(fd):
-            raise OutputError(f"{shown(folder)}: not empty and not written by slmpcgen build "
+            raise OutputError(f"{escaped(folder)}: not empty and not written by slmpcgen build "
                               f"(no {MANIFEST}); choose an empty folder") from None
         return None
     if stat.S_ISLNK(info.st_mode):
         raise _link_error(folder, MANIFEST)
     if not stat.S_ISREG(info.st_mode):
-        raise OutputError(f"{shown(folder)}: {MANIFEST} is not a file")
+        raise OutputError(f"{escaped(folder)}: {MANIFEST} is not a file")
     try:
         data = _read(fd, MANIFEST)
     except OSError as exc:
-        raise OutputError(f"{shown(folder)}: cannot read {MANIFEST} ({exc.strerror})") from None
+        raise OutputError(f"{escaped(folder)}: cannot read {MANIFEST} ({exc.strerror})") from None
     return parse_manifest(data.decode("utf-8", errors="replace"), folder)
 
 
@@ -326,7 +323,7 @@ def _subfolder(fd: int, part: str, where: str, name: str, folder: Path,
     if stat.S_ISLNK(info.st_mode):
         raise _link_error(folder, where)
     if not stat.S_ISDIR(info.st_mode):
-        raise OutputError(f"{shown(folder)}: {where} is not a folder (slmpcgen build writes "
+        raise OutputError(f"{escaped(folder)}: {where} is not a folder (slmpcgen build writes "
                           f"{name} there)")
     return os.open(part, _DIR_FLAGS, dir_fd=fd)
 
@@ -363,11 +360,11 @@ def _existing(fd: int, name: str, folder: Path) -> bool:
             except FileNotFoundError:
                 return False
     except OSError as exc:
-        raise OutputError(f"{shown(folder)}: cannot read {name} ({exc.strerror})") from None
+        raise OutputError(f"{escaped(folder)}: cannot read {name} ({exc.strerror})") from None
     if stat.S_ISLNK(info.st_mode):
         raise _link_error(folder, name)
     if not stat.S_ISREG(info.st_mode):
-        raise OutputError(f"{shown(folder)}: {name} is not a regular file (slmpcgen build "
+        raise OutputError(f"{escaped(folder)}: {name} is not a regular file (slmpcgen build "
                           "would write a file there)")
     return True
 
@@ -390,7 +387,7 @@ def _put(fd: int, source: Path, name: str, folder: Path) -> None:
                     raise
                 _copy_in(parent, leaf, data)  # the folder is a mount point
     except OSError as exc:
-        raise OutputError(f"{shown(folder)}: cannot write {name} ({exc.strerror})") from None
+        raise OutputError(f"{escaped(folder)}: cannot write {name} ({exc.strerror})") from None
 
 
 def _copy_in(parent: int, leaf: str, data: bytes) -> None:
@@ -437,6 +434,6 @@ def _remove(fd: int, names: Sequence[str], folder: Path) -> tuple[str, ...]:
                                          errno.ENOTDIR):
                         raise
     except OSError as exc:
-        raise OutputError(f"{shown(folder)}: cannot remove a file of the previous build "
+        raise OutputError(f"{escaped(folder)}: cannot remove a file of the previous build "
                           f"({exc.strerror})") from None
     return tuple(removed)
