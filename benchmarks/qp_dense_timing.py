@@ -33,19 +33,19 @@ from typing import Any
 import numpy as np
 import osqp
 
-from slmpcgen.bench import closed_loop_qps
-from slmpcgen.cbuild import DEFAULT_COMPILE_ARGS, load_c
-from slmpcgen.layout import Array, Mask, make_layout
-from slmpcgen.numeric import NumericModel
-from slmpcgen.qp_dense import QP_INFTY, render_qp_dense, solve_qp_dual
-from slmpcgen.reference import (
+from slmpcgen.backends.qp_dense import QP_INFTY, render_qp_dense, solve_qp_dual
+from slmpcgen.formulations.condensed import (
     CondensedQP,
     csc_pattern,
     csc_values,
 )
-from slmpcgen.simulate import load_reference
-from slmpcgen.spec import load_spec
-from slmpcgen.symbolic import build_symbolic
+from slmpcgen.formulations.layout import Array, Mask, make_layout
+from slmpcgen.model.numeric import NumericModel
+from slmpcgen.model.spec import load_spec
+from slmpcgen.model.symbolic import build_symbolic
+from slmpcgen.native.cbuild import DEFAULT_COMPILE_ARGS, load_c
+from slmpcgen.tools.bench import closed_loop_qps
+from slmpcgen.tools.simulate import load_reference
 
 ROOT = Path(__file__).resolve().parent.parent
 PREFIX = "qpb"

@@ -1,6 +1,7 @@
 """Time and RAM of the generated controller per backend, for growing horizons and a larger model.
 
-Runs ``slmpcgen bench`` (``slmpcgen.bench.run_bench``) on the VSA example with horizons 10, 20,
+Runs ``slmpcgen bench`` (``slmpcgen.tools.bench.run_bench``) on the VSA example with horizons 10,
+20,
 40 and 80, and on the 21-state three-joint chain, for each solver backend, over the first
 ``--steps`` steps of the reference closed loop; prints a Markdown table and the growth law of
 the median and p99 step time in the horizon (least-squares slope of log time on log N).
@@ -18,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from slmpcgen.bench import run_bench
+from slmpcgen.tools.bench import run_bench
 
 ROOT = Path(__file__).resolve().parent.parent
 CASES = (("vsa_reaction_wheel", "vsa_reference_16s.csv", (10, 20, 40, 80)),

@@ -15,17 +15,19 @@ from typing import Any, TypeVar
 
 import click
 
-from .conditioning import float32_warning
-from .creal import PRECISIONS, Real
-from .crossbuild import cross_build, tool
-from .emit import Generated, generate
-from .errors import SlmpcgenError, escaped, one_line
-from .layout import make_layout
-from .loader import GeneratedController
-from .ltv import LtvReferenceController
-from .numeric import NumericModel
-from .reference import ReferenceController
-from .simulate import (
+from slmpcgen.codegen.creal import PRECISIONS, Real
+from slmpcgen.codegen.emit import Generated, generate
+from slmpcgen.errors import SlmpcgenError, escaped, one_line
+from slmpcgen.formulations.condensed import ReferenceController
+from slmpcgen.formulations.condensed_ltv import LtvReferenceController
+from slmpcgen.formulations.layout import make_layout
+from slmpcgen.model.numeric import NumericModel
+from slmpcgen.model.spec import BACKEND_NAMES, MODES, Backend, ModelSpec, load_spec
+from slmpcgen.model.symbolic import SymbolicModel, build_symbolic, initial_state_warnings
+from slmpcgen.native.crossbuild import cross_build, tool
+from slmpcgen.native.loader import GeneratedController
+from slmpcgen.tools.conditioning import float32_warning
+from slmpcgen.tools.simulate import (
     MAX_SAMPLES,
     Controller,
     SimulationResult,
@@ -34,8 +36,6 @@ from .simulate import (
     simulate,
     write_trajectory,
 )
-from .spec import BACKEND_NAMES, MODES, Backend, ModelSpec, load_spec
-from .symbolic import SymbolicModel, build_symbolic, initial_state_warnings
 
 T = TypeVar("T")
 EXIT_USAGE = 2
@@ -368,7 +368,7 @@ def bench_command(model: str, reference_csv: str | None, steps: int | None, repe
     Exit status 1, after the table, when the C inputs differ from the reference's beyond the
     printed tolerance or a C step returned an error status.
     """
-    from . import bench
+    from slmpcgen.tools import bench
 
     show = sys.stderr.isatty()
     result = _run(lambda: bench.run_bench(model, reference_csv, steps, repeat, generated,
@@ -393,7 +393,7 @@ def bench_command(model: str, reference_csv: str | None, steps: int | None, repe
 def validate_command(model: str, points: int, seed: int, generated: str | None,
                      tol: tuple[str, ...], precision: str | None) -> None:
     """Check the generated C of MODEL.yaml stage by stage against the reference."""
-    from . import validate
+    from slmpcgen.tools import validate
 
     report = _run(lambda: validate.validate_model(model, points, seed, generated, tol,
                                                   _real(precision)))
@@ -419,8 +419,8 @@ def compare_command(model: str, reference_csv: str, duration: float | None,
     Exit status 1 when a closed loop has steps that did not solve, after the table and the
     files (the rule of simulate; --allow-failures keeps 0).
     """
-    from . import compare
-    from .casadi_model import NmpcUnavailableError
+    from slmpcgen.tools import compare
+    from slmpcgen.tools.casadi_model import NmpcUnavailableError
 
     controllers = tuple(c for c in compare.CONTROLLERS if not (no_nmpc and c == "nmpc"))
 

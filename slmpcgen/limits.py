@@ -1,6 +1,6 @@
 """Size bounds of a model file, in one place, checked before any heavy work.
 
-Every bound here is checked by :mod:`slmpcgen.spec` while the file is validated (``check``,
+Every bound here is checked by :mod:`slmpcgen.model.spec` while the file is validated (``check``,
 ``build`` and every other command load a file through it), from the parsed trees and the sizes
 alone: nothing symbolic has been built, no array allocated, when a file is refused. A refusal is
 one :class:`~slmpcgen.errors.ModelFileError` naming the key and the bound.
@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:  # expr reads its bounds from here
-    from . import expr as ex
+    from slmpcgen.model import expr as ex
 
 
 @dataclass(frozen=True)
@@ -65,7 +65,8 @@ class Limits:
     #: (examples: 950,400 B = 0.91 MiB, vsa_chain3: 180 variables, 480 rows).
     qp_dense_bytes: int = 8 * 2**20
     #: The generated workspace (static RAM) in double, the largest over both backends and both
-    #: modes (what ``slmpcgen.emit.workspace_bytes`` computes; examples: 835,144 B = 0.80 MiB,
+    #: modes (what ``slmpcgen.codegen.emit.workspace_bytes`` computes; examples: 835,144 B = 0.80
+    #: MiB,
     #: vsa_chain3 in LTV mode).
     workspace_bytes: int = 16 * 2**20
 
@@ -104,7 +105,7 @@ def tree_size(tree: ex.Expr, definitions: Mapping[str, TreeSize],
     argument) once into the derivative by each variable occurring in it, so a product of 200
     variables has derivatives of about 200 x 400 nodes and a sum of 200 of them about 200.
     """
-    from . import expr as ex
+    from slmpcgen.model import expr as ex
 
     def leaf(e: ex.Num | ex.Name) -> TreeSize:
         if isinstance(e, ex.Name):

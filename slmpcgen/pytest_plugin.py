@@ -3,7 +3,7 @@
 ``pytest --slmpcgen MODEL.yaml`` (repeatable) builds the model's C controller into a temporary
 folder, compiles it and adds one test item per stage and class of points, named
 ``MODEL.yaml::<stage>[<class>]`` (``-k qp``, ``-k near`` select), each running the check of
-:mod:`slmpcgen.validate` that ``slmpcgen validate`` runs, at the tolerances of the model's
+:mod:`slmpcgen.tools.validate` that ``slmpcgen validate`` runs, at the tolerances of the model's
 precision (``codegen.precision``: a float32 model is judged at the float tolerances).
 ``--slmpcgen-points``, ``--slmpcgen-seed`` and ``--slmpcgen-tol STAGE=VALUE`` (repeatable) are
 those of the command.
@@ -12,7 +12,8 @@ those of the command.
 folder ``DIR`` instead of a fresh build: the very folder that will be flashed, as
 ``slmpcgen validate --generated DIR`` does. A folder that is not the build of the model file as
 it is now (stale: generated from an earlier version of the file; or another model's folder;
-see :func:`slmpcgen.validate.folder_mismatch`) is not checked and is not rebuilt: every item of
+see :func:`slmpcgen.tools.validate.folder_mismatch`) is not checked and is not rebuilt: every item
+of
 the model fails with the reason. A check that is skipped (nothing to compare it with) is
 reported as skipped, not passed.
 
@@ -33,7 +34,7 @@ from typing import TYPE_CHECKING, Any
 import pytest
 
 if TYPE_CHECKING:
-    from .validate import StageCheck, Subject
+    from slmpcgen.tools.validate import StageCheck, Subject
 
 
 @dataclass
@@ -70,7 +71,7 @@ def pytest_configure(config: pytest.Config) -> None:
     models: list[str] = config.getoption("slmpcgen")
     if not models:
         return
-    from .validate import ValidationUsageError, parse_tolerances
+    from slmpcgen.tools.validate import ValidationUsageError, parse_tolerances
 
     try:
         tol = parse_tolerances(config.getoption("slmpcgen_tol"), "--slmpcgen-tol")
@@ -115,7 +116,7 @@ class ModelFile(pytest.File):
     """A model file given with ``--slmpcgen``: its checks, built and compiled on first use."""
 
     def collect(self) -> Iterable[pytest.Item]:
-        from .validate import POINT_CLASSES, STAGES
+        from slmpcgen.tools.validate import POINT_CLASSES, STAGES
 
         for stage in STAGES:
             for point_class in POINT_CLASSES:
@@ -137,10 +138,10 @@ class ModelFile(pytest.File):
         return found
 
     def _build(self) -> Subject:
-        from .emit import generate
-        from .loader import GeneratedController
-        from .spec import load_spec
-        from .validate import Subject, folder_mismatch
+        from slmpcgen.codegen.emit import generate
+        from slmpcgen.model.spec import load_spec
+        from slmpcgen.native.loader import GeneratedController
+        from slmpcgen.tools.validate import Subject, folder_mismatch
 
         settings = self.config.stash[_SETTINGS]
         spec = load_spec(settings.models[self.path.resolve()])
@@ -179,7 +180,7 @@ class CheckItem(pytest.Item):
         self.point_class = point_class
 
     def runtest(self) -> None:
-        from .validate import run_check, tolerances
+        from slmpcgen.tools.validate import run_check, tolerances
 
         assert isinstance(self.parent, ModelFile)
         settings = self.config.stash[_SETTINGS]
@@ -194,7 +195,7 @@ class CheckItem(pytest.Item):
 
     def repr_failure(self, excinfo: pytest.ExceptionInfo[BaseException],
                      style: Any = None) -> str | Any:
-        from .errors import SlmpcgenError
+        from slmpcgen.errors import SlmpcgenError
 
         if isinstance(excinfo.value, CheckFailed):
             c = excinfo.value.check

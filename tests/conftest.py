@@ -17,10 +17,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from slmpcgen.numeric import NumericModel
-from slmpcgen.simulate import initial_conditions
-from slmpcgen.spec import ModelSpec, load_spec
-from slmpcgen.symbolic import build_symbolic
+from slmpcgen.model.numeric import NumericModel
+from slmpcgen.model.spec import ModelSpec, load_spec
+from slmpcgen.model.symbolic import build_symbolic
+from slmpcgen.tools.simulate import initial_conditions
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = ROOT / "examples"
@@ -84,8 +84,8 @@ def random_points(name: str, count: int, seed: int) -> list[tuple[np.ndarray, np
 @cache
 def reference_closed_loop(name: str, reference_csv: str) -> Any:
     """The numpy reference controller's closed loop on an example (run once per session)."""
-    from slmpcgen.reference import ReferenceController
-    from slmpcgen.simulate import load_reference, simulate
+    from slmpcgen.formulations.condensed import ReferenceController
+    from slmpcgen.tools.simulate import load_reference, simulate
 
     spec, model = example(name)
     reference = load_reference(EXAMPLES / reference_csv, spec, None)
@@ -103,7 +103,7 @@ def vsa_comparison() -> Any:
     """``run_compare`` of the VSA example on its whole 16 s reference: the generated SLMPC, the
     generated LTV controller and the NMPC baseline (run once per worker; its users are in the
     xdist group :data:`VSA_COMPARISON_GROUP`)."""
-    from slmpcgen.compare import run_compare
+    from slmpcgen.tools.compare import run_compare
 
     return run_compare(EXAMPLES / "vsa_reaction_wheel.yaml", EXAMPLES / "vsa_reference_16s.csv")
 
@@ -111,7 +111,7 @@ def vsa_comparison() -> Any:
 def vsa_closed_loop_against_reference(controller: Any) -> tuple[Any, float]:
     """The 16 s VSA closed loop with ``controller`` and its psi-RMSE gap to the reference
     controller's, in degrees."""
-    from slmpcgen.simulate import load_reference, simulate
+    from slmpcgen.tools.simulate import load_reference, simulate
 
     spec, model = example("vsa_reaction_wheel")
     reference = load_reference(EXAMPLES / "vsa_reference_16s.csv", spec, None)
@@ -124,8 +124,8 @@ def vsa_closed_loop_against_reference(controller: Any) -> tuple[Any, float]:
 def build_examples(tmp_path_factory: pytest.TempPathFactory, names: tuple[str, ...],
                    backend: str) -> dict[str, Any]:
     """The examples' generated controllers with ``backend``, compiled and loaded."""
-    from slmpcgen.emit import generate
-    from slmpcgen.loader import GeneratedController
+    from slmpcgen.codegen.emit import generate
+    from slmpcgen.native.loader import GeneratedController
 
     out = {}
     for name in names:

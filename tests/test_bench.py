@@ -17,11 +17,11 @@ import pytest
 from click.testing import CliRunner
 from conftest import EXAMPLES, example
 
-from slmpcgen import bench
-from slmpcgen.bench import BenchResult, harness_source, run_bench, truncate
 from slmpcgen.cli import main
-from slmpcgen.emit import Generated, generate
-from slmpcgen.simulate import load_reference
+from slmpcgen.codegen.emit import Generated, generate
+from slmpcgen.tools import bench
+from slmpcgen.tools.bench import BenchResult, harness_source, run_bench, truncate
+from slmpcgen.tools.simulate import load_reference
 
 CARTPOLE = str(EXAMPLES / "cartpole.yaml")
 VSA = str(EXAMPLES / "vsa_reaction_wheel.yaml")

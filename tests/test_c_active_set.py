@@ -18,13 +18,13 @@ from conftest import (
     vsa_closed_loop_against_reference,
 )
 
-from slmpcgen.bench import record
-from slmpcgen.emit import generate
-from slmpcgen.layout import QpLayout, make_layout
-from slmpcgen.loader import GeneratedController
-from slmpcgen.qp_dense import QpStatus, decode_side, encode_side, kkt, solve_qp_dual
-from slmpcgen.reference import OSQP_INFTY, ReferenceController
-from slmpcgen.simulate import initial_conditions, load_reference
+from slmpcgen.backends.qp_dense import QpStatus, decode_side, encode_side, kkt, solve_qp_dual
+from slmpcgen.codegen.emit import generate
+from slmpcgen.formulations.condensed import OSQP_INFTY, ReferenceController
+from slmpcgen.formulations.layout import QpLayout, make_layout
+from slmpcgen.native.loader import GeneratedController
+from slmpcgen.tools.bench import record
+from slmpcgen.tools.simulate import initial_conditions, load_reference
 
 NAMES = ("vsa_reaction_wheel", "cartpole", "sea_arm")
 

@@ -22,10 +22,10 @@ from conftest import (
 )
 
 from slmpcgen.cli import main
-from slmpcgen.emit import folder_digest, generate, our_sources
-from slmpcgen.loader import GeneratedController
-from slmpcgen.simulate import initial_conditions
-from slmpcgen.validate import (
+from slmpcgen.codegen.emit import folder_digest, generate, our_sources
+from slmpcgen.native.loader import GeneratedController
+from slmpcgen.tools.simulate import initial_conditions
+from slmpcgen.tools.validate import (
     POINT_CLASSES,
     STAGES,
     TOLERANCES,
@@ -40,7 +40,7 @@ from slmpcgen.validate import (
 )
 
 NAMES = ("vsa_reaction_wheel", "cartpole", "sea_arm")
-# The tolerances and their reasons live with the checks (slmpcgen.validate.TOLERANCES): model
+# The tolerances and their reasons live with the checks (slmpcgen.tools.validate.TOLERANCES): model
 # functions 1e-12 (the same sympy expressions in another order, one LU instead of LAPACK's),
 # discretization 1e-11 (Pade 13 + squarings against Al-Mohy-Higham, both backward stable,
 # kappa < 2e3 measured), QP arrays 1e-10 (sums of products over horizons up to 40), first input
@@ -72,7 +72,7 @@ def subjects(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Subject]:
 
 def test_tolerances_are_the_documented_ones() -> None:
     """The README's table of validate's stages, read from README.md (not restated here), gives
-    the tolerances slmpcgen.validate checks with."""
+    the tolerances slmpcgen.tools.validate checks with."""
     text = (ROOT / "README.md").read_text(encoding="utf-8")
     section = text.split("## Validating a generated controller", 1)[1].split("\n## ", 1)[0]
     documented = {stage: float(value) for stage, value in

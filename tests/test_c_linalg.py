@@ -12,7 +12,9 @@ import pytest
 import scipy.linalg
 from conftest import compilers, defined_symbols, example, random_points
 
-from slmpcgen.cbuild import (
+from slmpcgen.errors import BuildError
+from slmpcgen.formulations.condensed import discretize, linearize
+from slmpcgen.native.cbuild import (
     DEFAULT_COMPILE_ARGS,
     PADE_THETAS,
     LoadedC,
@@ -20,8 +22,6 @@ from slmpcgen.cbuild import (
     render,
     render_linalg,
 )
-from slmpcgen.errors import BuildError
-from slmpcgen.reference import discretize, linearize
 
 # the kernels' largest order: the largest example's augmented matrix, vsa_chain3's 21 + 9 + 1
 MAX_N = 32

@@ -1,10 +1,13 @@
-"""Mode "ltv" in the generated C against its numpy reference (slmpcgen/ltv.py), stage by stage.
+"""Mode "ltv" in the generated C against its numpy reference
+(slmpcgen/formulations/condensed_ltv.py), stage by stage.
 
 At seeded points of every example, cold (no plan) and warm (a random plan around the point):
 the operating points (xbar, ubar), the output and constraint blocks and free responses, and the
-condensed QP equal :func:`slmpcgen.ltv.build_ltv_qp` to 1e-10 relative (the issue's bound; the
+condensed QP equal :func:`slmpcgen.formulations.condensed_ltv.build_ltv_qp` to 1e-10 relative (the
+issue's bound; the
 same sums in another order, measured ~5e-15). The plan a C step leaves equals the reference's
-:func:`~slmpcgen.ltv.plan_from` of the same solution. Closed loop on VSA: the generated LTV
+:func:`~slmpcgen.formulations.condensed_ltv.plan_from` of the same solution. Closed loop on VSA:
+the generated LTV
 controller tracks as its reference (psi RMSE within 1e-3 deg) and better than SLMPC.
 """
 
@@ -18,13 +21,18 @@ from click.testing import CliRunner
 from conftest import EXAMPLE_MODELS, EXAMPLES, example, random_points, reference_closed_loop
 
 from slmpcgen.cli import main
-from slmpcgen.emit import generate
-from slmpcgen.layout import make_layout
-from slmpcgen.loader import GeneratedController
-from slmpcgen.ltv import LtvReferenceController, Plan, build_ltv_qp, plan_from
-from slmpcgen.reference import OSQP_INFTY
-from slmpcgen.simulate import initial_conditions, load_reference, simulate
-from slmpcgen.spec import load_spec
+from slmpcgen.codegen.emit import generate
+from slmpcgen.formulations.condensed import OSQP_INFTY
+from slmpcgen.formulations.condensed_ltv import (
+    LtvReferenceController,
+    Plan,
+    build_ltv_qp,
+    plan_from,
+)
+from slmpcgen.formulations.layout import make_layout
+from slmpcgen.model.spec import load_spec
+from slmpcgen.native.loader import GeneratedController
+from slmpcgen.tools.simulate import initial_conditions, load_reference, simulate
 
 #: Relative to each array's largest finite entry (the issue: 1e-10).
 RTOL = 1e-10
@@ -33,7 +41,7 @@ RTOL = 1e-10
 def _rel(ours: np.ndarray, ref: np.ndarray, *terms: np.ndarray) -> float:
     """Largest difference relative to the largest finite entry of ``ref`` or of the ``terms``
     it is a difference of (q is ``Y'Q yf - Y'Q r``: near an equilibrium it is ~0 while its
-    terms are not, and its rounding is that of the terms, as in slmpcgen.validate)."""
+    terms are not, and its rounding is that of the terms, as in slmpcgen.tools.validate)."""
     ref = np.clip(ref, -OSQP_INFTY, OSQP_INFTY)
     finite = np.abs(ref) < OSQP_INFTY
     scale = max([float(np.abs(ref[finite]).max(initial=0.0)),

@@ -32,13 +32,13 @@ import pytest
 from conftest import example
 
 from slmpcgen import __version__
-from slmpcgen.cbuild import render
-from slmpcgen.emit import folder_sources, generate
-from slmpcgen.layout import make_layout
-from slmpcgen.loader import GeneratedController
-from slmpcgen.osqp_backend import OSQP_INCLUDES
-from slmpcgen.simulate import initial_conditions
-from slmpcgen.spec import Backend
+from slmpcgen.backends.osqp import OSQP_INCLUDES
+from slmpcgen.codegen.emit import folder_sources, generate
+from slmpcgen.formulations.layout import make_layout
+from slmpcgen.model.spec import Backend
+from slmpcgen.native.cbuild import render
+from slmpcgen.native.loader import GeneratedController
+from slmpcgen.tools.simulate import initial_conditions
 
 #: (model, backend, random steps of the driver); its special cases (a few hundred steps:
 #: 7 (NX + NR) entry cases, most followed by a nominal step, 100 far states, 3 NU refused inits)

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from conftest import EXAMPLES, example, reference_closed_loop
 
-from slmpcgen.reference import ReferenceController
-from slmpcgen.simulate import SimulationResult, initial_conditions, load_reference, simulate
+from slmpcgen.formulations.condensed import ReferenceController
+from slmpcgen.tools.simulate import SimulationResult, initial_conditions, load_reference, simulate
 
 
 def run(name: str, reference_csv: str) -> SimulationResult:

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 from conftest import example
 
-from slmpcgen.emit import generate
+from slmpcgen.codegen.emit import generate
 
 
 @pytest.mark.skipif(shutil.which("cmake") is None, reason="cmake not installed")

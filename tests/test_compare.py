@@ -23,7 +23,10 @@ from click.testing import CliRunner
 from conftest import EXAMPLES, VSA_COMPARISON_GROUP, example, vsa_comparison
 
 from slmpcgen.cli import main
-from slmpcgen.compare import (
+from slmpcgen.codegen.emit import generate
+from slmpcgen.formulations.condensed_ltv import LtvReferenceController
+from slmpcgen.native.loader import GeneratedController
+from slmpcgen.tools.compare import (
     CompareResult,
     FigureData,
     constrained_states,
@@ -32,10 +35,7 @@ from slmpcgen.compare import (
     to_markdown,
     write_figure,
 )
-from slmpcgen.emit import generate
-from slmpcgen.loader import GeneratedController
-from slmpcgen.ltv import LtvReferenceController
-from slmpcgen.simulate import initial_conditions, load_reference, simulate
+from slmpcgen.tools.simulate import initial_conditions, load_reference, simulate
 
 VSA = "vsa_reaction_wheel"
 VSA_YAML = EXAMPLES / f"{VSA}.yaml"
@@ -146,7 +146,8 @@ def test_generated_slmpc_step_is_50x_faster_than_the_nmpc(full: CompareResult) -
 def test_ltv_row_is_the_generated_ltv_controller_and_tracks_its_reference(
         tmp_path: Path) -> None:
     """The LTV row is the generated LTV C's own closed loop, to the bit, and follows its numpy
-    reference (:class:`~slmpcgen.ltv.LtvReferenceController`, OSQP at eps 1e-5) closely (2 s,
+    reference (:class:`~slmpcgen.formulations.condensed_ltv.LtvReferenceController`, OSQP at eps
+    1e-5) closely (2 s,
     where the robot starts to move: the LTV's plan differs from SLMPC's single model there)."""
     result = run_compare(VSA_YAML, VSA_REF, duration=2.0, controllers=("ltv",))
     (run,) = result.runs

@@ -19,12 +19,12 @@ import pytest
 from click.testing import CliRunner
 from conftest import EXAMPLES
 
-from slmpcgen import crossbuild
 from slmpcgen.cli import main
-from slmpcgen.creal import PRECISION_OF, Real
-from slmpcgen.crossbuild import CrossBuild, cross_build, tool
-from slmpcgen.emit import Generated, folder_sources, generate
-from slmpcgen.spec import Backend, load_spec
+from slmpcgen.codegen.creal import PRECISION_OF, Real
+from slmpcgen.codegen.emit import Generated, folder_sources, generate
+from slmpcgen.model.spec import Backend, load_spec
+from slmpcgen.native import crossbuild
+from slmpcgen.native.crossbuild import CrossBuild, cross_build, tool
 
 if shutil.which("arm-none-eabi-gcc") is None:
     pytest.skip("arm-none-eabi-gcc not found: install Debian's gcc-arm-none-eabi and "

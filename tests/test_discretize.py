@@ -7,7 +7,7 @@ import scipy.signal
 from conftest import example, random_points
 from scipy.integrate import solve_ivp
 
-from slmpcgen.reference import discretize, linearize
+from slmpcgen.formulations.condensed import discretize, linearize
 
 # Both references are exact up to rounding: cont2discrete uses the same expm of a different
 # (non-augmented) block matrix; the RK45 integration runs at rtol = atol = 1e-13.
@@ -51,9 +51,9 @@ def test_matches_fine_integration_of_the_affine_model(example_name: str) -> None
 def test_singular_state_matrix_is_handled(tmp_path) -> None:  # type: ignore[no-untyped-def]
     """A double integrator has A_c nilpotent (paper eq. 9 divides by A_c): the augmented
     exponential still gives the textbook result."""
-    from slmpcgen.numeric import NumericModel
-    from slmpcgen.spec import load_spec
-    from slmpcgen.symbolic import build_symbolic
+    from slmpcgen.model.numeric import NumericModel
+    from slmpcgen.model.spec import load_spec
+    from slmpcgen.model.symbolic import build_symbolic
 
     path = tmp_path / "dint.yaml"
     path.write_text(

@@ -15,8 +15,8 @@ import sympy as sp
 from conftest import EXAMPLES, csv_mismatch, example, random_points, shifted_csv
 from test_closed_loop import run
 
-from slmpcgen.reference import linearize
-from slmpcgen.simulate import SimulationResult, initial_conditions, load_reference
+from slmpcgen.formulations.condensed import linearize
+from slmpcgen.tools.simulate import SimulationResult, initial_conditions, load_reference
 
 CASES = {
     # name: (reference CSV, samples, RMSE limit per output, violation limit per constraint)

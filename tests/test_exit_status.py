@@ -13,8 +13,8 @@ import pytest
 from click.testing import CliRunner, Result
 from conftest import EXAMPLES
 
-from slmpcgen import compare
 from slmpcgen.cli import main
+from slmpcgen.tools import compare
 
 CARTPOLE_REF = str(EXAMPLES / "cartpole_reference.csv")
 

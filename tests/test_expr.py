@@ -7,11 +7,11 @@ from pathlib import Path
 import pytest
 import sympy as sp
 
-from slmpcgen import expr as ex
 from slmpcgen.errors import ModelFileError
-from slmpcgen.expr import BinOp, Call, Name, Neg, Num, parse
-from slmpcgen.spec import Bound, Constraint, SimulationSettings, SolverSettings, load_spec
-from slmpcgen.symbolic import build_symbolic
+from slmpcgen.model import expr as ex
+from slmpcgen.model.expr import BinOp, Call, Name, Neg, Num, parse
+from slmpcgen.model.spec import Bound, Constraint, SimulationSettings, SolverSettings, load_spec
+from slmpcgen.model.symbolic import build_symbolic
 
 a, b, c, x, y = Name("a"), Name("b"), Name("c"), Name("x"), Name("y")
 
@@ -271,7 +271,7 @@ def test_example_model_loads() -> None:
 def test_a_long_flat_sum_is_one_level_and_builds(tmp_path) -> None:  # type: ignore[no-untyped-def]
     """An expanded inertia term is a long flat sum, not deep nesting: 400 terms parse into a
     balanced tree and the symbolic stage builds it."""
-    from slmpcgen.symbolic import build_symbolic
+    from slmpcgen.model.symbolic import build_symbolic
 
     terms = " - ".join(f"{i + 1}*x*f" for i in range(400))
     path = tmp_path / "flat.yaml"

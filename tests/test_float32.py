@@ -4,7 +4,7 @@
   (a double constant or a double math call anywhere would be an error), both backends;
 * the workspace's size is what ``build`` reports, at half the double one;
 * every stage equals the numpy reference (in double) within the float tolerances of
-  :data:`slmpcgen.validate.TOLERANCES_FLOAT`, on all examples, the solver stage included (the
+  :data:`slmpcgen.tools.validate.TOLERANCES_FLOAT`, on all examples, the solver stage included (the
   C's float solution against the exact solution of its float QP, in units of u cond(P));
 * the VSA closed loop in float keeps psi RMSE within 5% of the double controller's (the
   issue's bound; measured: 1.7507 deg against 1.7509 deg for the active set).
@@ -27,13 +27,13 @@ from conftest import (
     vsa_closed_loop_against_reference,
 )
 
-from slmpcgen.cbuild import DEFAULT_COMPILE_ARGS
+from slmpcgen.backends.osqp import OSQP_INCLUDES
 from slmpcgen.cli import main
-from slmpcgen.emit import folder_real, folder_sources, generate
-from slmpcgen.loader import GeneratedController
-from slmpcgen.osqp_backend import OSQP_INCLUDES
-from slmpcgen.spec import Backend, load_spec
-from slmpcgen.validate import TOLERANCES_FLOAT, Subject, run_all
+from slmpcgen.codegen.emit import folder_real, folder_sources, generate
+from slmpcgen.model.spec import Backend, load_spec
+from slmpcgen.native.cbuild import DEFAULT_COMPILE_ARGS
+from slmpcgen.native.loader import GeneratedController
+from slmpcgen.tools.validate import TOLERANCES_FLOAT, Subject, run_all
 
 VSA = EXAMPLES / "vsa_reaction_wheel.yaml"
 #: Known defect, found when the float solver stage stopped being skipped: the 3-joint chain's

@@ -1,6 +1,6 @@
 """``check`` and ``build`` warn when a float32 build is unlikely to solve its QP.
 
-The warning's threshold (slmpcgen/conditioning.py) separates the examples whose float32 closed
+The warning's threshold (slmpcgen/tools/conditioning.py) separates the examples whose float32 closed
 loops work (cart-pole, SEA arm, VSA: cond(P) 2e5 .. 1.1e6 at the initial state) from
 vsa_chain3 (2.6e7), whose float32 active-set solver breaks down (tests/test_float32.py asserts
 validate reports it).

@@ -32,14 +32,14 @@ from click.testing import CliRunner
 from conftest import EXAMPLES
 
 from slmpcgen import __version__
-from slmpcgen.cbuild import render
 from slmpcgen.cli import main
-from slmpcgen.emit import folder_sources, generate
-from slmpcgen.loader import GeneratedController
-from slmpcgen.numeric import NumericModel
-from slmpcgen.simulate import initial_conditions
-from slmpcgen.spec import ModelSpec, load_spec
-from slmpcgen.symbolic import build_symbolic
+from slmpcgen.codegen.emit import folder_sources, generate
+from slmpcgen.model.numeric import NumericModel
+from slmpcgen.model.spec import ModelSpec, load_spec
+from slmpcgen.model.symbolic import build_symbolic
+from slmpcgen.native.cbuild import render
+from slmpcgen.native.loader import GeneratedController
+from slmpcgen.tools.simulate import initial_conditions
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is not installed")
 

@@ -25,10 +25,10 @@ import pytest
 from click.testing import CliRunner
 from test_malformed import VALID
 
-from slmpcgen import output
 from slmpcgen.cli import main
-from slmpcgen.emit import generate
-from slmpcgen.spec import load_spec
+from slmpcgen.codegen import output
+from slmpcgen.codegen.emit import generate
+from slmpcgen.model.spec import load_spec
 
 ROOT = Path(__file__).resolve().parent.parent
 MEMORY_LIMIT = 2 << 30
@@ -421,8 +421,8 @@ def test_console_end_to_end(work: Path) -> None:
 
 
 def test_max_samples_of_a_large_model() -> None:
-    from slmpcgen.simulate import MAX_SAMPLES, MAX_TRAJECTORY_VALUES, max_samples
-    from slmpcgen.spec import load_spec as load
+    from slmpcgen.model.spec import load_spec as load
+    from slmpcgen.tools.simulate import MAX_SAMPLES, MAX_TRAJECTORY_VALUES, max_samples
 
     assert MAX_SAMPLES == 1_000_000 and MAX_TRAJECTORY_VALUES == 20_000_000
     spec = load(ROOT / "examples" / "vsa_reaction_wheel.yaml")

@@ -16,12 +16,12 @@ from pathlib import Path
 import numpy as np
 from conftest import EXAMPLES, example, reference_closed_loop
 
-from slmpcgen.emit import generate
-from slmpcgen.layout import make_layout
-from slmpcgen.loader import GeneratedController
-from slmpcgen.qp_dense import QpStatus, solve_qp_dual
-from slmpcgen.reference import ReferenceController
-from slmpcgen.spec import load_spec
+from slmpcgen.backends.qp_dense import QpStatus, solve_qp_dual
+from slmpcgen.codegen.emit import generate
+from slmpcgen.formulations.condensed import ReferenceController
+from slmpcgen.formulations.layout import make_layout
+from slmpcgen.model.spec import load_spec
+from slmpcgen.native.loader import GeneratedController
 
 LIMIT = 6
 

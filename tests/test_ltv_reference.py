@@ -1,4 +1,5 @@
-"""The LTV reference (slmpcgen/ltv.py) against independent references: the SLMPC reference
+"""The LTV reference (slmpcgen/formulations/condensed_ltv.py) against independent references: the
+SLMPC reference
 (equal operating points), the dense condensation, an explicit simulation of the time-varying
 model, scipy's ZOH discretization and a fine RK45 integration, and closed loops on the
 nonlinear plant compared with SLMPC's."""
@@ -12,8 +13,8 @@ from conftest import EXAMPLE_MODELS, EXAMPLES, example, random_points, reference
 from scipy.integrate import solve_ivp
 from test_examples_closed_loop import CASES
 
-from slmpcgen.layout import QpLayout, make_layout
-from slmpcgen.ltv import (
+from slmpcgen.formulations.condensed import CondensedQP, condense, discretize, linearize, predict
+from slmpcgen.formulations.condensed_ltv import (
     LtvPrediction,
     LtvReferenceController,
     LtvStepResult,
@@ -24,11 +25,11 @@ from slmpcgen.ltv import (
     rollout_intervals,
     shift_inputs,
 )
-from slmpcgen.numeric import NumericModel
-from slmpcgen.reference import CondensedQP, condense, discretize, linearize, predict
-from slmpcgen.simulate import SimulationResult, initial_conditions, load_reference, simulate
-from slmpcgen.spec import ModelSpec, load_spec
-from slmpcgen.symbolic import build_symbolic
+from slmpcgen.formulations.layout import QpLayout, make_layout
+from slmpcgen.model.numeric import NumericModel
+from slmpcgen.model.spec import ModelSpec, load_spec
+from slmpcgen.model.symbolic import build_symbolic
+from slmpcgen.tools.simulate import SimulationResult, initial_conditions, load_reference, simulate
 
 # Equal operating points: the same arithmetic as SLMPC up to the order of the sums (blockwise
 # here, BLAS there), so only rounding separates the two (measured <= 3e-15 relative).
@@ -145,7 +146,8 @@ def test_equal_operating_points_give_the_slmpc_qp(case: Case) -> None:
 
 def test_block_condensation_equals_the_dense_one_at_distinct_points(case: Case) -> None:
     """The blockwise sums over the non-zero blocks (what C follows) against
-    slmpcgen.reference.condense's dense products on the same time-varying prediction."""
+    slmpcgen.formulations.condensed.condense's dense products on the same time-varying
+    prediction."""
     rng = np.random.default_rng(23)
     for seed in (24, 25):
         layout, _, u_prev, _, _, pred = time_varying_model(case, seed)

@@ -19,8 +19,8 @@ from click.testing import CliRunner, Result
 
 from slmpcgen.cli import main
 from slmpcgen.errors import ModelFileError
-from slmpcgen.spec import load_spec
-from slmpcgen.symbolic import build_symbolic
+from slmpcgen.model.spec import load_spec
+from slmpcgen.model.symbolic import build_symbolic
 
 CORPUS = Path(__file__).resolve().parent / "malformed"
 FILES = sorted(CORPUS.glob("*.yaml"))

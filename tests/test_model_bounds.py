@@ -19,7 +19,7 @@ from conftest import EXAMPLES
 from slmpcgen.cli import main
 from slmpcgen.errors import ModelFileError
 from slmpcgen.limits import LIMITS
-from slmpcgen.spec import load_spec
+from slmpcgen.model.spec import load_spec
 
 TIMEOUT_S = 30
 MEMORY_BYTES = 2 * 2**30

@@ -29,14 +29,14 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import nnls
 
 import slmpcgen
-from slmpcgen.casadi_model import RK4_SUBSTEPS, NmpcUnavailableError, build_casadi
 from slmpcgen.errors import SlmpcgenError
-from slmpcgen.layout import Array
-from slmpcgen.nmpc import InitialGuess, NmpcController, NmpcStep
-from slmpcgen.numeric import NumericModel
-from slmpcgen.reference import ReferenceController
-from slmpcgen.simulate import Reference, initial_conditions, load_reference
-from slmpcgen.spec import ModelSpec
+from slmpcgen.formulations.condensed import ReferenceController
+from slmpcgen.formulations.layout import Array
+from slmpcgen.model.numeric import NumericModel
+from slmpcgen.model.spec import ModelSpec
+from slmpcgen.tools.casadi_model import RK4_SUBSTEPS, NmpcUnavailableError, build_casadi
+from slmpcgen.tools.nmpc import InitialGuess, NmpcController, NmpcStep
+from slmpcgen.tools.simulate import Reference, initial_conditions, load_reference
 
 pytest.importorskip("casadi")  # the optional extra slmpcgen[nmpc] (in the test extra too)
 
@@ -98,7 +98,7 @@ class Shooting:
     cost: float
     grad: Array  # (N nu,)
     grad_outputs: Array  # the output-error part of ``grad`` (its scale)
-    rows: Array  # g rows then input rows, in the order of slmpcgen.layout
+    rows: Array  # g rows then input rows, in the order of slmpcgen.formulations.layout
     rows_jac: Array
     lower: Array
     upper: Array
@@ -284,9 +284,9 @@ def test_vsa_closed_loop_beats_the_slmpc_reference() -> None:
 def test_missing_casadi_is_a_one_line_error(monkeypatch: pytest.MonkeyPatch) -> None:
     spec, _ = example(VSA)
     monkeypatch.setitem(sys.modules, "casadi", None)  # makes ``import casadi`` fail
-    monkeypatch.setattr(slmpcgen, "nmpc", sys.modules["slmpcgen.nmpc"])  # restored after
-    monkeypatch.delitem(sys.modules, "slmpcgen.nmpc")
-    nmpc = importlib.import_module("slmpcgen.nmpc")  # importing needs no CasADi
+    monkeypatch.setattr(slmpcgen, "nmpc", sys.modules["slmpcgen.tools.nmpc"])  # restored after
+    monkeypatch.delitem(sys.modules, "slmpcgen.tools.nmpc")
+    nmpc = importlib.import_module("slmpcgen.tools.nmpc")  # importing needs no CasADi
     with pytest.raises(NmpcUnavailableError) as info:
         nmpc.NmpcController(spec)
     assert isinstance(info.value, SlmpcgenError)

@@ -1,6 +1,6 @@
 """``slmpcgen build -o DIR`` (issue 18, code execution and data loss): the user's text reaches
 no generated file raw, and a build never deletes, overwrites or writes through what is not
-ours (slmpcgen/output.py: staging folder, manifest, lock)."""
+ours (slmpcgen/codegen/output.py: staging folder, manifest, lock)."""
 
 from __future__ import annotations
 
@@ -16,10 +16,10 @@ from click.testing import CliRunner, Result
 from conftest import EXAMPLES, ROOT
 
 from slmpcgen.cli import main
-from slmpcgen.emit import folder_digest, generate
-from slmpcgen.output import MANIFEST, parse_manifest, safe_text
-from slmpcgen.spec import load_spec
-from slmpcgen.validate import folder_mismatch, folder_stamps
+from slmpcgen.codegen.emit import folder_digest, generate
+from slmpcgen.codegen.output import MANIFEST, parse_manifest, safe_text
+from slmpcgen.model.spec import load_spec
+from slmpcgen.tools.validate import folder_mismatch, folder_stamps
 
 CARTPOLE = EXAMPLES / "cartpole.yaml"
 #: Model file names that run a command in the old Makefile (make evaluates $(shell ...) in any
@@ -36,7 +36,7 @@ MARKERS = ("MAKE_RAN", "CMAKE_RAN")
 
 def _no_cross_build(monkeypatch: pytest.MonkeyPatch) -> None:
     """``slmpcgen build`` without its Cortex-M4F measurement (seconds, and not the point)."""
-    monkeypatch.setattr("slmpcgen.crossbuild.find_compiler", lambda: None)
+    monkeypatch.setattr("slmpcgen.native.crossbuild.find_compiler", lambda: None)
 
 
 def _build(*args: str) -> Result:
@@ -228,7 +228,7 @@ def test_rebuilding_our_folder_removes_our_files_only(tmp_path: Path,
     assert _files(folder) == {**_files(tmp_path / "fresh_osqp"), **mine}
 
 
-_CLI = ("import sys, slmpcgen.crossbuild as c; c.find_compiler = lambda: None; "
+_CLI = ("import sys, slmpcgen.native.crossbuild as c; c.find_compiler = lambda: None; "
         "from slmpcgen.cli import main; main(sys.argv[1:])")
 
 

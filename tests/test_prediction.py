@@ -5,10 +5,16 @@ from __future__ import annotations
 import numpy as np
 from conftest import example, random_points
 
-from slmpcgen.layout import make_layout
-from slmpcgen.reference import ReferenceController, condense, discretize, linearize, predict
-from slmpcgen.simulate import initial_conditions
-from slmpcgen.spec import SolverSettings
+from slmpcgen.formulations.condensed import (
+    ReferenceController,
+    condense,
+    discretize,
+    linearize,
+    predict,
+)
+from slmpcgen.formulations.layout import make_layout
+from slmpcgen.model.spec import SolverSettings
+from slmpcgen.tools.simulate import initial_conditions
 
 TOL = 1.0e-10
 
@@ -118,7 +124,7 @@ def _without_constraints(name: str, tmp_path):  # type: ignore[no-untyped-def]
     import yaml
     from conftest import EXAMPLES
 
-    from slmpcgen.spec import load_spec
+    from slmpcgen.model.spec import load_spec
 
     data = yaml.safe_load((EXAMPLES / f"{name}.yaml").read_text())
     data.pop("constraints", None)

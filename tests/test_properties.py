@@ -3,9 +3,9 @@
 :func:`model_strategies.random_models` draws valid model files (1-6 states, 1-3 inputs,
 polynomial and trigonometric dynamics, mass matrices, definitions, feed-through outputs, state,
 definition and output constraints, input bounds, both backends). For each one the generated C
-is compiled and checked stage by stage with :mod:`slmpcgen.validate`'s own checks (dynamics,
+is compiled and checked stage by stage with :mod:`slmpcgen.tools.validate`'s own checks (dynamics,
 linearization, discretization, QP, solver, each at ``box`` and ``near`` points with the stage
-tolerances of :data:`slmpcgen.validate.TOLERANCES`), then its solved increments are compared
+tolerances of :data:`slmpcgen.tools.validate.TOLERANCES`), then its solved increments are compared
 with the exact minimizer of the QP it solved, found by a second solver (OSQP polished at
 :data:`ORACLE_EPS`) and certified by its KKT residuals: the active-set backend to rounding, the
 OSQP backend within the distance OSQP's termination test allows.
@@ -39,16 +39,16 @@ from hypothesis import HealthCheck, event, given, note, settings
 from hypothesis import strategies as st
 from model_strategies import RandomModel, model_text, random_models
 
-from slmpcgen.emit import generate
+from slmpcgen.backends.qp_dense import QpStatus, kkt, solve_qp_dual
+from slmpcgen.codegen.emit import generate
 from slmpcgen.errors import ModelFileError, SlmpcgenError
-from slmpcgen.layout import Array
-from slmpcgen.loader import GeneratedController
-from slmpcgen.numeric import NumericModel
-from slmpcgen.qp_dense import QpStatus, kkt, solve_qp_dual
-from slmpcgen.reference import OSQP_INFTY, CondensedQP
-from slmpcgen.spec import load_spec
-from slmpcgen.symbolic import build_symbolic
-from slmpcgen.validate import (
+from slmpcgen.formulations.condensed import OSQP_INFTY, CondensedQP
+from slmpcgen.formulations.layout import Array
+from slmpcgen.model.numeric import NumericModel
+from slmpcgen.model.spec import load_spec
+from slmpcgen.model.symbolic import build_symbolic
+from slmpcgen.native.loader import GeneratedController
+from slmpcgen.tools.validate import (
     SAME_ALGORITHM_FAILS,
     STAGES,
     TOO_FEW_FEASIBLE,
@@ -66,7 +66,7 @@ EXAMPLES = 40
 #: Points per class (box, near) of every stage check.
 POINTS = 8
 #: The second solver: OSQP at this eps with polishing (:func:`exact_minimizer`), its answer
-#: certified by KKT residuals (:func:`slmpcgen.qp_dense.kkt`, relative) of at most
+#: certified by KKT residuals (:func:`slmpcgen.backends.qp_dense.kkt`, relative) of at most
 #: :data:`ORACLE_KKT`. Measured on these QPs: at most 1.2e-10.
 ORACLE_EPS = 1.0e-10
 ORACLE_KKT = 1.0e-9
@@ -133,7 +133,7 @@ def exact_minimizer(qp: CondensedQP) -> Minimizer | None:
     solution (its infeasibility test, at OSQP's default 1e-4, misfires on some feasible,
     badly conditioned QPs: measured, with the active-set solution feasible to 1e-19 and KKT
     to 5e-14), the numpy active-set solver. Whichever answers, its KKT residuals
-    (:func:`slmpcgen.qp_dense.kkt`) must be at most :data:`ORACLE_KKT`: necessary and
+    (:func:`slmpcgen.backends.qp_dense.kkt`) must be at most :data:`ORACLE_KKT`: necessary and
     sufficient for a convex QP, so the certificate does not depend on who found the point.
     ``None`` when neither gives a certified solution (an infeasible QP)."""
     solver = osqp.OSQP()
@@ -210,7 +210,7 @@ def check_against_exact_minimizer(subject: Subject, points: tuple[Point, ...]) -
     sqrt(m) eps_p ||y - y*||``, the eps being the test's thresholds. A margin of 1e-9 of the
     objective's scale covers the second solver's own error.
 
-    Must run after :func:`slmpcgen.validate.run_all`: a C step moves the C's OSQP (its adapted
+    Must run after :func:`slmpcgen.tools.validate.run_all`: a C step moves the C's OSQP (its adapted
     step size) on without validate's mirror of it.
     """
     c, spec, layout = subject.c, subject.spec, subject.layout

@@ -2,7 +2,7 @@
 
 QEMU's ``mps2-an386`` board (a Cortex-M4 with the FPv4-SP FPU) runs a harness
 (``tests/qemu/``: vector table and reset code, linker script for the board's memory map, main)
-linked with the controller cross-compiled exactly as :mod:`slmpcgen.crossbuild` compiles it
+linked with the controller cross-compiled exactly as :mod:`slmpcgen.native.crossbuild` compiles it
 (``-mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16 -std=c99 -O2`` and the strict
 warnings) and newlib's libm. The harness replays a recorded window of states and reference
 previews from the numpy reference controller's 16 s closed loop and prints every input as its bit
@@ -55,12 +55,12 @@ import numpy as np
 import pytest
 from conftest import EXAMPLES, example, reference_closed_loop
 
-from slmpcgen import crossbuild
-from slmpcgen.crossbuild import CrossBuildError, compile_folder, include_flags, tool
-from slmpcgen.emit import generate
-from slmpcgen.loader import GeneratedController
-from slmpcgen.simulate import load_reference
-from slmpcgen.spec import Backend
+from slmpcgen.codegen.emit import generate
+from slmpcgen.model.spec import Backend
+from slmpcgen.native import crossbuild
+from slmpcgen.native.crossbuild import CrossBuildError, compile_folder, include_flags, tool
+from slmpcgen.native.loader import GeneratedController
+from slmpcgen.tools.simulate import load_reference
 
 QEMU = "qemu-system-arm"
 if crossbuild.find_compiler() is None or shutil.which(QEMU) is None:

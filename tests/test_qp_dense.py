@@ -15,10 +15,7 @@ import pytest
 import scipy.sparse as sparse
 from conftest import EXAMPLES, compilers, defined_symbols, example
 
-from slmpcgen.bench import closed_loop_qps
-from slmpcgen.cbuild import DEFAULT_COMPILE_ARGS, LoadedC, load_c
-from slmpcgen.layout import Array
-from slmpcgen.qp_dense import (
+from slmpcgen.backends.qp_dense import (
     QP_INFTY,
     DualQpResult,
     QpStatus,
@@ -29,8 +26,11 @@ from slmpcgen.qp_dense import (
     render_qp_dense,
     solve_qp_dual,
 )
-from slmpcgen.reference import CondensedQP
-from slmpcgen.simulate import load_reference
+from slmpcgen.formulations.condensed import CondensedQP
+from slmpcgen.formulations.layout import Array
+from slmpcgen.native.cbuild import DEFAULT_COMPILE_ARGS, LoadedC, load_c
+from slmpcgen.tools.bench import closed_loop_qps
+from slmpcgen.tools.simulate import load_reference
 
 MAX_N = 60
 MAX_M = 160

@@ -1,4 +1,5 @@
-"""Soft state constraints: one exact-penalty slack per soft constraint (slmpcgen.layout).
+"""Soft state constraints: one exact-penalty slack per soft constraint
+(slmpcgen.formulations.layout).
 
 * the soft QP is the hard one plus the slacks' columns and rows (checked entry by entry), and
   where the hard QP is feasible the exact penalty changes nothing: the same increments, zero
@@ -20,14 +21,14 @@ import numpy as np
 import pytest
 from conftest import EXAMPLES, example
 
-from slmpcgen.emit import generate
-from slmpcgen.layout import make_layout
-from slmpcgen.loader import GeneratedController, StepOutput
-from slmpcgen.qp_dense import QpStatus, solve_qp_dual
-from slmpcgen.reference import ReferenceController, soften
-from slmpcgen.simulate import initial_conditions, load_reference, simulate
-from slmpcgen.spec import Backend, ModelSpec, load_spec
-from slmpcgen.validate import Subject, run_all
+from slmpcgen.backends.qp_dense import QpStatus, solve_qp_dual
+from slmpcgen.codegen.emit import generate
+from slmpcgen.formulations.condensed import ReferenceController, soften
+from slmpcgen.formulations.layout import make_layout
+from slmpcgen.model.spec import Backend, ModelSpec, load_spec
+from slmpcgen.native.loader import GeneratedController, StepOutput
+from slmpcgen.tools.simulate import initial_conditions, load_reference, simulate
+from slmpcgen.tools.validate import Subject, run_all
 
 VSA = EXAMPLES / "vsa_reaction_wheel.yaml"
 SOFT = {"linear": 1000, "quadratic": 10}
@@ -214,8 +215,9 @@ def test_impulse_breaks_hard_constraints_and_soft_ones_ride_through(tmp_path: Pa
 @pytest.mark.parametrize("backend", ["active_set", "osqp"])
 def test_soft_constraints_in_ltv_mode(tmp_path: Path, backend: Backend) -> None:
     """Mode ltv shares the slack rows (condensed_tail.c.j2): its soft QP equals the numpy LTV
-    reference's (slmpcgen.ltv with reference.soften) to 1e-10 with a warm plan."""
-    from slmpcgen.ltv import Plan, build_ltv_qp
+    reference's (slmpcgen.formulations.condensed_ltv with reference.soften) to 1e-10 with a warm
+    plan."""
+    from slmpcgen.formulations.condensed_ltv import Plan, build_ltv_qp
 
     spec = soft_vsa(tmp_path)
     _, model = example("vsa_reaction_wheel")

@@ -13,10 +13,10 @@ from click.testing import CliRunner, Result
 from conftest import EXAMPLES, ROOT, cartpole_project, example
 
 from slmpcgen.cli import main
-from slmpcgen.emit import generate
-from slmpcgen.loader import GeneratedController
-from slmpcgen.simulate import initial_conditions
-from slmpcgen.validate import (
+from slmpcgen.codegen.emit import generate
+from slmpcgen.native.loader import GeneratedController
+from slmpcgen.tools.simulate import initial_conditions
+from slmpcgen.tools.validate import (
     POINT_CLASSES,
     STAGES,
     TOLERANCES,

@@ -21,11 +21,11 @@ import pytest
 from click.testing import CliRunner
 from conftest import EXAMPLES, cartpole_project, example
 
-from slmpcgen import validate
 from slmpcgen.cli import main
-from slmpcgen.emit import generate
-from slmpcgen.loader import GeneratedController, StepOutput
-from slmpcgen.validate import (
+from slmpcgen.codegen.emit import generate
+from slmpcgen.native.loader import GeneratedController, StepOutput
+from slmpcgen.tools import validate
+from slmpcgen.tools.validate import (
     TOLERANCES_FLOAT,
     Subject,
     check_qp,

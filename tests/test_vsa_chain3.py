@@ -20,10 +20,10 @@ import pytest
 import sympy as sp
 from conftest import EXAMPLES, csv_mismatch, example, random_points, shifted_csv
 
-from slmpcgen.reference import ReferenceController
-from slmpcgen.simulate import SimulationResult, initial_conditions, load_reference, simulate
-from slmpcgen.spec import load_spec
-from slmpcgen.symbolic import build_symbolic
+from slmpcgen.formulations.condensed import ReferenceController
+from slmpcgen.model.spec import load_spec
+from slmpcgen.model.symbolic import build_symbolic
+from slmpcgen.tools.simulate import SimulationResult, initial_conditions, load_reference, simulate
 
 NAME = "vsa_chain3"
 REFERENCE = "vsa_chain3_reference.csv"

@@ -33,8 +33,8 @@
  * tried only the rows violated at the moment, the others coming back later through the main
  * loop.
  *
- * slmpcgen/qp_dense.py is the numpy transcription of this file: same steps in the same order,
- * same tolerances and tie-breaks, so the two can be compared step for step.
+ * slmpcgen/backends/qp_dense.py is the numpy transcription of this file: same steps in the
+ * same order, same tolerances and tie-breaks, so the two can be compared step for step.
  */
 #include <float.h>
 #include <math.h>

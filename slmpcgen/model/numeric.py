@@ -15,7 +15,7 @@ import numpy as np
 import sympy as sp
 from numpy.typing import NDArray
 
-from .symbolic import SymbolicModel
+from slmpcgen.model.symbolic import SymbolicModel
 
 Array = NDArray[np.float64]
 _Fn = Callable[..., object]

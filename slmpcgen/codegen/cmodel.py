@@ -1,6 +1,6 @@
 """Symbolic model -> the straight-line C functions of ``<prefix>_model.c``.
 
-One :class:`~slmpcgen.cprint.CFunction` per model quantity, all row-major:
+One :class:`~slmpcgen.codegen.cprint.CFunction` per model quantity, all row-major:
 
 ========  ====================  =======================================================
 name      size                  content
@@ -20,9 +20,9 @@ from __future__ import annotations
 
 import sympy as sp
 
-from .cprint import CFunction, argument_symbols, straight_line
-from .creal import Real
-from .symbolic import SymbolicModel
+from slmpcgen.codegen.cprint import CFunction, argument_symbols, straight_line
+from slmpcgen.codegen.creal import Real
+from slmpcgen.model.symbolic import SymbolicModel
 
 
 def model_functions(model: SymbolicModel, real: Real = "double") -> tuple[CFunction, ...]:

@@ -2,13 +2,13 @@
 
 The list of templates and the files they become lives in :data:`OUTPUT_FILES` and nowhere
 else. Everything is rendered into a staging folder and installed into the output folder by
-:mod:`slmpcgen.output` (which never deletes or overwrites what is not ours, and writes the
+:mod:`slmpcgen.codegen.output` (which never deletes or overwrites what is not ours, and writes the
 folder's manifest). User text reaches the generated files only as the model file's name in
-the banner, reduced to :func:`slmpcgen.output.safe_text`.
+the banner, reduced to :func:`slmpcgen.codegen.output.safe_text`.
 
 Templates get everything already computed (sizes, constants as C literals, members of the
 workspace); they only loop and test booleans. The QP formulation (``condensed.c.j2``), the
-solver backend (``osqp_solver.c.j2`` with :mod:`slmpcgen.osqp_backend`) and the model
+solver backend (``osqp_solver.c.j2`` with :mod:`slmpcgen.backends.osqp`) and the model
 (``model.c.j2``) are separate files, so another formulation or backend replaces one of them.
 """
 
@@ -25,23 +25,31 @@ from typing import cast
 
 import sympy as sp
 
-from . import __version__
-from .cbuild import linalg_context, render
-from .cmodel import legend, model_functions
-from .cprint import CodegenError, argument_symbols, straight_line
-from .creal import INFINITY, LARGEST, PRECISION_OF, Real, Side, inward, literal
-from .errors import ModelFileError, escaped
-from .layout import QpLayout, make_layout
-from .limits import MAX_GENERATED_FILE_BYTES
-from .numeric import NumericModel
-from .osqp_backend import OSQP_SOURCES, clash_reason, generate_osqp, name_clash, osqp_sources
-from .output import MANIFEST, check_target, install, safe_text, staging_folder
-from .output import OutputError as OutputError  # re-exported: it used to be defined here
-from .qp_dense import QP_DENSE_FILES, qp_dense_context
-from .simulate import initial_conditions
-from .spec import Backend, ModelSpec
-from .symbolic import SymbolicModel, build_symbolic
-from .yamlio import read_limited
+from slmpcgen import __version__
+from slmpcgen.backends.osqp import (
+    OSQP_SOURCES,
+    clash_reason,
+    generate_osqp,
+    name_clash,
+    osqp_sources,
+)
+from slmpcgen.backends.qp_dense import QP_DENSE_FILES, qp_dense_context
+from slmpcgen.codegen.cmodel import legend, model_functions
+from slmpcgen.codegen.cprint import CodegenError, argument_symbols, straight_line
+from slmpcgen.codegen.creal import INFINITY, LARGEST, PRECISION_OF, Real, Side, inward, literal
+from slmpcgen.codegen.output import MANIFEST, check_target, install, safe_text, staging_folder
+from slmpcgen.codegen.output import (
+    OutputError as OutputError,  # re-exported: it used to be defined here
+)
+from slmpcgen.errors import ModelFileError, escaped
+from slmpcgen.formulations.layout import QpLayout, make_layout
+from slmpcgen.limits import MAX_GENERATED_FILE_BYTES
+from slmpcgen.model.numeric import NumericModel
+from slmpcgen.model.spec import Backend, ModelSpec
+from slmpcgen.model.symbolic import SymbolicModel, build_symbolic
+from slmpcgen.model.yamlio import read_limited
+from slmpcgen.native.cbuild import linalg_context, render
+from slmpcgen.tools.simulate import initial_conditions
 
 #: (template, output file name with {p} for the prefix), in the order they are written: the
 #: files every controller has, then those of its solver backend.
@@ -118,7 +126,7 @@ class Generated:
 
 def _bound(value: float, real: Real, side: Side) -> float:
     """A bound as the C holds it: +-INFINITY[real] when absent (infinite, or at or beyond it),
-    else the nearest ``real`` on the inside (:func:`slmpcgen.creal.inward`)."""
+    else the nearest ``real`` on the inside (:func:`slmpcgen.codegen.creal.inward`)."""
     big = INFINITY[real]
     if not -big < value < big:
         return math.copysign(big, value)
@@ -336,7 +344,8 @@ def emission_context(spec: ModelSpec, model: SymbolicModel, layout: QpLayout,
 def stamp(spec: ModelSpec) -> str:
     """The banner's first sentence, which names the model file and its sha256 (read back by
     ``slmpcgen validate``). The file's name is the user's text: only its characters in
-    :data:`slmpcgen.output.SAFE_CHARACTERS` are kept (the others become ``_``, and the banner
+    :data:`slmpcgen.codegen.output.SAFE_CHARACTERS` are kept (the others become ``_``, and the
+    banner
     says so), so it can end no comment and start no command in C, Make or CMake."""
     name = Path(spec.file).name
     safe = safe_text(name)
@@ -350,7 +359,8 @@ def generate(spec: ModelSpec, folder: Path, real: Real | None = None,
     """Write the generated controller of ``spec`` into ``folder``.
 
     Everything is rendered into a staging folder beside ``folder``, then installed by
-    :func:`slmpcgen.output.install`: ``folder`` must not exist, be empty or carry the manifest
+    :func:`slmpcgen.codegen.output.install`: ``folder`` must not exist, be empty or carry the
+    manifest
     of an earlier build, and no file of the user's is replaced or removed (an
     :class:`OutputError` otherwise, before anything is changed). ``real``, ``backend`` and
     ``mode`` override the model file's ``codegen.precision``, ``solver.backend`` and

@@ -3,7 +3,8 @@
 What we change in sympy's printer, and why:
 
 * every floating constant is printed as the shortest literal that reads back as its value in
-  the generated type (:func:`slmpcgen.creal.literal`: ``0.559``, not ``0.55900000000000005``;
+  the generated type (:func:`slmpcgen.codegen.creal.literal`: ``0.559``, not
+  ``0.55900000000000005``;
   ``0.1f`` in the float build), and a non-finite constant is refused;
 * in the float build every math call is its float form (``cosf``, ``sqrtf``): sympy's
   ``type_aliases`` setting, so no double routine is called;
@@ -27,8 +28,8 @@ from sympy.codegen.ast import real as sympy_real
 from sympy.codegen.rewriting import create_expand_pow_optimization
 from sympy.printing.c import C99CodePrinter
 
-from .creal import Real, literal
-from .errors import SlmpcgenError
+from slmpcgen.codegen.creal import Real, literal
+from slmpcgen.errors import SlmpcgenError
 
 #: Integer powers up to this become products of a symbol (its base is made a temporary first).
 MAX_EXPANDED_POWER = 8

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from .spec import ModelSpec
+from slmpcgen.model.spec import ModelSpec
 
 Array = NDArray[np.float64]
 Mask = NDArray[np.bool_]

@@ -1,11 +1,13 @@
 """The numpy reference of the LTV mode: linearize along the previous plan, condense the
 time-varying model.
 
-SLMPC (:mod:`slmpcgen.reference`) linearizes once, at ``(x_k, u_{k-1})``, and predicts the whole
+SLMPC (:mod:`slmpcgen.formulations.condensed`) linearizes once, at ``(x_k, u_{k-1})``, and predicts
+the whole
 horizon with that one model. The LTV mode linearizes and discretizes each of the ``N`` intervals
 of the horizon at its own operating point, taken from the previous step's plan, and condenses
 the time-varying model into the same QP: the same variables (input increments ``du``), the same
-cost and the same rows and structural pattern (:mod:`slmpcgen.layout`), so every solver backend
+cost and the same rows and structural pattern (:mod:`slmpcgen.formulations.layout`), so every
+solver backend
 applies unchanged. This module is the oracle a generated-C LTV step is checked against, stage
 by stage; it is written so that the C can follow it loop by loop.
 
@@ -62,7 +64,8 @@ SLMPC 1.7509 deg), but with the shifted linear prediction two QPs end ``solved i
 ``max_iter``, none re-simulated.
 
 Outputs and constraint functions at step ``k+i`` (``i = 1..N``) are ``h(x_{k+i}, u_{k+i-1})``
-(:mod:`slmpcgen.layout`): they are linearized at the operating point of the interval that ends
+(:mod:`slmpcgen.formulations.layout`): they are linearized at the operating point of the interval
+that ends
 there, ``(xbar_{i-1}, ubar_{i-1})``. So one call of the existing linearization stage per interval
 (dynamics, outputs and constraint functions at one point, as the C ``_linearize`` does) gives
 everything, and no point beyond the horizon is needed. The input part is at the row's own
@@ -73,9 +76,11 @@ compressions) and otherwise adds a linearization error of ``O(|xbar_i - xbar_{i-
 
 2. Linearization and discretization (:func:`linearize_intervals`)
 -----------------------------------------------------------------
-For each interval ``i``: :func:`slmpcgen.reference.linearize` at ``(xbar_i, ubar_i)`` gives
+For each interval ``i``: :func:`slmpcgen.formulations.condensed.linearize` at ``(xbar_i, ubar_i)``
+gives
 ``A_c,i, B_c,i, K_c,i, C_c,i, D_c,i, y_c,i, G_c,i, H_c,i, g_c,i`` and
-:func:`slmpcgen.reference.discretize` (zero-order hold, augmented ``expm``, exact for singular
+:func:`slmpcgen.formulations.condensed.discretize` (zero-order hold, augmented ``expm``, exact for
+singular
 ``A_c``) gives ``A_d,i, B_d,i, K_d,i``: the SLMPC stages, called once per interval. In the
 controller the calls are sequential (interval ``i+1``'s state comes from interval ``i``'s
 discretization, see 1); :func:`linearize_intervals` does the same at given points.
@@ -107,7 +112,7 @@ for ``i = 1..N`` (``D`` enters every ``l <= i-1`` because ``u_{k+i-1}`` contains
 
 4. Condensed QP (:func:`condense_ltv`)
 --------------------------------------
-The same QP as :func:`slmpcgen.reference.condense`, ``min 1/2 du'P du + q'du``,
+The same QP as :func:`slmpcgen.formulations.condensed.condense`, ``min 1/2 du'P du + q'du``,
 ``l <= A du <= u``, from the cost ``1/2 (e'Qe + du'R du)``, ``e = y - r``:
 
 ```text
@@ -143,10 +148,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import SimulationError
-from .layout import Array, QpLayout, make_layout
-from .numeric import NumericModel
-from .reference import (
+from slmpcgen.errors import SimulationError
+from slmpcgen.formulations.condensed import (
     USABLE,
     CondensedQP,
     Discretization,
@@ -159,8 +162,10 @@ from .reference import (
     linearize,
     soften,
 )
-from .spec import ModelSpec, SolverSettings
-from .symbolic import build_symbolic
+from slmpcgen.formulations.layout import Array, QpLayout, make_layout
+from slmpcgen.model.numeric import NumericModel
+from slmpcgen.model.spec import ModelSpec, SolverSettings
+from slmpcgen.model.symbolic import build_symbolic
 
 
 @dataclass(frozen=True)
@@ -195,7 +200,8 @@ class LtvPrediction:
     g_free: Array  # (N, n_g)
 
     def dense(self) -> Prediction:
-        """The same prediction stacked time-major, as :func:`slmpcgen.reference.predict`
+        """The same prediction stacked time-major, as
+        :func:`slmpcgen.formulations.condensed.predict`
         returns it (``free + S @ du``)."""
 
         def stack(blocks: Array) -> Array:
@@ -290,7 +296,8 @@ def predict_ltv(layout: QpLayout, lins: tuple[Linearization, ...],
 
 def condense_ltv(layout: QpLayout, pred: LtvPrediction, preview: Array,
                  u_prev: Array) -> CondensedQP:
-    """The QP of :func:`slmpcgen.reference.condense` from the block prediction, summing over
+    """The QP of :func:`slmpcgen.formulations.condensed.condense` from the block prediction,
+    summing over
     the non-zero blocks only (module docstring, 4)."""
     n, nu, ng = layout.horizon, layout.nu, layout.ng
     qw = np.asarray(layout.output_weights, dtype=float)

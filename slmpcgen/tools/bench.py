@@ -4,7 +4,7 @@ QPs of a realistic closed loop, next to the numpy + osqp reference measured in t
 How the numbers are made:
 
 1. **Recording.** The numpy reference controller runs the closed loop against the nonlinear
-   plant (:func:`slmpcgen.simulate.simulate`) on the model's reference. Every step records the
+   plant (:func:`slmpcgen.tools.simulate.simulate`) on the model's reference. Every step records the
    measured state ``x_k``, the preview ``r[k+1..k+N]``, the previous input ``u_{k-1}`` and the
    reference's own step time (``time.perf_counter`` around ``ReferenceController.step``, as
    ``simulate`` measures it). The same recorded steps are then replayed ``repeat - 1`` more
@@ -46,10 +46,10 @@ import numpy as np
 import osqp
 import scipy
 
-from . import __version__
-from .cbuild import render
-from .creal import PRECISION_OF, Real
-from .emit import (
+from slmpcgen import __version__
+from slmpcgen.backends.osqp import OSQP_INCLUDES, _static_bytes
+from slmpcgen.codegen.creal import PRECISION_OF, Real
+from slmpcgen.codegen.emit import (
     folder_backend,
     folder_mode,
     folder_real,
@@ -57,17 +57,17 @@ from .emit import (
     generate,
     workspace_bytes,
 )
-from .errors import BuildError, ReferenceFileError, SlmpcgenError
-from .layout import Array, make_layout
-from .limits import MAX_GENERATED_FILE_BYTES
-from .ltv import LtvReferenceController, LtvStepResult
-from .numeric import NumericModel
-from .osqp_backend import OSQP_INCLUDES, _static_bytes
-from .reference import CondensedQP, ReferenceController, StepResult
-from .simulate import Reference, initial_conditions, load_reference, simulate
-from .spec import Backend, ModelSpec, load_spec
-from .symbolic import build_symbolic
-from .yamlio import read_limited
+from slmpcgen.errors import BuildError, ReferenceFileError, SlmpcgenError
+from slmpcgen.formulations.condensed import CondensedQP, ReferenceController, StepResult
+from slmpcgen.formulations.condensed_ltv import LtvReferenceController, LtvStepResult
+from slmpcgen.formulations.layout import Array, make_layout
+from slmpcgen.limits import MAX_GENERATED_FILE_BYTES
+from slmpcgen.model.numeric import NumericModel
+from slmpcgen.model.spec import Backend, ModelSpec, load_spec
+from slmpcgen.model.symbolic import build_symbolic
+from slmpcgen.model.yamlio import read_limited
+from slmpcgen.native.cbuild import render
+from slmpcgen.tools.simulate import Reference, initial_conditions, load_reference, simulate
 
 #: The stages of ``<p>_step``, in the order the harness times them.
 STAGES: tuple[str, ...] = ("linearize", "discretize", "condense", "solve")
@@ -530,7 +530,7 @@ def build_harness(folder: Path, prefix: str, build_dir: Path,
     """Compile the harness with the controller of ``folder`` into one executable.
 
     Our files and the harness get :data:`OPT_FLAGS` and :data:`STRICT_FLAGS`; OSQP's sources
-    the same plus their silencers (:data:`~slmpcgen.osqp_backend.OSQP_SOURCES`), as the
+    the same plus their silencers (:data:`~slmpcgen.backends.osqp.OSQP_SOURCES`), as the
     generated Makefile builds them.
 
     Returns

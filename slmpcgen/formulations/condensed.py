@@ -11,7 +11,7 @@ One control step, as in the paper (Section II) with the errata applied:
 3. :func:`predict` states, outputs and constraint functions at ``k+1..k+N`` as affine functions of
    the input increments (errata 2);
 4. :func:`condense` into ``min 1/2 du'P du + q'du  s.t.  l <= A du <= u`` with the cost
-   ``1/2 (e'Qe + du'R du)`` and the row layout of :mod:`slmpcgen.layout`;
+   ``1/2 (e'Qe + du'R du)`` and the row layout of :mod:`slmpcgen.formulations.layout`;
 5. solve with OSQP (warm-started) and apply ``u_k = u_{k-1} + du_0``.
 
 Every intermediate is returned in a :class:`StepResult`.
@@ -27,11 +27,11 @@ import osqp
 import scipy.linalg
 import scipy.sparse as sparse
 
-from .errors import SimulationError
-from .layout import Array, Mask, QpLayout, make_layout
-from .numeric import NumericModel
-from .spec import ModelSpec, SolverSettings
-from .symbolic import build_symbolic
+from slmpcgen.errors import SimulationError
+from slmpcgen.formulations.layout import Array, Mask, QpLayout, make_layout
+from slmpcgen.model.numeric import NumericModel
+from slmpcgen.model.spec import ModelSpec, SolverSettings
+from slmpcgen.model.symbolic import build_symbolic
 
 #: OSQP's infinity (double build): bounds beyond it are treated as absent.
 OSQP_INFTY = 1.0e30
@@ -163,7 +163,7 @@ def predict(layout: QpLayout, lin: Linearization, disc: Discretization, x0: Arra
 
 def condense(layout: QpLayout, pred: Prediction, preview: Array, u_prev: Array) -> CondensedQP:
     """The QP in increments: cost ``1/2 (e'Qe + du'R du)``, ``e = y - r``, and the rows of
-    :mod:`slmpcgen.layout` (input bounds as rows on ``u_prev + sum du``, errata 5)."""
+    :mod:`slmpcgen.formulations.layout` (input bounds as rows on ``u_prev + sum du``, errata 5)."""
     n, nu = layout.horizon, layout.nu
     q_diag = np.tile(layout.output_weights, n)
     r_diag = np.tile(layout.input_rate_weights, n)
@@ -185,7 +185,8 @@ def condense(layout: QpLayout, pred: Prediction, preview: Array, u_prev: Array) 
 
 
 def soften(layout: QpLayout, hard: CondensedQP) -> CondensedQP:
-    """Add the slacks of the soft constraints to the hard QP (rows of :mod:`slmpcgen.layout`):
+    """Add the slacks of the soft constraints to the hard QP (rows of
+    :mod:`slmpcgen.formulations.layout`):
     a soft constraint's ``g`` row keeps its lower side with ``+s_k``, its upper side moves to a
     row of group 3 with ``-s_k``, and ``s_k >= 0`` closes the list."""
     n, ns, nd = layout.horizon, layout.n_soft, layout.n_du

@@ -3,8 +3,10 @@
 This module holds the one implementation of every check: ``slmpcgen validate``, the pytest
 plugin (:mod:`slmpcgen.pytest_plugin`) and slmpcgen's own test suite all call it.
 
-The generated folder is compiled through :class:`~slmpcgen.loader.GeneratedController` and each
-stage of the C is compared with the reference (:mod:`slmpcgen.reference`) at seeded points:
+The generated folder is compiled through :class:`~slmpcgen.native.loader.GeneratedController` and
+each
+stage of the C is compared with the reference (:mod:`slmpcgen.formulations.condensed`) at seeded
+points:
 
 ============== ======================================================= =========
 stage          compared                                                tolerance
@@ -91,15 +93,12 @@ from typing import Any, TypeVar
 import numpy as np
 import osqp
 
-from .creal import Real
-from .emit import generate
-from .errors import SlmpcgenError
-from .layout import Array, QpLayout, make_layout
-from .loader import GeneratedController
-from .numeric import NumericModel
-from .osqp_backend import seeded_solver
-from .qp_dense import QpStatus, solve_qp_dual
-from .reference import (
+from slmpcgen.backends.osqp import seeded_solver
+from slmpcgen.backends.qp_dense import QpStatus, solve_qp_dual
+from slmpcgen.codegen.creal import Real
+from slmpcgen.codegen.emit import generate
+from slmpcgen.errors import SlmpcgenError
+from slmpcgen.formulations.condensed import (
     OSQP_INFTY,
     CondensedQP,
     Discretization,
@@ -108,9 +107,12 @@ from .reference import (
     discretize,
     linearize,
 )
-from .simulate import initial_conditions
-from .spec import ModelSpec, load_spec
-from .symbolic import build_symbolic
+from slmpcgen.formulations.layout import Array, QpLayout, make_layout
+from slmpcgen.model.numeric import NumericModel
+from slmpcgen.model.spec import ModelSpec, load_spec
+from slmpcgen.model.symbolic import build_symbolic
+from slmpcgen.native.loader import GeneratedController
+from slmpcgen.tools.simulate import initial_conditions
 
 STAGES: tuple[str, ...] = ("dynamics", "linearization", "discretization", "qp", "solver")
 POINT_CLASSES: tuple[str, ...] = ("box", "near")
@@ -576,7 +578,7 @@ def _affine_terms(name: str, ref: Any, x: Array, u: Array) -> tuple[Array, ...]:
 def check_linearization(subject: Subject, points: Sequence[Point],
                         tolerance: float | None = None, point_class: str = "given",
                         own_norms: bool = False) -> StageCheck:
-    """``<name>_linearize`` at ``(x, u)`` against :func:`~slmpcgen.reference.linearize`
+    """``<name>_linearize`` at ``(x, u)`` against :func:`~slmpcgen.formulations.condensed.linearize`
     (the affine constants relative to their terms too unless ``own_norms``)."""
     worst = _start(subject, "linearization", tolerance, point_class)
     for p in points:
@@ -596,7 +598,7 @@ def check_discretization(subject: Subject, points: Sequence[Point],
                          tolerance: float | None = None, point_class: str = "given",
                          own_norms: bool = False) -> StageCheck:
     """``<name>_discretize`` of the C linearization at ``(x, u)`` against
-    :func:`~slmpcgen.reference.discretize` of the reference's."""
+    :func:`~slmpcgen.formulations.condensed.discretize` of the reference's."""
     worst = _start(subject, "discretization", tolerance, point_class)
     ts = subject.spec.mpc.sample_time
 
@@ -622,7 +624,7 @@ def check_discretization(subject: Subject, points: Sequence[Point],
 
 def _c_qp(subject: Subject, p: Point) -> CondensedQP:
     """The C's QP at the point: linearize, discretize and condense, as the step does, with A
-    read from the C (:meth:`~slmpcgen.loader.GeneratedController.constraint_matrix`). For the
+    read from the C (:meth:`~slmpcgen.native.loader.GeneratedController.constraint_matrix`). For the
     ``osqp`` backend that runs the C's solve once, so the mirror (:meth:`Subject.mirror`) is
     given the same QP to follow it."""
     subject.c.linearize(p.x, p.u)
@@ -792,8 +794,9 @@ def check_solver(subject: Subject, points: Sequence[Point], tolerance: float | N
 
     For the ``osqp`` backend that is the mirror, an OSQP Python solver set up exactly like the
     generated one (same structure, seed data and settings,
-    :func:`~slmpcgen.osqp_backend.seeded_solver`); for ``active_set`` the numpy twin of the C
-    solver (:func:`~slmpcgen.qp_dense.solve_qp_dual`, cold-started as after ``<name>_init``).
+    :func:`~slmpcgen.backends.osqp.seeded_solver`); for ``active_set`` the numpy twin of the C
+    solver (:func:`~slmpcgen.backends.qp_dense.solve_qp_dual`, cold-started as after
+    ``<name>_init``).
     Either is given the QP the C step solves (``<name>_condense`` after linearize and
     discretize, the code path of the step), so both must report the same status (OSQP also
     after the same number of iterations; the active set may take a few more or fewer on

@@ -3,7 +3,8 @@
 Facts this module relies on (see the project's notes on OSQP 1.x code generation):
 
 * ``parameters='matrices'`` (embedded mode 2) lets the C update P and A every step; the
-  structure must be the *structural* pattern of :mod:`slmpcgen.layout`, every entry explicit,
+  structure must be the *structural* pattern of :mod:`slmpcgen.formulations.layout`, every entry
+  explicit,
   or entries that are zero at the generation point would be missing forever;
 * nothing may be solved before ``codegen`` (iterates would be baked into the workspace);
 * the generated files carry a timestamp (stripped here so generation is reproducible), sample
@@ -23,11 +24,9 @@ from pathlib import Path
 import numpy as np
 import osqp
 
-from .creal import Real
-from .errors import SimulationError, SlmpcgenError
-from .layout import QpLayout
-from .numeric import NumericModel
-from .reference import (
+from slmpcgen.codegen.creal import Real
+from slmpcgen.errors import SimulationError, SlmpcgenError
+from slmpcgen.formulations.condensed import (
     OSQP_INFTY,
     CondensedQP,
     ReferenceController,
@@ -35,9 +34,11 @@ from .reference import (
     csc_pattern,
     csc_values,
 )
-from .simulate import initial_conditions
-from .spec import ModelSpec
-from .symbolic import SymbolicModel
+from slmpcgen.formulations.layout import QpLayout
+from slmpcgen.model.numeric import NumericModel
+from slmpcgen.model.spec import ModelSpec
+from slmpcgen.model.symbolic import SymbolicModel
+from slmpcgen.tools.simulate import initial_conditions
 
 #: OSQP's C sources in the generated folder and the only warnings each raises under
 #: -std=c99 -Wall -Wextra -pedantic (osqp 1.1): silenced for that file alone. A test compiles

@@ -22,12 +22,12 @@ from typing import Protocol
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from . import expr as ex
-from .errors import ReferenceFileError, SimulationError, escaped, quoted
-from .layout import Array
-from .numeric import NumericModel
-from .spec import ModelSpec
-from .yamlio import read_limited
+from slmpcgen.errors import ReferenceFileError, SimulationError, escaped, quoted
+from slmpcgen.formulations.layout import Array
+from slmpcgen.model import expr as ex
+from slmpcgen.model.numeric import NumericModel
+from slmpcgen.model.spec import ModelSpec
+from slmpcgen.model.yamlio import read_limited
 
 PLANT_RTOL = 1.0e-10
 PLANT_ATOL = 1.0e-10
@@ -279,7 +279,7 @@ def simulate(spec: ModelSpec, model: NumericModel, controller: Controller, refer
             x = np.asarray(disturbance(k, x.copy()), dtype=float)
 
     # Outputs and constraint functions at t_k with the input that acted up to t_k (the
-    # convention of the prediction, see slmpcgen.layout): u_{k-1}, and u0 at k = 0.
+    # convention of the prediction, see slmpcgen.formulations.layout): u_{k-1}, and u0 at k = 0.
     acting = np.vstack([np.asarray(u0, dtype=float)[None, :], us[:-1]])
     ys = np.array([model.outputs(xs[k], acting[k]) for k in range(n)])
     gs = np.array([model.constraints(xs[k], acting[k]) for k in range(n)]).reshape(n, -1)

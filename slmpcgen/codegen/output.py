@@ -40,8 +40,8 @@ from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from pathlib import Path
 
-from .errors import SlmpcgenError, escaped
-from .limits import MAX_GENERATED_FILE_BYTES
+from slmpcgen.errors import SlmpcgenError, escaped
+from slmpcgen.limits import MAX_GENERATED_FILE_BYTES
 
 #: The manifest every generated folder carries (at its top).
 MANIFEST = ".slmpcgen-manifest"

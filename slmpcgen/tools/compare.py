@@ -1,17 +1,17 @@
 """``slmpcgen compare``: SLMPC, LTV and the NMPC baseline on the same plant and reference.
 
-Every controller runs the closed loop of :func:`slmpcgen.simulate.simulate` from the model's
+Every controller runs the closed loop of :func:`slmpcgen.tools.simulate.simulate` from the model's
 ``simulation`` initial condition against the same nonlinear plant and the same resampled
 reference, so the rows of the table differ only by the controller:
 
 * ``slmpc``: the generated C of the SLMPC mode (``mpc.mode: slmpc``), compiled and loaded with
-  cffi (:class:`slmpcgen.loader.GeneratedController`);
+  cffi (:class:`slmpcgen.native.loader.GeneratedController`);
 * ``ltv``: the generated C of the LTV mode (``mpc.mode: ltv``), loaded the same way;
-* ``nmpc``: the NMPC baseline :class:`slmpcgen.nmpc.NmpcController` (CasADi + IPOPT, the
+* ``nmpc``: the NMPC baseline :class:`slmpcgen.tools.nmpc.NmpcController` (CasADi + IPOPT, the
   optional extra ``slmpcgen[nmpc]``); it imposes every constraint hard, a model file's soft
   constraints included.
 
-The step time of each row is what :func:`~slmpcgen.simulate.simulate` measures around
+The step time of each row is what :func:`~slmpcgen.tools.simulate.simulate` measures around
 ``controller.step``, i.e. what a Python user of that controller waits for: for the generated C
 the cffi call (argument conversion included, so it is an upper bound of the C step itself, which
 ``slmpcgen bench`` times without Python); for the NMPC the IPOPT call plus CasADi's
@@ -35,14 +35,16 @@ from pathlib import Path
 
 import numpy as np
 
-from . import expr as ex
-from .casadi_model import INSTALL_HINT, import_casadi
-from .emit import OutputError, generate
-from .errors import SlmpcgenError
-from .layout import Array
-from .loader import GeneratedController
-from .numeric import NumericModel
-from .simulate import (
+from slmpcgen.codegen.emit import OutputError, generate
+from slmpcgen.errors import SlmpcgenError
+from slmpcgen.formulations.layout import Array
+from slmpcgen.model import expr as ex
+from slmpcgen.model.numeric import NumericModel
+from slmpcgen.model.spec import ModelSpec, load_spec
+from slmpcgen.model.symbolic import build_symbolic
+from slmpcgen.native.loader import GeneratedController
+from slmpcgen.tools.casadi_model import INSTALL_HINT, import_casadi
+from slmpcgen.tools.simulate import (
     Controller,
     Metrics,
     SimulationResult,
@@ -50,8 +52,6 @@ from .simulate import (
     load_reference,
     simulate,
 )
-from .spec import ModelSpec, load_spec
-from .symbolic import build_symbolic
 
 #: The controllers :func:`run_compare` knows, in the order of the table.
 CONTROLLERS: tuple[str, ...] = ("slmpc", "ltv", "nmpc")
@@ -173,7 +173,7 @@ def _make(key: str, spec: ModelSpec, tmp: Path) -> Controller:
     """The controller ``key``: the NMPC baseline, or the generated C of that mode (given
     explicitly, so that a model file's own ``mpc.mode`` does not turn the SLMPC row into LTV)."""
     if key == "nmpc":
-        from .nmpc import NmpcController
+        from slmpcgen.tools.nmpc import NmpcController
 
         return NmpcController(spec)
     folder = tmp / key / spec.name

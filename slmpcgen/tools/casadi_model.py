@@ -1,11 +1,12 @@
 """Validated spec -> CasADi model: dynamics, outputs, constraint functions and an RK4 map.
 
-The NMPC baseline (:mod:`slmpcgen.nmpc`) needs the model as CasADi ``SX`` expressions so that
+The NMPC baseline (:mod:`slmpcgen.tools.nmpc`) needs the model as CasADi ``SX`` expressions so that
 IPOPT gets exact first and second derivatives. They are built from the spec's own expression
-trees with :func:`slmpcgen.expr.fold`, as :mod:`slmpcgen.symbolic` builds the sympy model: the
+trees with :func:`slmpcgen.model.expr.fold`, as :mod:`slmpcgen.model.symbolic` builds the sympy
+model: the
 user's text never reaches ``eval`` or a string-to-expression parser. Parameters are the exact
 binary64 values of the file, ``pi`` is ``math.pi``; a subexpression with no state or input in it
-is computed in binary64 right away (as :func:`slmpcgen.expr.evaluate` would), everything else
+is computed in binary64 right away (as :func:`slmpcgen.model.expr.evaluate` would), everything else
 becomes a CasADi node. The mass-matrix rows ``M(x, u) d/dt x_S = f_S`` are solved with
 ``casadi.solve`` (a symbolic QR of the small matrix ``M``), never with an explicit inverse.
 
@@ -23,10 +24,10 @@ from typing import Any
 
 import numpy as np
 
-from . import expr as ex
-from .errors import ModelFileError, SlmpcgenError
-from .layout import Array
-from .spec import ModelSpec
+from slmpcgen.errors import ModelFileError, SlmpcgenError
+from slmpcgen.formulations.layout import Array
+from slmpcgen.model import expr as ex
+from slmpcgen.model.spec import ModelSpec
 
 #: RK4 substeps per sample of :attr:`CasadiModel.step`. Measured on the VSA example
 #: (``tests/test_nmpc.py``): over one 10 ms sample from 20 seeded points (states around the

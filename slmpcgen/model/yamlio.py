@@ -30,7 +30,7 @@ from typing import Any
 
 import yaml
 
-from .errors import ModelFileError, SlmpcgenError, escaped, quoted
+from slmpcgen.errors import ModelFileError, SlmpcgenError, escaped, quoted
 
 #: A model file is a few kilobytes; anything this large is not a model file.
 MAX_FILE_BYTES = 1_000_000

@@ -38,14 +38,14 @@ from typing import IO, Any
 import cffi
 import jinja2
 
-from .creal import Real, literal, suffix
-from .errors import BuildError
-from .limits import MAX_GENERATED_FILE_BYTES
-from .yamlio import read_limited
+from slmpcgen.codegen.creal import Real, literal, suffix
+from slmpcgen.errors import BuildError
+from slmpcgen.limits import MAX_GENERATED_FILE_BYTES
+from slmpcgen.model.yamlio import read_limited
 
 TEMPLATES_PACKAGE = "slmpcgen.templates"
 #: The source-tree folder, used when the package resources cannot be found.
-SOURCE_TEMPLATES = Path(__file__).resolve().parent.parent / "templates"
+SOURCE_TEMPLATES = Path(__file__).resolve().parents[2] / "templates"
 
 #: The linear-algebra templates and the file each one becomes (``{prefix}`` substituted).
 LINALG_FILES: Mapping[str, str] = {

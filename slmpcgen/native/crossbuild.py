@@ -1,6 +1,7 @@
 """Cross-compile a generated folder for a Cortex-M4F and measure it with ``arm-none-eabi-size``.
 
-Every C source of the folder (:func:`slmpcgen.emit.folder_sources`: ours with the strict flags,
+Every C source of the folder (:func:`slmpcgen.codegen.emit.folder_sources`: ours with the strict
+flags,
 OSQP's with the same flags and its per-file silencers) is compiled to an object with
 ``arm-none-eabi-gcc`` for a Cortex-M4 with its single-precision FPU (hard-float ABI), in
 parallel; flash is text + data (``.rodata`` counts as text), RAM is data + bss of the objects.
@@ -21,9 +22,9 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-from .emit import folder_sources
-from .errors import SlmpcgenError
-from .osqp_backend import OSQP_INCLUDES
+from slmpcgen.backends.osqp import OSQP_INCLUDES
+from slmpcgen.codegen.emit import folder_sources
+from slmpcgen.errors import SlmpcgenError
 
 #: The GNU Arm Embedded tools: ``<prefix>gcc``, ``<prefix>size``, ``<prefix>ar``, ``<prefix>nm``.
 TOOL_PREFIX = "arm-none-eabi-"

@@ -15,16 +15,16 @@ from typing import Any
 
 import numpy as np
 
-from .cbuild import DEFAULT_COMPILE_ARGS, LoadedC, load_c
-from .creal import Real
-from .emit import folder_backend, folder_sources
-from .errors import BuildError
-from .layout import Array
-from .limits import MAX_GENERATED_FILE_BYTES
-from .osqp_backend import OSQP_INCLUDES
-from .reference import CondensedQP, Discretization, Linearization
-from .spec import Backend
-from .yamlio import read_limited
+from slmpcgen.backends.osqp import OSQP_INCLUDES
+from slmpcgen.codegen.creal import Real
+from slmpcgen.codegen.emit import folder_backend, folder_sources
+from slmpcgen.errors import BuildError
+from slmpcgen.formulations.condensed import CondensedQP, Discretization, Linearization
+from slmpcgen.formulations.layout import Array
+from slmpcgen.limits import MAX_GENERATED_FILE_BYTES
+from slmpcgen.model.spec import Backend
+from slmpcgen.model.yamlio import read_limited
+from slmpcgen.native.cbuild import DEFAULT_COMPILE_ARGS, LoadedC, load_c
 
 _API = re.compile(r"/\* slmpcgen:api-begin[^\n]*\n(.*?)/\* slmpcgen:api-end \*/", re.S)
 
@@ -172,7 +172,8 @@ class GeneratedController:
 
     def condense(self, x: Array, preview: Array, p_mask: Any, a_mask: Any) -> CondensedQP:
         """``<name>_condense`` after linearize and discretize; P is expanded from its packed
-        values with the structural mask of :class:`~slmpcgen.layout.QpLayout`, A is the C's
+        values with the structural mask of :class:`~slmpcgen.formulations.layout.QpLayout`, A is
+        the C's
         own (:meth:`constraint_matrix`: for the ``osqp`` backend that runs ``<name>_solve``
         once, which moves the C's OSQP on by one solve)."""
         xb, _ = self._in(x, self.nx)

@@ -5,7 +5,7 @@ A model file's ``codegen.precision`` (or ``--precision`` on the command line) is
 generator prints carries the ``f`` suffix and every math call its ``f`` form (``sqrtf``,
 ``cosf``), so a target with a single-precision FPU (Cortex-M4F) never calls a double routine:
 no ``-fsingle-precision-constant`` is needed for our files (OSQP's own sources do need it, see
-:mod:`slmpcgen.osqp_backend`).
+:mod:`slmpcgen.backends.osqp`).
 """
 
 from __future__ import annotations

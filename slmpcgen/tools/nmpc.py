@@ -1,7 +1,8 @@
 """NMPC baseline: the reference SLMPC's optimal control problem on the nonlinear model, by IPOPT.
 
 A baseline and a test oracle, not a product path. The problem at step ``k`` is the one
-:mod:`slmpcgen.reference` condenses into a QP (see :mod:`slmpcgen.layout`), with the true
+:mod:`slmpcgen.formulations.condensed` condenses into a QP (see
+:mod:`slmpcgen.formulations.layout`), with the true
 nonlinear dynamics instead of the linearization at the measured state:
 
     min   1/2 (sum_{i=1..N} e_i' Q e_i + sum_{i=0..N-1} du_i' R du_i),
@@ -17,11 +18,11 @@ nonlinear functions depend on ``(x_{k+i}, u_{k+i})`` only. Written with the cumu
 instead, every interval depends on all earlier increments, and CasADi's constraint Jacobian and
 Hessian of the Lagrangian take 3-4x as long to evaluate (measured on the VSA example); the
 problem and its optimum are the same. The input bounds are bounds on the lifted inputs. ``Phi``
-is :attr:`slmpcgen.casadi_model.CasadiModel.step`, explicit RK4 with
-:data:`~slmpcgen.casadi_model.RK4_SUBSTEPS` substeps per sample (within 1e-8 of a DOP853
+is :attr:`slmpcgen.tools.casadi_model.CasadiModel.step`, explicit RK4 with
+:data:`~slmpcgen.tools.casadi_model.RK4_SUBSTEPS` substeps per sample (within 1e-8 of a DOP853
 solution at 1e-12 on the VSA example, measured in ``tests/test_nmpc.py``). NLP rows:
 continuity (``N n_x``), lifting (``N n_u``), then the ``g`` rows in the order of
-:mod:`slmpcgen.layout`; variables: ``du``, ``u``, ``x``, each time-major.
+:mod:`slmpcgen.formulations.layout`; variables: ``du``, ``u``, ``x``, each time-major.
 
 IPOPT (MUMPS, exact Hessian of the Lagrangian from CasADi's ``SX`` graph) runs to ``tol``
 :data:`IPOPT_TOL` with no bound relaxation, so that the NMPC is an oracle to 1e-6 on its first
@@ -35,7 +36,7 @@ increments and the states of the held previous input simulated with ``Phi``.
 The applied input is clipped to the input bounds like the reference's. A solve that IPOPT does
 not report as ``Solve_Succeeded`` or ``Solved_To_Acceptable_Level`` (with a finite iterate)
 holds the previous input and drops the warm start; the step's status is then IPOPT's return
-status, which :func:`slmpcgen.simulate.measure` counts as a failure (as it does
+status, which :func:`slmpcgen.tools.simulate.measure` counts as a failure (as it does
 ``Solved_To_Acceptable_Level``: only ``"solved"`` is a success).
 """
 
@@ -48,10 +49,10 @@ from typing import Any
 
 import numpy as np
 
-from .casadi_model import RK4_SUBSTEPS, CasadiModel, build_casadi, import_casadi
-from .errors import SimulationError
-from .layout import Array, make_layout
-from .spec import ModelSpec
+from slmpcgen.errors import SimulationError
+from slmpcgen.formulations.layout import Array, make_layout
+from slmpcgen.model.spec import ModelSpec
+from slmpcgen.tools.casadi_model import RK4_SUBSTEPS, CasadiModel, build_casadi, import_casadi
 
 #: IPOPT's tolerance on its (scaled) KKT error. IPOPT's error is absolute, and on this problem
 #: the cost and its gradient shrink to 1e-4..1e-8 when the robot tracks well or rests, so 1e-10
@@ -123,7 +124,7 @@ class NmpcStep:
 
 
 class NmpcController:
-    """Stateful NMPC controller (the :class:`slmpcgen.simulate.Controller` protocol).
+    """Stateful NMPC controller (the :class:`slmpcgen.tools.simulate.Controller` protocol).
 
     Construction builds the NLP once, with the measured state, the previous input and the
     preview as its parameters; CasADi's generation of the exact derivatives takes a few seconds

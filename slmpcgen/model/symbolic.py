@@ -23,10 +23,10 @@ from dataclasses import dataclass
 import numpy as np
 import sympy as sp
 
-from . import expr as ex
-from .errors import ModelFileError
-from .limits import LIMITS
-from .spec import ModelSpec
+from slmpcgen.errors import ModelFileError
+from slmpcgen.limits import LIMITS
+from slmpcgen.model import expr as ex
+from slmpcgen.model.spec import ModelSpec
 
 _FUNCTIONS: dict[str, sp.Function] = {
     "sin": sp.sin, "cos": sp.cos, "tan": sp.tan, "asin": sp.asin, "acos": sp.acos,

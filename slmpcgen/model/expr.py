@@ -18,8 +18,8 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Literal, TypeVar
 
-from .errors import ExpressionError
-from .limits import LIMITS
+from slmpcgen.errors import ExpressionError
+from slmpcgen.limits import LIMITS
 
 #: Accepted functions and their number of arguments.
 FUNCTIONS: dict[str, int] = {

@@ -17,11 +17,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from . import expr as ex
-from .creal import PRECISIONS, Real
-from .errors import ExpressionError, ModelFileError
-from .limits import LIMITS, TreeSize, mib, tree_size
-from .yamlio import parse_yaml, read_model_file
+from slmpcgen.codegen.creal import PRECISIONS, Real
+from slmpcgen.errors import ExpressionError, ModelFileError
+from slmpcgen.limits import LIMITS, TreeSize, mib, tree_size
+from slmpcgen.model import expr as ex
+from slmpcgen.model.yamlio import parse_yaml, read_model_file
 
 C_KEYWORDS = frozenset([
     "auto", "break", "case", "char", "const", "continue", "default", "do", "double", "else",
@@ -65,13 +65,13 @@ TOP_KEYS = ("name", "description", "parameters", "states", "inputs", "definition
 REQUIRED_TOP = ("name", "states", "inputs", "dynamics", "outputs", "mpc")
 MPC_KEYS = ("sample_time", "horizon", "output_weights", "input_rate_weights")
 #: How the horizon is linearized: once at the measured state (the paper's SLMPC) or at every
-#: interval along the shifted previous plan (slmpcgen/ltv.py).
+#: interval along the shifted previous plan (slmpcgen/formulations/condensed_ltv.py).
 MODES = ("slmpc", "ltv")
 SOLVER_KEYS = ("backend", "max_iter", "eps_abs", "eps_rel")
 CODEGEN_KEYS = ("precision",)
 SOFT_CONSTRAINT_KEYS = ("bounds", "soft")
 SOFT_KEYS = ("linear", "quadratic")
-#: QP solvers the generated controller can use (see slmpcgen.emit.BACKENDS).
+#: QP solvers the generated controller can use (see slmpcgen.codegen.emit.BACKENDS).
 Backend = Literal["osqp", "active_set"]
 BACKEND_NAMES: tuple[Backend, ...] = ("osqp", "active_set")
 DEFAULT_BACKEND: Backend = "active_set"
@@ -350,8 +350,8 @@ class _Validator:
     def file_name_clash(self, name: str) -> None:
         """Refuse a model name that would give two files of its generated folder one name
         (``example_main``: its ``.c`` is the example's), for any backend and mode; the names
-        are :func:`slmpcgen.emit.output_file_names`', compared case folded."""
-        from .emit import output_file_names  # emit imports this module
+        are :func:`slmpcgen.codegen.emit.output_file_names`', compared case folded."""
+        from slmpcgen.codegen.emit import output_file_names  # emit imports this module
 
         for backend in BACKEND_NAMES:
             seen: dict[str, str] = {}
@@ -366,7 +366,7 @@ class _Validator:
         """Refuse, for backend ``osqp``, a model name whose C symbols ``<name>_*`` look like
         one of OSQP's functions (``c``: ``c_strcpy``); emit checks an overriding ``--backend
         osqp`` the same way, before writing anything."""
-        from .osqp_backend import clash_reason, name_clash  # it imports this module
+        from slmpcgen.backends.osqp import clash_reason, name_clash  # it imports this module
 
         symbol = name_clash(name)
         if symbol is not None:
@@ -472,8 +472,8 @@ class _Validator:
     def qp_size(self, spec: ModelSpec) -> None:
         """The condensed QP's dense arrays, then the generated workspace (largest over the
         backends and modes), from the sizes: before anything allocates them."""
-        from .emit import workspace_bytes  # emit imports this module
-        from .layout import make_layout  # layout imports this module
+        from slmpcgen.codegen.emit import workspace_bytes  # emit imports this module
+        from slmpcgen.formulations.layout import make_layout  # layout imports this module
 
         layout = make_layout(spec)
         n, m = layout.n_var, layout.n_con

@@ -1,0 +1,1 @@
+"""QP solver backends of the generated C, each with its numpy twin or reference solver."""

@@ -1,0 +1,2 @@
+"""QP formulations: the row layout shared by all, and the numpy reference of each (condensed,
+condensed LTV)."""

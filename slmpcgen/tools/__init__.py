@@ -1,0 +1,2 @@
+"""What users run on a model and its controller: simulation, benchmarks, validation, NMPC
+comparison."""
