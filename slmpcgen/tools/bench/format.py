@@ -1,0 +1,72 @@
+"""The printing of ``slmpcgen bench``: the table of a :class:`BenchResult` (what was measured
+where, the per-stage times, the iterations, the statuses and the input check), ending with a
+``FAILED`` line when the result fails."""
+
+from __future__ import annotations
+
+from slmpcgen.tools.bench.statistics import INPUT_TOLERANCE, BenchResult, failures
+
+
+def format_table(result: BenchResult) -> str:
+    """The table ``slmpcgen bench`` prints; it ends with a ``FAILED`` line when
+    :func:`failures` has reasons."""
+    m = result.machine
+    ram = result.workspace_bytes + result.solver_bytes
+    duration = (result.steps - 1) * result.sample_time
+    over = f"> {result.sample_time * 1e3:g} ms"
+    labels = {"linearize": "C linearize", "discretize": "C discretize",
+              "condense": "C condense", "solve": "C solve", "sum of stages": "C sum of stages",
+              "step": "C step", "reference step": "reference step"}
+
+    def statuses(counts: tuple[tuple[str, int], ...]) -> str:
+        return ", ".join(f"{s} {n}" for s, n in counts)
+
+    lines = [
+        f"bench: {result.model}, {result.steps} steps ({duration:g} s) of "
+        f"{result.reference_file}, {result.repeat} replay{'s' if result.repeat != 1 else ''}"
+        f" of each, per-step minimum",
+        f"controller: backend {result.backend}, {result.precision}, mode {result.mode}"
+        + ("  (ltv: C condense includes the N interval linearizations and discretizations; "
+           "C linearize/discretize are the single-point stages, not part of the step)"
+           if result.mode == "ltv" else ""),
+        f"QP: {result.n_var} variables, {result.n_con} constraint rows; static RAM: workspace "
+        f"{result.workspace_bytes} B + solver data {result.solver_bytes} B = {ram} B "
+        f"({ram / 1024:.1f} KiB)",
+        f"machine: {m.cpu}, {m.logical_cpus} logical CPUs ({m.usable_cpus} usable), {m.system}, "
+        f"{m.date}",
+        f"C: {m.compiler}; {m.compiler_command} {m.flags} (OSQP files: + their silencers); "
+        f"clock_gettime(CLOCK_MONOTONIC), resolution {result.replay.clock_resolution_ns} ns",
+        f"reference: {m.python}; time.perf_counter around "
+        f"{'LtvReferenceController' if result.mode == 'ltv' else 'ReferenceController'}.step",
+        "C stages: one replay timing each stage; C step: a separate replay timing the whole "
+        "step",
+        "",
+        f"{'time per step [us]':<22}{'median':>10}{'p90':>10}{'p99':>10}{'max':>10}"
+        f"{'max at':>8}{over:>9}",
+    ]
+    for row in result.rows:
+        s = row.seconds
+        lines.append(f"{labels[row.label]:<22}{s.median * 1e6:>10.1f}{s.p90 * 1e6:>10.1f}"
+                     f"{s.p99 * 1e6:>10.1f}{s.max * 1e6:>10.1f}{row.worst_step:>8d}"
+                     f"{row.over_sample_time:>9d}")
+    lines += [
+        f"{'reference / C step':<22}{result.ratio:>9.1f}x  (medians); max at: the step of the "
+        f"maximum; {over.strip()}: steps longer than the sample time",
+        "",
+        f"{'solver iterations':<22}{'median':>10}{'p99':>10}{'max':>10}",
+    ]
+    for label, its in ((f"C ({result.backend})", result.c_iterations),
+                       ("reference (osqp)", result.reference_iterations)):
+        lines.append(f"{label:<22}{its.median:>10g}{its.p99:>10.1f}{its.max:>10g}")
+    lines += [
+        "",
+        f"C status: {statuses(result.c_statuses)}; reference status: "
+        f"{statuses(result.reference_statuses)}",
+        f"C inputs vs reference inputs: max |u_C - u_ref| / max(1, |u_ref|) = "
+        f"{result.max_input_deviation:.2g} (tolerance {INPUT_TOLERANCE:g}: "
+        f"{'pass' if result.max_input_deviation <= INPUT_TOLERANCE else 'FAIL'})",
+    ]
+    reasons = failures(result)
+    if reasons:
+        lines.append(f"FAILED: {'; '.join(reasons)}; exit status 1")
+    return "\n".join(lines)

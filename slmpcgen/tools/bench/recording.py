@@ -1,0 +1,236 @@
+"""The recording of ``slmpcgen bench``: the numpy reference controller runs the closed loop
+against the nonlinear plant (:func:`slmpcgen.tools.simulate.simulate`) on the model's reference.
+Every step records the measured state ``x_k``, the preview ``r[k+1..k+N]``, the previous input
+``u_{k-1}`` and the reference's own step time (``time.perf_counter`` around
+``ReferenceController.step``, as ``simulate`` measures it). The same recorded steps are then
+replayed ``repeat - 1`` more times through a fresh reference controller (``u_prev`` set to the
+recorded input each step), so both sides get ``repeat`` samples of every step; the recording is
+written in the binary layout the C harness reads (:func:`write_recording`)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from slmpcgen.errors import ReferenceFileError
+from slmpcgen.formulations.condensed import CondensedQP, ReferenceController, StepResult
+from slmpcgen.formulations.condensed_ltv import LtvReferenceController, LtvStepResult
+from slmpcgen.formulations.layout import Array
+from slmpcgen.model.numeric import NumericModel
+from slmpcgen.model.spec import ModelSpec
+from slmpcgen.tools.bench.errors import BenchError
+from slmpcgen.tools.simulate import Reference, initial_conditions, simulate
+
+#: References of the examples that are not named ``<model>_reference.csv``.
+KNOWN_REFERENCES: dict[str, str] = {"vsa_reaction_wheel": "vsa_reference_16s.csv"}
+#: First bytes of a recording file (see the harness template for the layout).
+MAGIC = b"SLMPCB1\0"
+
+Progress = Callable[[Iterable[int]], Iterator[int]]
+
+
+@dataclass(frozen=True)
+class Recording:
+    """The reference closed loop, step by step: what both replays use.
+
+    Attributes
+    ----------
+    u_init
+        The input applied before the first step (``u_{-1}``, the spec's initial input).
+    x
+        ``(steps, nx)``: the state measured at step ``k``.
+    preview
+        ``(steps, N, ny)``: the references at ``k+1..k+N``.
+    u_prev
+        ``(steps, nu)``: the input applied at ``k-1`` (``u_init`` at ``k = 0``).
+    u
+        ``(steps, nu)``: the input the reference controller returned at step ``k``.
+    iterations
+        ``(steps,)``: the reference OSQP's iterations.
+    statuses
+        The reference OSQP's status of every step.
+    seconds
+        ``(repeat, steps)``: the reference's step times: the closed loop, then the replays.
+    """
+
+    u_init: Array
+    x: Array
+    preview: Array
+    u_prev: Array
+    u: Array
+    iterations: Array
+    statuses: tuple[str, ...]
+    seconds: Array
+
+    @property
+    def steps(self) -> int:
+        """Number of recorded steps."""
+        return int(self.x.shape[0])
+
+
+def find_reference(model_file: str | Path, spec: ModelSpec, explicit: str | Path | None) -> Path:
+    """The reference CSV: ``explicit``, else the model file's sibling ``<name>_reference.csv``
+    (``<name>`` the file's stem or the model's name), else the one of :data:`KNOWN_REFERENCES`.
+
+    Raises
+    ------
+    ReferenceFileError
+        Nothing was given and none of the candidates exists.
+    """
+    if explicit is not None:
+        return Path(explicit)
+    folder = Path(model_file).parent
+    names = [f"{Path(model_file).stem}_reference.csv", f"{spec.name}_reference.csv"]
+    if spec.name in KNOWN_REFERENCES:
+        names.append(KNOWN_REFERENCES[spec.name])
+    candidates = [folder / n for n in dict.fromkeys(names)]
+    for path in candidates:
+        if path.is_file():
+            return path
+    raise ReferenceFileError(f"{model_file}: no reference found (looked for "
+                             f"{', '.join(str(c) for c in candidates)}): pass --reference "
+                             f"REF.csv")
+
+
+@dataclass(frozen=True)
+class _Prefix(Reference):
+    """The first steps of a reference whose previews still look into the whole reference, so a
+    short run is exactly the beginning of the full one."""
+
+    full: Reference
+
+    def preview(self, k: int, horizon: int) -> Array:
+        return self.full.preview(k, horizon)
+
+
+def truncate(reference: Reference, steps: int | None) -> Reference:
+    """The first ``steps`` samples of ``reference`` (all when ``None``), previews unchanged.
+
+    Raises
+    ------
+    BenchError
+        ``steps`` is not between 1 and the reference's length.
+    """
+    n = len(reference.t)
+    if steps is None or steps == n:
+        return reference
+    if not 1 <= steps <= n:
+        raise BenchError(f"--steps {steps}: the reference has {n} steps")
+    return _Prefix(t=reference.t[:steps], values=reference.values[:steps], full=reference)
+
+
+class _Recorder:
+    """A reference controller that records what every step received and took."""
+
+    def __init__(self, inner: ReferenceController | LtvReferenceController) -> None:
+        self.inner = inner
+        self.x: list[Array] = []
+        self.preview: list[Array] = []
+        self.u_prev: list[Array] = []
+        self.seconds: list[float] = []
+        self.results: list[StepResult | LtvStepResult] = []
+
+    def reset(self, u_prev: Array) -> None:
+        self.inner.reset(u_prev)
+
+    def step(self, x: Array, preview: Array) -> StepResult | LtvStepResult:
+        self.x.append(np.array(x, dtype=float))
+        self.preview.append(np.array(preview, dtype=float))
+        self.u_prev.append(self.inner.u_prev.copy())
+        start = time.perf_counter()
+        result = self.inner.step(x, preview)
+        self.seconds.append(time.perf_counter() - start)
+        self.results.append(result)
+        return result
+
+
+def closed_loop_qps(spec: ModelSpec, model: NumericModel,
+                    reference: Reference) -> tuple[CondensedQP, ...]:
+    """The condensed QP of every step of the reference closed loop on ``reference`` (realistic
+    QPs, for solver tests and timings)."""
+    x0, u0 = initial_conditions(spec)
+    recorder = _Recorder(ReferenceController(spec, model=model))
+    simulate(spec, model, recorder, reference, x0, u0)
+    return tuple(r.qp for r in recorder.results)
+
+
+def reference_controller(spec: ModelSpec, model: NumericModel,
+                         mode: str = "slmpc") -> ReferenceController | LtvReferenceController:
+    """The numpy reference of the generated controller's mode."""
+    if mode == "ltv":
+        return LtvReferenceController(spec, model=model)
+    return ReferenceController(spec, model=model)
+
+
+def record(spec: ModelSpec, model: NumericModel, reference: Reference, repeat: int = 1,
+           progress: Progress | None = None, mode: str = "slmpc") -> Recording:
+    """Run the reference closed loop on ``reference`` and record every step, then replay the
+    recorded steps ``repeat - 1`` times through a fresh reference controller for more timings.
+
+    Parameters
+    ----------
+    spec, model
+        The validated model and its numeric functions.
+    reference
+        The reference on the controller's grid: one step per sample.
+    repeat
+        Number of timing samples of every step (the closed loop is the first).
+    progress
+        Wraps the closed loop's step iterator (a progress bar), or ``None``.
+
+    Returns
+    -------
+    Recording
+    """
+    x0, u0 = initial_conditions(spec)
+    recorder = _Recorder(reference_controller(spec, model, mode))
+    simulate(spec, model, recorder, reference, x0, u0, progress=progress)
+    recording = Recording(
+        u_init=np.array(u0, dtype=float), x=np.array(recorder.x),
+        preview=np.array(recorder.preview), u_prev=np.array(recorder.u_prev),
+        u=np.array([r.u for r in recorder.results]),
+        iterations=np.array([r.iterations for r in recorder.results]),
+        statuses=tuple(r.status for r in recorder.results),
+        seconds=np.array([recorder.seconds]))
+    replays = [replay_reference(spec, model, recording, mode) for _ in range(repeat - 1)]
+    return replace(recording, seconds=np.vstack([recording.seconds, *replays]))
+
+
+def replay_reference(spec: ModelSpec, model: NumericModel, recording: Recording,
+                     mode: str = "slmpc") -> Array:
+    """Time the reference controller on the recorded steps (previous input set each step, the
+    OSQP warm start carried over as in the closed loop).
+
+    Returns
+    -------
+    Array
+        ``(steps,)``: seconds of each ``ReferenceController.step``.
+    """
+    controller = reference_controller(spec, model, mode)
+    controller.reset(recording.u_init)
+    seconds = np.zeros(recording.steps)
+    for k in range(recording.steps):
+        controller.u_prev = recording.u_prev[k].copy()
+        start = time.perf_counter()
+        controller.step(recording.x[k], recording.preview[k])
+        seconds[k] = time.perf_counter() - start
+    return seconds
+
+
+def write_recording(path: Path, recording: Recording) -> None:
+    """Write ``recording`` in the harness's binary layout (native byte order): :data:`MAGIC`,
+    int32 ``nx, nu, ny, N, steps``, ``u_init``, then per step ``x``, ``r`` (row-major) and
+    ``u_prev`` as doubles."""
+    steps, horizon, ny = recording.preview.shape
+    nx, nu = recording.x.shape[1], recording.u_prev.shape[1]
+    rows = np.hstack([recording.x, recording.preview.reshape(steps, horizon * ny),
+                      recording.u_prev])
+    with open(path, "wb") as handle:
+        handle.write(MAGIC)
+        handle.write(np.array([nx, nu, ny, horizon, steps], dtype=np.int32).tobytes())
+        handle.write(np.ascontiguousarray(recording.u_init, dtype=np.float64).tobytes())
+        handle.write(np.ascontiguousarray(rows, dtype=np.float64).tobytes())

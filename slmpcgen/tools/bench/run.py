@@ -1,0 +1,103 @@
+"""The orchestration of ``slmpcgen bench``: load the model and its reference, record the
+reference closed loop, generate (or check) the controller's folder, build and replay the C
+harness on the recording, and summarize both sides into one :class:`BenchResult`."""
+
+from __future__ import annotations
+
+import dataclasses
+import tempfile
+from pathlib import Path
+
+from slmpcgen.codegen.creal import PRECISION_OF, Real
+from slmpcgen.codegen.emit import generate
+from slmpcgen.formulations.layout import make_layout
+from slmpcgen.model.numeric import NumericModel
+from slmpcgen.model.spec import Backend, load_spec
+from slmpcgen.model.symbolic import build_symbolic
+from slmpcgen.tools.bench.errors import BenchError
+from slmpcgen.tools.bench.harness import (
+    FolderBuild,
+    build_harness,
+    check_folder,
+    compiler_command,
+    describe_machine,
+    replay_c,
+)
+from slmpcgen.tools.bench.recording import (
+    Progress,
+    find_reference,
+    record,
+    truncate,
+    write_recording,
+)
+from slmpcgen.tools.bench.statistics import BenchResult, summarize
+from slmpcgen.tools.simulate import load_reference
+
+
+def run_bench(model_file: str | Path, reference_file: str | Path | None = None,
+              steps: int | None = None, repeat: int = 3, generated: str | Path | None = None,
+              progress: Progress | None = None, backend: Backend | None = None,
+              real: Real | None = None, mode: str | None = None) -> BenchResult:
+    """Measure the generated C controller of ``model_file`` against the reference controller.
+
+    Parameters
+    ----------
+    model_file
+        The model YAML.
+    reference_file
+        The reference CSV; default: :func:`find_reference`.
+    steps
+        Number of control steps (the first ones of the closed loop); default: the whole
+        reference.
+    repeat
+        Replays of the recorded steps on each side; per-step minima are kept.
+    generated
+        An existing generated folder of this model file; default: generate into a temporary
+        folder.
+    backend
+        The QP solver to generate (default: the model file's); not with ``generated``.
+    progress
+        Wraps the closed loop's step iterator (a progress bar), or ``None``.
+
+    Returns
+    -------
+    BenchResult
+
+    Raises
+    ------
+    SlmpcgenError
+        Bad model, reference, arguments or folder; the compiler or the harness failed.
+    """
+    if repeat < 1:
+        raise BenchError(f"--repeat {repeat}: must be at least 1")
+    spec = load_spec(model_file)
+    reference_path = find_reference(model_file, spec, reference_file)
+    full = load_reference(reference_path, spec, None)
+    reference = truncate(full, steps)
+    folder = Path(generated) if generated is not None else None
+    if folder is not None:
+        check_folder(folder, spec)
+    cc = compiler_command()
+    machine = describe_machine(cc)
+    numeric = NumericModel(build_symbolic(spec))
+    chosen = (FolderBuild(folder, spec.name).mode() if folder is not None
+              else (mode or spec.mpc.mode))
+    recording = record(spec, numeric, reference, repeat, progress, chosen)
+    layout = make_layout(spec)
+    with tempfile.TemporaryDirectory(prefix="slmpcgen-bench-") as tmp:
+        if folder is None:
+            folder = Path(tmp) / spec.name
+            made = generate(spec, folder, real=real, backend=backend, mode=mode)
+            ws_bytes, solver_bytes = made.workspace_bytes, made.solver_bytes
+        else:  # the numbers generate reports, from the same functions
+            ws_bytes, solver_bytes = FolderBuild(folder, spec.name).ram(spec, layout)
+        exe = build_harness(folder, spec.name, Path(tmp) / "build", cc)
+        data = Path(tmp) / "recording.bin"
+        write_recording(data, recording)
+        replay = replay_c(exe, data, recording.steps, spec.nu, repeat)
+        build = FolderBuild(folder, spec.name)
+        used = build.backend()
+        built = (PRECISION_OF[build.real()], build.mode())
+    result = summarize(spec, str(model_file), str(reference_path), recording, replay, machine,
+                       ws_bytes, solver_bytes, used)
+    return dataclasses.replace(result, precision=built[0], mode=built[1])
