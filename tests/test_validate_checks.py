@@ -52,7 +52,7 @@ def _float_cartpole(folder: Path) -> Path:
 
 
 def test_cli_exits_1_when_a_check_is_skipped(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(validate, "SOLVER_REFERENCES", {})
+    monkeypatch.setattr(validate.solvers, "SOLVER_REFERENCES", {})
     result = CliRunner().invoke(main, ["validate", str(CARTPOLE), "--points", "2"])
     assert result.exit_code == 1, result.output
     last = result.output.rstrip().splitlines()[-1]

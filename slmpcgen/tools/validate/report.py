@@ -1,0 +1,146 @@
+"""What ``slmpcgen validate`` does and says: :func:`validate_model` builds (or takes) the
+generated folder, compiles it and runs every check into a :class:`Report`, whose
+:attr:`Report.passed` is the exit decision (a skipped check is not a pass), and
+:func:`format_report` gives the text it prints."""
+
+from __future__ import annotations
+
+import tempfile
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from slmpcgen.codegen.creal import Real
+from slmpcgen.codegen.emit import generate
+from slmpcgen.model.numeric import NumericModel
+from slmpcgen.model.spec import ModelSpec, load_spec
+from slmpcgen.model.symbolic import build_symbolic
+from slmpcgen.native.loader import GeneratedController
+from slmpcgen.tools.validate.checks import StageCheck, run_all
+from slmpcgen.tools.validate.points import DEFAULT_POINTS, DEFAULT_SEED
+from slmpcgen.tools.validate.subject import Mismatch, Subject, folder_mismatch
+from slmpcgen.tools.validate.tolerance import (
+    ValidationUsageError,
+    parse_tolerances,
+    stage_tolerances,
+    tolerances,
+)
+
+
+@dataclass(frozen=True)
+class Report:
+    """What ``slmpcgen validate`` found."""
+
+    spec: ModelSpec
+    folder: str  # the folder validated, or "" when built into a temporary one
+    count: int
+    seed: int
+    tolerances: Mapping[str, float]
+    checks: tuple[StageCheck, ...]
+    mismatch: Mismatch | None  # why the folder is not the model's build (nothing checked)
+    real: Real = "double"  # the generated floating type (its default tolerances)
+
+    @property
+    def passed(self) -> bool:
+        """Every check ran and passed (a skipped check is not a pass: exit status 1)."""
+        return self.mismatch is None and bool(self.checks) and all(c.passed for c in self.checks)
+
+
+def validate_model(model: str | Path, count: int = DEFAULT_POINTS, seed: int = DEFAULT_SEED,
+                   generated: str | Path | None = None, tol: Sequence[str] = (),
+                   real: Real | None = None) -> Report:
+    """``slmpcgen validate``: build ``model`` into a temporary folder (or take the
+    ``generated`` folder, which must be the build of the model file as it is now), compile it
+    and run every check.
+
+    Raises
+    ------
+    SlmpcgenError
+        On an input error: the model file, the folder, ``tol``, the compiler.
+    """
+    overrides = parse_tolerances(tol)
+    if count < 1:
+        raise ValidationUsageError(f"--points must be at least 1, got {count}")
+    spec = load_spec(model)
+    numeric = NumericModel(build_symbolic(spec))
+    with tempfile.TemporaryDirectory(prefix="slmpcgen-validate-") as tmp:
+        if generated is None:
+            folder = Path(tmp) / spec.name
+            generate(spec, folder, real=real)
+        else:
+            folder = Path(generated)
+            mismatch = folder_mismatch(spec, folder)
+            if mismatch is not None:
+                chosen = real or spec.codegen.real
+                return Report(spec, str(folder), count, seed, tolerances(overrides, chosen), (),
+                              mismatch, chosen)
+        subject = Subject(spec, GeneratedController(folder, Path(tmp) / "build"), numeric)
+        values = tolerances(overrides, subject.real)
+        checks = run_all(subject, count, seed, values)
+    return Report(spec, "" if generated is None else str(generated), count, seed, values,
+                  checks, None, subject.real)
+
+
+def _number(value: float) -> str:
+    return f"{value:.2e}" if value != float("inf") else "inf"
+
+
+def format_report(report: Report) -> str:
+    """The text ``slmpcgen validate`` prints: a table of the checks, one row per stage and
+    point class; a failed row names the point and the entry of its worst error, and lists its
+    problems below."""
+    spec = report.spec
+    where = ("built into a temporary folder" if not report.folder else
+             f"{report.folder}/" if report.mismatch is not None else
+             f"{report.folder}/ (stamped with the model file's sha256)")
+    lines = [f"validate {spec.name}: {spec.file} (sha256 {spec.sha256[:16]})",
+             f"generated C: {where}"]
+    if report.mismatch is not None:
+        label = "STALE" if report.mismatch.stale else "WRONG FOLDER"
+        return "\n".join([*lines, "", f"{label}: {report.mismatch.message}", "",
+                          "FAILED: the folder is not the build of this model file (nothing "
+                          "checked)"])
+    lines += [f"points: {report.count} per class, seed {report.seed} (box: the model's box, "
+              "near: the operating region)", "",
+              f"{'stage':<16}{'class':<7}{'points':>6}{'worst abs':>11}{'worst rel':>11}"
+              f"{'tolerance':>11}  result"]
+    for c in report.checks:
+        notes = [] if c.passed else [c.where]
+        if c.stage == "solver" and c.drawn:
+            notes.append(f"HiGHS-feasible QPs: {c.points} of {c.drawn} drawn"
+                         + (f", {c.pulled} pulled towards x0" if c.pulled else ""))
+        if c.stage == "solver" and c.statuses:
+            counts = ", ".join(f"{s} {c.statuses.count(s)}" for s in sorted(set(c.statuses)))
+            notes.append(f"C step: {counts}")
+        note = "; ".join(notes)
+        if c.skipped:
+            lines.append(f"{c.stage:<16}{c.point_class:<7}{'-':>6}{'-':>11}{'-':>11}"
+                         f"{c.tolerance:>11g}  skip   {c.skipped}")
+            continue
+        lines.append(f"{c.stage:<16}{c.point_class:<7}{c.points:>6}{_number(c.max_abs):>11}"
+                     f"{_number(c.max_rel):>11}{c.tolerance:>11g}  "
+                     f"{c.result:<6} {note}".rstrip())
+        shown = c.problems[:5]
+        lines += [f"    {problem}" for problem in shown]
+        if len(c.problems) > len(shown):
+            lines.append(f"    ... and {len(c.problems) - len(shown)} more")
+    defaults = stage_tolerances(report.real)
+    changed = [f"{s}={v:g}" for s, v in report.tolerances.items() if v != defaults[s].value]
+    if changed:
+        lines.append(f"tolerances changed: {', '.join(changed)}")
+    failed = [c for c in report.checks if c.failed]
+    skipped = [c for c in report.checks if c.skipped]
+    passed = len(report.checks) - len(failed) - len(skipped)
+    lines.append("")
+    if failed:
+        lines.append(f"FAILED: {len(failed)} of {len(report.checks)} checks: "
+                     + ", ".join(f"{c.stage} ({c.point_class})" for c in failed)
+                     + (f"; {len(skipped)} skipped" if skipped else ""))
+    elif skipped:
+        lines.append(f"NOT VALIDATED: {len(skipped)} of {len(report.checks)} checks skipped "
+                     "(not checked, so not passed): "
+                     + ", ".join(f"{c.stage} ({c.point_class})" for c in skipped)
+                     + f"; the other {passed} passed")
+    else:
+        lines.append(f"all {passed} checks passed")
+    return "\n".join(lines)
