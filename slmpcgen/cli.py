@@ -15,14 +15,14 @@ from typing import Any, TypeVar
 
 import click
 
+from slmpcgen.backends.registry import BACKENDS
 from slmpcgen.codegen.creal import PRECISIONS, Real
 from slmpcgen.codegen.emit import Generated, generate
 from slmpcgen.errors import SlmpcgenError, escaped, one_line
-from slmpcgen.formulations.condensed import ReferenceController
-from slmpcgen.formulations.condensed_ltv import LtvReferenceController
 from slmpcgen.formulations.layout import make_layout
+from slmpcgen.formulations.registry import formulation as formulation_of
 from slmpcgen.model.numeric import NumericModel
-from slmpcgen.model.spec import BACKEND_NAMES, MODES, Backend, ModelSpec, load_spec
+from slmpcgen.model.spec import MODES, Backend, Mode, ModelSpec, load_spec
 from slmpcgen.model.symbolic import SymbolicModel, build_symbolic, initial_state_warnings
 from slmpcgen.native.crossbuild import cross_build, tool
 from slmpcgen.native.loader import GeneratedController
@@ -192,17 +192,17 @@ def summary(spec: ModelSpec, symbolic: SymbolicModel | None = None) -> str:
 @click.argument("model", type=click.Path(dir_okay=False))
 @click.option("-o", "--output", type=click.Path(file_okay=False), default=None,
               help="Output folder (default: generated/<name>/).")
-@click.option("--backend", type=click.Choice(BACKEND_NAMES), default=None,
+@click.option("--backend", type=click.Choice(list(BACKENDS)), default=None,
               help="QP solver of the generated controller (default: the model file's "
               "solver.backend).")
 @_precision_option
 @_mode_option
 def build(model: str, output: str | None, backend: Backend | None,
-          precision: str | None, mode: str | None) -> None:
+          precision: str | None, mode: Mode | None) -> None:
     """Generate the dependency-free C controller of MODEL.yaml.
 
-    The output folder must not exist, be empty or hold an earlier build (its
-    .slmpcgen-manifest); no file of the user's there is replaced or removed.
+    The output folder must not exist, be empty or hold an earlier build (its manifest
+    slmpcgen.json); no file of the user's there is replaced or removed.
     """
 
     def work() -> tuple[ModelSpec, Generated, str | None]:
@@ -220,7 +220,7 @@ def build(model: str, output: str | None, backend: Backend | None,
     ours = [f for f in result.files if f.parent == result.folder]
     solver = [f for f in result.files if f.parent != result.folder]
     click.echo(f"wrote {len(result.files)} files to {result.folder}/ (listed with their "
-               "sha256 in its .slmpcgen-manifest)")
+               "sha256 in its slmpcgen.json)")
     for f in ours:
         click.echo(f"  {f.name}")
     if solver:
@@ -250,14 +250,14 @@ def build(model: str, output: str | None, backend: Backend | None,
 @click.option("--controller", type=click.Choice(["reference", "c"]), default="reference",
               show_default=True, help="The numpy reference, or the generated C (built into a "
               "temporary folder and loaded with cffi).")
-@click.option("--backend", type=click.Choice(BACKEND_NAMES), default=None,
+@click.option("--backend", type=click.Choice(list(BACKENDS)), default=None,
               help="With --controller c: the generated QP solver (default: the model file's).")
 @_precision_option
 @_mode_option
 @_allow_failures_option
 def simulate_command(model: str, reference_csv: str, duration: float | None,
                      csv_out: str | None, controller: str, backend: Backend | None,
-                     precision: str | None, mode: str | None, allow_failures: bool) -> None:
+                     precision: str | None, mode: Mode | None, allow_failures: bool) -> None:
     """Closed loop of MODEL.yaml against the nonlinear plant.
 
     Exit status 1 when a step did not solve (an error or not-solved status), after the metrics:
@@ -277,10 +277,8 @@ def simulate_command(model: str, reference_csv: str, duration: float | None,
                 folder = Path(tmp) / spec.name
                 generate(spec, folder, real=_real(precision), backend=backend, mode=mode)
                 chosen = GeneratedController(folder, Path(tmp) / "build")
-            elif (mode or spec.mpc.mode) == "ltv":
-                chosen = LtvReferenceController(spec, model=numeric)
-            else:
-                chosen = ReferenceController(spec, model=numeric)
+            else:  # the numpy reference of the formulation
+                chosen = formulation_of(mode or spec.mpc.mode).reference(spec, numeric)
             return spec, simulate(spec, numeric, chosen, reference, x0, u0,
                                   progress=_progress if show else None)
 
@@ -356,13 +354,13 @@ def metrics_table(spec: ModelSpec, result: SimulationResult,
               help="Replays of every step on each side; the per-step minimum is kept.")
 @click.option("--generated", type=click.Path(file_okay=False), default=None,
               help="Benchmark this generated folder (default: generate into a temporary one).")
-@click.option("--backend", type=click.Choice(BACKEND_NAMES), default=None,
+@click.option("--backend", type=click.Choice(list(BACKENDS)), default=None,
               help="QP solver to generate and time (default: the model file's).")
 @_precision_option
 @_mode_option
 def bench_command(model: str, reference_csv: str | None, steps: int | None, repeat: int,
                   generated: str | None, backend: Backend | None, precision: str | None,
-                  mode: str | None) -> None:
+                  mode: Mode | None) -> None:
     """Time one control step of the generated C, stage by stage, against the reference.
 
     Exit status 1, after the table, when the C inputs differ from the reference's beyond the

@@ -143,7 +143,8 @@ def test_generated_folder_is_used_and_its_ram_is_the_generated_one(
 def test_folder_of_another_model_is_one_line_exit_2(vsa_folder: Generated) -> None:
     code, _, err = _invoke(CARTPOLE, "--steps", "2", "--generated", str(vsa_folder.folder))
     assert code == 2
-    assert err.count("\n") == 1 and err.startswith(f"error: {vsa_folder.folder}: no cartpole.h")
+    assert err.count("\n") == 1 and err.startswith(
+        f"error: {vsa_folder.folder} holds the controller of another model (vsa_reaction_wheel)")
 
 
 def test_folder_of_another_model_version_is_one_line_exit_2(vsa_folder: Generated,
@@ -153,7 +154,8 @@ def test_folder_of_another_model_version_is_one_line_exit_2(vsa_folder: Generate
     shutil.copyfile(EXAMPLES / "vsa_reference_16s.csv", tmp_path / "vsa_reference_16s.csv")
     code, _, err = _invoke(str(model), "--steps", "2", "--generated", str(vsa_folder.folder))
     assert code == 2
-    assert err.count("\n") == 1 and "generated from another version of" in err
+    assert err.count("\n") == 1 and f"{vsa_folder.folder} is stale: it was generated from a " \
+        "model file with sha256" in err
 
 
 def test_missing_reference_is_one_line_exit_2(tmp_path: Path) -> None:

@@ -12,16 +12,10 @@ import pytest
 import scipy.linalg
 from conftest import compilers, defined_symbols, example, random_points
 
+from slmpcgen.codegen.templates import PADE_THETAS, render, render_linalg
 from slmpcgen.errors import BuildError
 from slmpcgen.formulations.condensed import discretize, linearize
-from slmpcgen.native.cbuild import (
-    DEFAULT_COMPILE_ARGS,
-    PADE_THETAS,
-    LoadedC,
-    load_c,
-    render,
-    render_linalg,
-)
+from slmpcgen.native.cbuild import DEFAULT_COMPILE_ARGS, LoadedC, load_c
 
 # the kernels' largest order: the largest example's augmented matrix, vsa_chain3's 21 + 9 + 1
 MAX_N = 32

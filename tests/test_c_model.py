@@ -11,7 +11,8 @@ import sympy as sp
 from conftest import example, random_points
 
 from slmpcgen.codegen.cmodel import legend, model_functions
-from slmpcgen.native.cbuild import load_c, render
+from slmpcgen.codegen.templates import render
+from slmpcgen.native.cbuild import load_c
 
 # Same expressions, evaluated by numpy (lambdify) and by C in a different association order
 # after CSE: rounding differences of a few ulps of the largest term, so 1e-12 relative to the

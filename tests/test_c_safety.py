@@ -34,9 +34,9 @@ from conftest import example
 from slmpcgen import __version__
 from slmpcgen.backends.osqp import OSQP_INCLUDES
 from slmpcgen.codegen.emit import folder_sources, generate
+from slmpcgen.codegen.templates import render
 from slmpcgen.formulations.layout import make_layout
 from slmpcgen.model.spec import Backend
-from slmpcgen.native.cbuild import render
 from slmpcgen.native.loader import GeneratedController
 from slmpcgen.tools.simulate import initial_conditions
 

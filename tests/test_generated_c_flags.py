@@ -34,10 +34,10 @@ from conftest import EXAMPLES
 from slmpcgen import __version__
 from slmpcgen.cli import main
 from slmpcgen.codegen.emit import folder_sources, generate
+from slmpcgen.codegen.templates import render
 from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.spec import ModelSpec, load_spec
 from slmpcgen.model.symbolic import build_symbolic
-from slmpcgen.native.cbuild import render
 from slmpcgen.native.loader import GeneratedController
 from slmpcgen.tools.simulate import initial_conditions
 

@@ -13,7 +13,7 @@ from conftest import EXAMPLE_MODELS, EXAMPLES, example, random_points, reference
 from scipy.integrate import solve_ivp
 from test_examples_closed_loop import CASES
 
-from slmpcgen.formulations.condensed import CondensedQP, condense, discretize, linearize, predict
+from slmpcgen.formulations.condensed import condense, discretize, linearize, predict
 from slmpcgen.formulations.condensed_ltv import (
     LtvPrediction,
     LtvReferenceController,
@@ -26,6 +26,7 @@ from slmpcgen.formulations.condensed_ltv import (
     shift_inputs,
 )
 from slmpcgen.formulations.layout import QpLayout, make_layout
+from slmpcgen.formulations.stages import CondensedQP
 from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.spec import ModelSpec, load_spec
 from slmpcgen.model.symbolic import build_symbolic

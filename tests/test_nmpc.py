@@ -28,7 +28,7 @@ from conftest import (
 from scipy.integrate import solve_ivp
 from scipy.optimize import nnls
 
-import slmpcgen
+import slmpcgen.tools
 from slmpcgen.errors import SlmpcgenError
 from slmpcgen.formulations.condensed import ReferenceController
 from slmpcgen.formulations.layout import Array
@@ -284,7 +284,7 @@ def test_vsa_closed_loop_beats_the_slmpc_reference() -> None:
 def test_missing_casadi_is_a_one_line_error(monkeypatch: pytest.MonkeyPatch) -> None:
     spec, _ = example(VSA)
     monkeypatch.setitem(sys.modules, "casadi", None)  # makes ``import casadi`` fail
-    monkeypatch.setattr(slmpcgen, "nmpc", sys.modules["slmpcgen.tools.nmpc"])  # restored after
+    monkeypatch.setattr(slmpcgen.tools, "nmpc", sys.modules["slmpcgen.tools.nmpc"])  # restored
     monkeypatch.delitem(sys.modules, "slmpcgen.tools.nmpc")
     nmpc = importlib.import_module("slmpcgen.tools.nmpc")  # importing needs no CasADi
     with pytest.raises(NmpcUnavailableError) as info:

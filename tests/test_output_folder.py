@@ -17,9 +17,9 @@ from conftest import EXAMPLES, ROOT
 
 from slmpcgen.cli import main
 from slmpcgen.codegen.emit import folder_digest, generate
-from slmpcgen.codegen.output import MANIFEST, parse_manifest, safe_text
+from slmpcgen.codegen.manifest import mismatch, read_build
+from slmpcgen.codegen.output import LEGACY_MANIFEST, MANIFEST, parse_manifest, safe_text
 from slmpcgen.model.spec import load_spec
-from slmpcgen.tools.validate import folder_mismatch, folder_stamps
 
 CARTPOLE = EXAMPLES / "cartpole.yaml"
 #: Model file names that run a command in the old Makefile (make evaluates $(shell ...) in any
@@ -111,13 +111,13 @@ def test_model_file_name_runs_nothing_in_make_or_cmake(tmp_path: Path, tool: str
         if path.is_file() and path.suffix in ("", ".c", ".h", ".cmake"):
             text = path.read_text(errors="replace")
             assert "$(shell" not in text and "execute_process(COM" not in text, path.name
-    # the stamps still name the (reduced) file and its sha256: validate reads them back
-    stamps = folder_stamps(folder)
-    assert {s.file for s in stamps} >= {"Makefile", "cartpole.cmake", "cartpole.h"}
-    assert {s.model for s in stamps} == {safe_text(INJECTED[tool])}
+    # the banners still name the (reduced) file and its sha256, and the manifest says the
+    # folder is the build of this very file
     spec = load_spec(model)
-    assert {s.sha256 for s in stamps} == {spec.sha256}
-    assert folder_mismatch(spec, folder) is None
+    for name in ("Makefile", "cartpole.cmake", "cartpole.h"):
+        head = (folder / name).read_text()[:2000]
+        assert f"from {safe_text(INJECTED[tool])} (sha256 {spec.sha256})" in head, name
+    assert mismatch(spec, folder) is None
     assert "replaced by _" in (folder / "Makefile").read_text().splitlines()[0]
 
 
@@ -175,7 +175,7 @@ def _users_file_in_ours(root: Path, folder: Path) -> None:
 
 REFUSED: dict[str, tuple[Callable[[Path, Path], None], tuple[str, ...], str]] = {
     "notes": (_users_notes, (), "not empty and not written by slmpcgen build (no "
-              ".slmpcgen-manifest); choose an empty folder"),
+              "slmpcgen.json); choose an empty folder"),
     "makefile": (_users_makefile, (), "not empty and not written by slmpcgen build"),
     "example_main": (_users_example, (), "not empty and not written by slmpcgen build"),
     "foreign": (_foreign, (), "not empty and not written by slmpcgen build"),
@@ -296,3 +296,43 @@ def test_two_builds_give_byte_identical_folders_with_a_manifest(tmp_path: Path) 
     assert sorted(manifest.paths) == sorted(str(p.relative_to(first.folder))
                                             for p in first.files)
     assert sorted(p.name for p in (tmp_path / "a").iterdir()) == ["cartpole"]
+
+
+def test_manifest_records_the_build_and_is_the_one_staleness_rule(tmp_path: Path) -> None:
+    """slmpcgen.json says what the build was (read back by read_build, never from the C); a
+    folder is the current build of its model file until the model file changes."""
+    spec = load_spec(CARTPOLE)
+    folder = tmp_path / "cartpole"
+    made = generate(spec, folder, real="float", backend="osqp", mode="ltv")
+    built = read_build(folder)
+    assert (built.prefix, built.backend, built.mode, built.real, built.precision) == (
+        "cartpole", "osqp", "ltv", "float", "float32")
+    assert built.model_sha256 == spec.sha256
+    assert built.size("workspace_bytes") == made.workspace_bytes
+    assert built.size("solver_bytes") == made.solver_bytes > 0
+    assert ("osqp/src/auxil.c", "-Wno-parentheses -fsingle-precision-constant") in built.sources
+    assert mismatch(spec, folder) is None
+    header = folder / "cartpole.h"  # a hand edit is validate's to judge, not staleness
+    header.write_text(header.read_text() + "/* edited */\n")
+    assert mismatch(spec, folder) is None
+    edited = tmp_path / "cartpole.yaml"
+    edited.write_text(CARTPOLE.read_text() + "\n# a comment changes the sha256\n")
+    found = mismatch(load_spec(edited), folder)
+    assert found is not None and found.stale and "generated from a model file with sha256" \
+        in found.message
+
+
+def test_folder_of_an_earlier_slmpcgen_is_ours_and_migrated(tmp_path: Path) -> None:
+    """A folder that carries the manifest of slmpcgen before 0.2 (.slmpcgen-manifest,
+    sha256sum lines) is rebuilt in place: its files are ours, the old manifest is replaced."""
+    spec = load_spec(CARTPOLE)
+    folder = tmp_path / "cartpole"
+    generate(spec, folder)
+    listed = read_build(folder).files
+    (folder / MANIFEST).unlink()
+    (folder / LEGACY_MANIFEST).write_text(
+        "# slmpcgen build: the files it wrote\n"
+        + "".join(f"{digest}  {path}\n" for path, digest in listed))
+    again = generate(spec, folder)
+    assert not (folder / LEGACY_MANIFEST).exists()
+    assert read_build(folder).files == listed and again.removed == ()

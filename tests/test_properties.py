@@ -42,8 +42,9 @@ from model_strategies import RandomModel, model_text, random_models
 from slmpcgen.backends.qp_dense import QpStatus, kkt, solve_qp_dual
 from slmpcgen.codegen.emit import generate
 from slmpcgen.errors import ModelFileError, SlmpcgenError
-from slmpcgen.formulations.condensed import OSQP_INFTY, CondensedQP
+from slmpcgen.formulations.condensed import OSQP_INFTY
 from slmpcgen.formulations.layout import Array
+from slmpcgen.formulations.stages import CondensedQP
 from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.spec import load_spec
 from slmpcgen.model.symbolic import build_symbolic

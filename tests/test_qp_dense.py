@@ -26,8 +26,8 @@ from slmpcgen.backends.qp_dense import (
     render_qp_dense,
     solve_qp_dual,
 )
-from slmpcgen.formulations.condensed import CondensedQP
 from slmpcgen.formulations.layout import Array
+from slmpcgen.formulations.stages import CondensedQP
 from slmpcgen.native.cbuild import DEFAULT_COMPILE_ARGS, LoadedC, load_c
 from slmpcgen.tools.bench import closed_loop_qps
 from slmpcgen.tools.simulate import load_reference

@@ -12,6 +12,7 @@ import pytest
 from click.testing import CliRunner, Result
 from conftest import EXAMPLES, ROOT, cartpole_project, example
 
+from slmpcgen.backends.active_set import ActiveSetBackend
 from slmpcgen.cli import main
 from slmpcgen.codegen.emit import generate
 from slmpcgen.native.loader import GeneratedController
@@ -29,6 +30,7 @@ from slmpcgen.tools.validate import (
     model_box,
     parse_tolerances,
     sample_points,
+    solvers,
     tolerances,
 )
 
@@ -72,7 +74,7 @@ def test_cli_validates_the_committed_folder() -> None:
     result = validate(str(EXAMPLES / "vsa_reaction_wheel.yaml"), "--points", "4",
                       "--generated", str(ROOT / "generated" / "vsa_reaction_wheel"))
     assert result.exit_code == 0, result.output
-    assert "stamped with the model file's sha256" in result.output
+    assert "its manifest names the model file's sha256" in result.output
 
 
 def test_tolerance_override_fails_the_stage_it_names() -> None:
@@ -228,12 +230,12 @@ def test_solver_stage_of_the_active_set_backend(active_set_cartpole: Subject) ->
 def test_solver_stage_is_skipped_for_a_backend_without_a_reference(
         active_set_cartpole: Subject, monkeypatch: pytest.MonkeyPatch) -> None:
     spec, model = example("cartpole")
-    monkeypatch.setattr(active_set_cartpole.c, "backend", "another")
+    monkeypatch.setattr(ActiveSetBackend, "reference_solver", lambda *args: None)
+    monkeypatch.setattr(solvers, "_REFERENCES", {})  # none cached for this library yet
     check = check_solver(active_set_cartpole, sample_points(spec, model, 3, 0, "near"))
     assert not check.passed and not check.failed and check.result == "skip"
     assert check.points == 0
-    assert check.skipped == ("the 'another' backend has no reference solver here (known: osqp, "
-                             "active_set)")
+    assert check.skipped == "the 'active_set' backend has no reference solver"
 
 
 def test_report_shows_a_skipped_check() -> None:

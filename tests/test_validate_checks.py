@@ -21,6 +21,7 @@ import pytest
 from click.testing import CliRunner
 from conftest import EXAMPLES, cartpole_project, example
 
+from slmpcgen.backends.active_set import ActiveSetBackend
 from slmpcgen.cli import main
 from slmpcgen.codegen.emit import generate
 from slmpcgen.native.loader import GeneratedController, StepOutput
@@ -33,6 +34,7 @@ from slmpcgen.tools.validate import (
     feasibility_margin,
     run_check,
     sample_points,
+    solvers,
 )
 
 pytest_plugins = ["pytester"]
@@ -52,7 +54,9 @@ def _float_cartpole(folder: Path) -> Path:
 
 
 def test_cli_exits_1_when_a_check_is_skipped(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(validate.solvers, "SOLVER_REFERENCES", {})
+    """A backend without a reference solver: its solver stage is skipped, never passed."""
+    monkeypatch.setattr(ActiveSetBackend, "reference_solver", lambda *args: None)
+    monkeypatch.setattr(solvers, "_REFERENCES", {})  # none cached for this library yet
     result = CliRunner().invoke(main, ["validate", str(CARTPOLE), "--points", "2"])
     assert result.exit_code == 1, result.output
     last = result.output.rstrip().splitlines()[-1]

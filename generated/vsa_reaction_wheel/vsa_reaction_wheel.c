@@ -219,7 +219,9 @@ int vsa_reaction_wheel_step(vsa_reaction_wheel_workspace *ws, const vsa_reaction
             status = vsa_reaction_wheel_discretize(ws);
         }
         if (status == VSA_REACTION_WHEEL_OK) {
-            vsa_reaction_wheel_condense(ws, x, r);
+            status = vsa_reaction_wheel_condense(ws, x, r);
+        }
+        if (status == VSA_REACTION_WHEEL_OK) {
             status = vsa_reaction_wheel_qp_finite(ws) ? vsa_reaction_wheel_solve(ws) : VSA_REACTION_WHEEL_ERR_NONFINITE;
         }
         if (status >= 0 && !vsa_reaction_wheel_norm_finite(ws->du, VSA_REACTION_WHEEL_NVAR)) {

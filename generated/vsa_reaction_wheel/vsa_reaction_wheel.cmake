@@ -14,8 +14,7 @@ add_library(vsa_reaction_wheel STATIC
     ${VSA_REACTION_WHEEL_DIR}/vsa_reaction_wheel_qp_dense.c
 )
 set_target_properties(vsa_reaction_wheel PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF)
-target_include_directories(vsa_reaction_wheel PUBLIC ${VSA_REACTION_WHEEL_DIR}
-    PRIVATE ${VSA_REACTION_WHEEL_DIR}/osqp ${VSA_REACTION_WHEEL_DIR}/osqp/inc/public ${VSA_REACTION_WHEEL_DIR}/osqp/inc/private)
+target_include_directories(vsa_reaction_wheel PUBLIC ${VSA_REACTION_WHEEL_DIR})
 if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
     target_compile_options(vsa_reaction_wheel PRIVATE -Wall -Wextra -pedantic)
 endif()

@@ -29,7 +29,7 @@
  *     v[0] = d/dt dpsi
  *     v[1] = d/dt dzeta
  *
- * The OSQP solver is one static object: one vsa_reaction_wheel controller per program.
+ * Every workspace is a controller of its own: a program may hold several.
  * All functions return VSA_REACTION_WHEEL_OK (0) on success; see the status codes below.
  */
 #ifndef VSA_REACTION_WHEEL_H
@@ -75,8 +75,8 @@ typedef struct {
     vsa_reaction_wheel_real H_c[15]; /* dg/du */
     vsa_reaction_wheel_real g_c[5]; /* g - G_c x - H_c u */
     vsa_reaction_wheel_real A_d[49]; /* discrete dynamics */
-    vsa_reaction_wheel_real B_d[21]; /*  */
-    vsa_reaction_wheel_real K_d[7]; /*  */
+    vsa_reaction_wheel_real B_d[21]; /* discrete input matrix */
+    vsa_reaction_wheel_real K_d[7]; /* discrete affine term */
     vsa_reaction_wheel_real ybl[120]; /* output blocks (see _condense.c) */
     vsa_reaction_wheel_real yerr[40]; /* free output errors y_free - r */
     vsa_reaction_wheel_real gbl[300]; /* constraint blocks (see _condense.c) */
@@ -102,8 +102,8 @@ typedef struct {
         vsa_reaction_wheel_qp_work qp; /* the active-set solver's work */
     } scratch;
     /* slmpcgen:opaque-end */
-    int solver_status;   /* OSQP's status value of the last solve (1 = solved) */
-    int iterations;      /* ADMM iterations of the last solve */
+    int solver_status;   /* the active-set solver's status of the last solve (0 = solved) */
+    int iterations;      /* active-set iterations (additions and drops) of the last solve */
 } vsa_reaction_wheel_workspace;
 
 /* Each input's index among the bounded inputs (their QP rows), -1 for an unbounded input. */
@@ -134,9 +134,9 @@ int vsa_reaction_wheel_linearize(vsa_reaction_wheel_workspace *ws, const vsa_rea
 int vsa_reaction_wheel_discretize(vsa_reaction_wheel_workspace *ws);
 
 /* The condensed QP at x with references r: ws->P_x, q, l, u and the constraint blocks ws->gbl
- * A is built from (see vsa_reaction_wheel_condense.c). */
-void vsa_reaction_wheel_condense(vsa_reaction_wheel_workspace *ws, const vsa_reaction_wheel_real *x,
-                          const vsa_reaction_wheel_real *r);
+ * A is built from (see vsa_reaction_wheel_condense.c); returns VSA_REACTION_WHEEL_OK. */
+int vsa_reaction_wheel_condense(vsa_reaction_wheel_workspace *ws, const vsa_reaction_wheel_real *x,
+                         const vsa_reaction_wheel_real *r);
 
 /* Solve the QP in ws with the "active_set" solver (warm-started): ws->du, solver_status,
  * iterations. */

@@ -18,8 +18,8 @@
 
 #define VSA_REACTION_WHEEL_BLOCK (VSA_REACTION_WHEEL_NX * VSA_REACTION_WHEEL_NU)
 
-void vsa_reaction_wheel_condense(vsa_reaction_wheel_workspace *ws, const vsa_reaction_wheel_real *x,
-                          const vsa_reaction_wheel_real *r)
+int vsa_reaction_wheel_condense(vsa_reaction_wheel_workspace *ws, const vsa_reaction_wheel_real *x,
+                         const vsa_reaction_wheel_real *r)
 {
     const vsa_reaction_wheel_real *A = ws->A_d;
     const vsa_reaction_wheel_real *B = ws->B_d;
@@ -161,4 +161,5 @@ void vsa_reaction_wheel_condense(vsa_reaction_wheel_workspace *ws, const vsa_rea
             }
         }
     }
+    return VSA_REACTION_WHEEL_OK;  /* this formulation cannot fail: the int is every condensing's */
 }

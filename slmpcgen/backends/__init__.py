@@ -1,1 +1,3 @@
-"""QP solver backends of the generated C, each with its numpy twin or reference solver."""
+"""QP solver backends of the generated C: the interface (:mod:`.base`), one module per backend
+(:mod:`.active_set` with its numpy twin :mod:`.qp_dense`, :mod:`.osqp`), and their table
+(:mod:`.registry`)."""

@@ -52,8 +52,8 @@ import numpy as np
 import scipy.linalg
 
 from slmpcgen.codegen.creal import INFINITY, Real, literal, suffix
+from slmpcgen.codegen.templates import check_prefix_and_real, render
 from slmpcgen.formulations.layout import Array
-from slmpcgen.native.cbuild import check_prefix_and_real, render
 
 #: Bounds at least this large in magnitude are absent (OSQP's and the C solver's infinity).
 QP_INFTY = 1.0e30

@@ -1,22 +1,23 @@
 """Validated spec -> the generated C folder: emission context, the list of files, writing them.
 
-The list of templates and the files they become lives in :data:`OUTPUT_FILES` and nowhere
-else. Everything is rendered into a staging folder and installed into the output folder by
-:mod:`slmpcgen.codegen.output` (which never deletes or overwrites what is not ours, and writes the
-folder's manifest). User text reaches the generated files only as the model file's name in
-the banner, reduced to :func:`slmpcgen.codegen.output.safe_text`.
+The files every controller has are :data:`OUTPUT_FILES` (the condensing's template is the
+formulation's, :attr:`~slmpcgen.formulations.base.Formulation.condense_template`); the
+backend's follow, from its :attr:`~slmpcgen.backends.base.SolverBackend.files`; both come
+from the tables of :mod:`slmpcgen.formulations.registry` and :mod:`slmpcgen.backends.registry`
+and nowhere else. Everything is rendered into a staging folder and installed into the output
+folder by :mod:`slmpcgen.codegen.output` (which never deletes or overwrites what is not ours,
+and writes the folder's manifest, :mod:`slmpcgen.codegen.manifest`). User text reaches the
+generated files only as the model file's name in the banner, reduced to
+:func:`slmpcgen.codegen.output.safe_text`.
 
-Templates get everything already computed (sizes, constants as C literals, members of the
-workspace); they only loop and test booleans. The QP formulation (``condensed.c.j2``), the
-solver backend (``osqp_solver.c.j2`` with :mod:`slmpcgen.backends.osqp`) and the model
-(``model.c.j2``) are separate files, so another formulation or backend replaces one of them.
+Templates get everything already computed (:class:`~slmpcgen.codegen.context.EmissionContext`:
+sizes, constants as C literals, members of the workspace); they only loop and test booleans.
 """
 
 from __future__ import annotations
 
 import hashlib
 import math
-import re
 import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -26,90 +27,81 @@ from typing import cast
 import sympy as sp
 
 from slmpcgen import __version__
-from slmpcgen.backends.osqp import (
-    OSQP_SOURCES,
-    clash_reason,
-    generate_osqp,
-    name_clash,
-    osqp_sources,
-)
-from slmpcgen.backends.qp_dense import QP_DENSE_FILES, qp_dense_context
+from slmpcgen.backends.base import BackendBuild, OutputFile, SolverBackend
+from slmpcgen.backends.registry import backend as backend_of
 from slmpcgen.codegen.cmodel import legend, model_functions
+from slmpcgen.codegen.context import EmissionContext
 from slmpcgen.codegen.cprint import CodegenError, argument_symbols, straight_line
 from slmpcgen.codegen.creal import INFINITY, LARGEST, PRECISION_OF, Real, Side, inward, literal
-from slmpcgen.codegen.output import MANIFEST, check_target, install, safe_text, staging_folder
-from slmpcgen.codegen.output import (
-    OutputError as OutputError,  # re-exported: it used to be defined here
+from slmpcgen.codegen.manifest import MANIFEST, build_record
+from slmpcgen.codegen.manifest import folder_backend as folder_backend  # re-exported
+from slmpcgen.codegen.manifest import folder_mode as folder_mode  # re-exported
+from slmpcgen.codegen.manifest import folder_real as folder_real  # re-exported
+from slmpcgen.codegen.manifest import folder_sources as folder_sources  # re-exported
+from slmpcgen.codegen.output import OutputError as OutputError  # re-exported: defined there
+from slmpcgen.codegen.output import check_target, install, safe_text, staging_folder
+from slmpcgen.codegen.templates import PadeRow, linalg_context, render
+from slmpcgen.codegen.workspace import (
+    Member,
+    common_members,
+    group_bytes,
+    scratch_groups,
+    struct_bytes,
 )
-from slmpcgen.errors import ModelFileError, escaped
+from slmpcgen.errors import ModelFileError
+from slmpcgen.formulations.base import Formulation
 from slmpcgen.formulations.layout import QpLayout, make_layout
-from slmpcgen.limits import MAX_GENERATED_FILE_BYTES
+from slmpcgen.formulations.registry import formulation as formulation_of
 from slmpcgen.model.numeric import NumericModel
-from slmpcgen.model.spec import Backend, ModelSpec
+from slmpcgen.model.spec import Backend, Mode, ModelSpec
 from slmpcgen.model.symbolic import SymbolicModel, build_symbolic
-from slmpcgen.model.yamlio import read_limited
-from slmpcgen.native.cbuild import linalg_context, render
 from slmpcgen.tools.simulate import initial_conditions
 
-#: (template, output file name with {p} for the prefix), in the order they are written: the
-#: files every controller has, then those of its solver backend.
-#: The condensing template of each mode (``mpc.mode``): it replaces ``condensed.c.j2``.
-FORMULATIONS: dict[str, str] = {"slmpc": "condensed.c.j2", "ltv": "condensed_ltv.c.j2"}
-
-OUTPUT_FILES: tuple[tuple[str, str], ...] = (
-    ("controller.h.j2", "{p}.h"),
-    ("data.h.j2", "{p}_data.h"),
-    ("controller.c.j2", "{p}.c"),
-    ("condensed.c.j2", "{p}_condense.c"),
-    ("model.h.j2", "{p}_model.h"),
-    ("model.c.j2", "{p}_model.c"),
-    ("linalg.h.j2", "{p}_linalg.h"),
-    ("linalg.c.j2", "{p}_linalg.c"),
-    ("Makefile.j2", "Makefile"),
-    ("cmake.j2", "{p}.cmake"),
-    ("example_main.c.j2", "example_main.c"),
+#: The files every controller has, in the order they are written (the backend's follow).
+#: ``condensed.c.j2`` stands for the formulation's condensing template.
+OUTPUT_FILES: tuple[OutputFile, ...] = (
+    OutputFile("controller.h.j2", "{p}.h"),
+    OutputFile("data.h.j2", "{p}_data.h"),
+    OutputFile("controller.c.j2", "{p}.c", source=True),
+    OutputFile("condensed.c.j2", "{p}_condense.c", source=True),
+    OutputFile("model.h.j2", "{p}_model.h"),
+    OutputFile("model.c.j2", "{p}_model.c", source=True),
+    OutputFile("linalg.h.j2", "{p}_linalg.h"),
+    OutputFile("linalg.c.j2", "{p}_linalg.c", source=True),
+    OutputFile("Makefile.j2", "Makefile"),
+    OutputFile("cmake.j2", "{p}.cmake"),
+    OutputFile("example_main.c.j2", "example_main.c"),
 )
-BACKEND_FILES: dict[Backend, tuple[tuple[str, str], ...]] = {
-    "osqp": (("osqp_solver.c.j2", "{p}_solver.c"),),
-    "active_set": (("active_set_solver.c.j2", "{p}_solver.c"),
-                   *((t, o.replace("{prefix}", "{p}")) for t, o in QP_DENSE_FILES.items())),
-}
-#: Our C sources (compiled with the strict flags); OSQP's live under osqp/.
-COMMON_SOURCES = ("{p}.c", "{p}_condense.c", "{p}_solver.c", "{p}_model.c", "{p}_linalg.c")
-BACKEND_SOURCES: dict[Backend, tuple[str, ...]] = {"osqp": (), "active_set": ("{p}_qp_dense.c",)}
-
-
-def our_sources(backend: Backend) -> tuple[str, ...]:
-    """Our C sources of a controller with this backend (``{p}`` for the prefix)."""
-    return COMMON_SOURCES + BACKEND_SOURCES[backend]
-
-
 #: What the generated Makefile builds in the folder besides each source's object (``.o``).
 MAKE_PRODUCTS = ("lib{p}.a", "example_main")
 
 
+def controller_files(backend: SolverBackend) -> tuple[OutputFile, ...]:
+    """Every template of a controller with ``backend`` and the file it becomes."""
+    return OUTPUT_FILES + backend.files
+
+
+def our_sources(backend: Backend | SolverBackend) -> tuple[str, ...]:
+    """Our C sources of a controller with this backend (``{p}`` for the prefix), in the order
+    the build files list them: the controller's, its solver file, then the backend's others."""
+    chosen = backend_of(backend) if isinstance(backend, str) else backend
+    ours = [f.name for f in OUTPUT_FILES if f.source]
+    solver = [f.name for f in chosen.files if f.source]
+    return (*ours[:2], *solver[:1], *ours[2:], *solver[1:])
+
+
 def output_file_names(prefix: str, backend: Backend) -> tuple[str, ...]:
     """Every name a build with ``backend`` puts in its folder, relative, in the order of
-    :data:`OUTPUT_FILES` (every mode writes the same names): our templates' files, OSQP's
-    sources (backend ``osqp``), the manifest, and what ``make`` builds there. Two equal names
+    :func:`controller_files` (every mode writes the same names): our templates' files, the
+    backend's vendor sources, the manifest, and what ``make`` builds there. Two equal names
     (case folded) mean one file would overwrite another (``spec`` refuses such model names)."""
-    files = [out.format(p=prefix) for _, out in (*OUTPUT_FILES, *BACKEND_FILES[backend])]
-    if backend == "osqp":
-        files += [src.format(p=prefix) for src, _ in OSQP_SOURCES]
+    chosen = backend_of(backend)
+    files = [f.name.format(p=prefix) for f in controller_files(chosen)]
+    files += [src.path.format(p=prefix) for src in chosen.vendor_sources("double")]
     files.append(MANIFEST)
     files += [f"{f[:-2]}.o" for f in files if f.endswith(".c")]
     files += [product.format(p=prefix) for product in MAKE_PRODUCTS]
     return tuple(files)
-
-
-@dataclass(frozen=True)
-class Member:
-    """One array of the workspace struct."""
-
-    ctype: str
-    name: str
-    size: int
-    comment: str
 
 
 @dataclass(frozen=True)
@@ -205,72 +197,36 @@ def _model_constant_error(spec: ModelSpec, model: SymbolicModel, real: Real,
     return ModelFileError(spec.file, key, _range_reason(str(error), real))
 
 
-def workspace_members(spec: ModelSpec, layout: QpLayout, real: Real,
-                      backend: Backend = "osqp", mode: str = "slmpc") -> tuple[Member, ...]:
-    """The workspace arrays (sizes at least 1: C has no empty arrays)."""
-    nx, nu, ny, ng, n = layout.nx, layout.nu, layout.ny, layout.ng, layout.horizon
-    # output and constraint blocks: one per lag j (SLMPC, Toeplitz), or one per (step, l < step)
-    blocks = n * (n + 1) // 2 if mode == "ltv" else n
-    nz = nx + nu
-    p_nnz = int(layout.p_pattern().sum())
-    a_nnz = int(layout.a_pattern().sum())
-    rows: list[tuple[str, int, str]] = [
-        ("u_prev", nu, "input applied last (the linearization input)"),
-        ("xdot", nx, "F(x, u_prev)"),
-        ("jac", max(nx, ny, ng) * nz, "scratch: model Jacobians [J_x, J_u]"),
-        ("A_c", nx * nx, "dF/dx, row-major"),
-        ("B_c", nx * nu, "dF/du"),
-        ("K_c", nx, "F - A_c x - B_c u"),
-        ("C_c", ny * nx, "dy/dx"),
-        ("D_c", ny * nu, "dy/du"),
-        ("y_c", ny, "y - C_c x - D_c u"),
-        ("G_c", ng * nx, "dg/dx"),
-        ("H_c", ng * nu, "dg/du"),
-        ("g_c", ng, "g - G_c x - H_c u"),
-        ("A_d", nx * nx, "discrete dynamics"),
-        ("B_d", nx * nu, ""),
-        ("K_d", nx, ""),
-        ("ybl", blocks * ny * nu, "output blocks (see _condense.c)"),
-        ("yerr", n * ny, "free output errors y_free - r"),
-        ("gbl", blocks * ng * nu, "constraint blocks (see _condense.c)"),
-        ("gfree", n * ng, "free constraint functions"),
-        ("q", layout.n_var, "QP gradient"),
-        ("l", layout.n_con, "QP lower bounds"),
-        ("u", layout.n_con, "QP upper bounds"),
-        ("du", layout.n_var, "solution: input increments"),
-    ]
-    if backend == "osqp":
-        rows += [("P_x", p_nnz, "QP Hessian, CSC values of its upper triangle"),
-                 ("A_x", a_nnz, "QP constraint matrix, CSC values")]
-    else:
-        rows += [("P_x", layout.n_var**2, "QP Hessian: packed upper triangle from the "
-                  "condensing, then the solver's n x n array")]
-    if mode == "ltv":
-        rows += [("plan_u", n * nu, "LTV: the last solution's inputs u_k .. u_{k+N-1}"),
-                 ("xbar", n * nx, "LTV: the intervals' operating states"),
-                 ("ubar", n * nu, "LTV: the intervals' operating inputs"),
-                 ("gamma", n * nx * nu, "LTV: one block row of d x / d du"),
-                 ("xfree", n * nx, "LTV: free response x_{k+1..k+N}"),
-                 ("tmp", nx * nu, "LTV: one block")]
-    members = [Member(f"{spec.name}_real", name, max(1, size), comment)
-               for name, size, comment in rows]
-    if mode == "ltv":
-        members.append(Member("int", "plan_warm", 1, "LTV: 1 when plan_u holds a plan"))
-    if backend == "active_set":
-        members.append(Member("int", "active", max(1, layout.n_var),
-                              "warm start: the previous active set"))
-        members.append(Member("int", "n_active", 1, "its size"))
-    return tuple(members)
+def workspace_members(spec: ModelSpec, layout: QpLayout, backend: SolverBackend,
+                      formulation: Formulation) -> tuple[Member, ...]:
+    """The workspace arrays: the controller's, then the backend's and the formulation's, reals
+    before ints (sizes at least 1: C has no empty arrays)."""
+    p = spec.name
+    own = backend.members(p, layout)
+    plan = formulation.members(p, layout)
+    reals_first = [m for m in own if m.ctype != "int"], [m for m in plan if m.ctype != "int"]
+    ints_last = [m for m in plan if m.ctype == "int"], [m for m in own if m.ctype == "int"]
+    return (*common_members(p, layout, formulation.blocks(layout.horizon)),
+            *reals_first[0], *reals_first[1], *ints_last[0], *ints_last[1])
+
+
+def workspace_bytes(spec: ModelSpec, layout: QpLayout, real: Real, backend: Backend,
+                    mode: Mode = "slmpc") -> int:
+    """sizeof the workspace struct: its arrays, two ints and the scratch union (the largest of
+    the stage scratch groups and the backend's work)."""
+    chosen, formulation = backend_of(backend), formulation_of(mode)
+    scratch = [group_bytes(fields, real) for _, fields in scratch_groups(spec.name, layout)]
+    scratch.append(chosen.work_bytes(layout, real))
+    return struct_bytes(workspace_members(spec, layout, chosen, formulation), scratch, real)
 
 
 def emission_context(spec: ModelSpec, model: SymbolicModel, layout: QpLayout,
                      real: Real = "double", backend: Backend | None = None,
-                     mode: str | None = None) -> dict[str, object]:
+                     mode: Mode | None = None) -> EmissionContext:
     """Everything the templates print, prepared."""
     p = spec.name
-    backend = spec.solver.backend if backend is None else backend
-    mode = spec.mpc.mode if mode is None else mode
-    members = workspace_members(spec, layout, real, backend, mode)
+    chosen = backend_of(spec.solver.backend if backend is None else backend)
+    formulation = formulation_of(spec.mpc.mode if mode is None else mode)
     bounded = {inp: k for k, inp in enumerate(layout.bounded_inputs)}
     bounds = _bound_lists(spec, layout, real)
     try:
@@ -279,66 +235,68 @@ def emission_context(spec: ModelSpec, model: SymbolicModel, layout: QpLayout,
         raise _model_constant_error(spec, model, real, exc) from None
     soft = [spec.constraints[c] for c in layout.soft]
     soft_keys = [f"constraints.{c.name}.soft" for c in soft]
-    banner = f"{stamp(spec)} Do not edit: regenerate with slmpcgen build."
-    context: dict[str, object] = {
-        **linalg_context(p, real, spec.nx + spec.nu + 1),
-        "banner": banner, "prefix": p, "PREFIX": p.upper(), "real": real,
-        "nx": layout.nx, "nu": layout.nu, "ny": layout.ny, "ng": layout.ng,
-        "horizon": layout.horizon, "n_var": layout.n_var, "n_con": layout.n_con,
-        "p_nnz": int(layout.p_pattern().sum()), "a_nnz": int(layout.a_pattern().sum()),
-        "nz": layout.nx + layout.nu, "naug": layout.nx + layout.nu + 1,
-        "ns": len(model.mass_index), "ns_dim": max(1, len(model.mass_index)),
-        "nb": len(layout.bounded_inputs), "nb_dim": max(1, len(layout.bounded_inputs)),
-        "n_g_rows": layout.n_g_rows, "infty": literal(INFINITY[real], real),
-        "n_du": layout.n_du, "n_soft": layout.n_soft, "soft_rows": layout.soft_rows,
-        "slack_rows": layout.slack_rows,
-        "soft_g": ", ".join(str(c) for c in layout.soft),
-        "soft_of": ", ".join(str(layout.soft.index(c)) if c in layout.soft else "-1"
-                             for c in range(layout.ng)),
-        "soft_linear": ", ".join(_constants(spec, k, [w], real, ["linear"])
-                                 for k, w in zip(soft_keys, layout.soft_linear)),
-        "soft_quadratic": ", ".join(_constants(spec, k, [w], real, ["quadratic"])
-                                    for k, w in zip(soft_keys, layout.soft_quadratic)),
-        "soft_names": ", ".join(spec.constraints[c].name for c in layout.soft),
-        "sample_time": _constants(spec, "mpc", [layout.sample_time], real, ["sample_time"]),
-        "q_weights": _constants(spec, "mpc.output_weights", layout.output_weights, real),
-        "r_weights": _constants(spec, "mpc.input_rate_weights", layout.input_rate_weights, real),
-        # rounded inward: an input clipped to them never leaves the model file's bounds
-        "u_lower": ", ".join(literal(v, real) for v in bounds["u_lower"]),
-        "u_upper": ", ".join(literal(v, real) for v in bounds["u_upper"]),
-        "bounded_index": ", ".join(str(bounded.get(i, -1)) for i in range(layout.nu)),
-        "g_lower": ", ".join(literal(v, real) for v in bounds["g_lower"]),
-        "g_upper": ", ".join(literal(v, real) for v in bounds["g_upper"]),
-        "g_names": ", ".join(c.name for c in spec.constraints),
-        "mass_rows": ", ".join(str(i) for i in model.mass_index),
-        "mass_names": ", ".join(spec.states[i] for i in model.mass_index),
-        "members": members,
-        "functions": functions,
-        "legend": legend(model),
-        "backend": backend,
-        "mode": mode, "ltv": mode == "ltv",
-        "n_blocks": layout.horizon * (layout.horizon + 1) // 2 if mode == "ltv"
-        else layout.horizon,
-        "backend_includes": (f"{p}_qp_dense.h",) if backend == "active_set" else (),
-        "opaque_fields": ((f"{p}_qp_work", "qp", "the active-set solver's work"),)
-        if backend == "active_set" else (),
-        "scratch": scratch_groups(spec, layout, real),
-        "bounded_inputs": ", ".join(str(i) for i in layout.bounded_inputs) or "0",
-        "max_iter": spec.solver.max_iter,
-        "our_sources": tuple(s.format(p=p) for s in our_sources(backend)),
-        "osqp_sources": tuple((s.format(p=p), flags) for s, flags in osqp_sources(real))
-        if backend == "osqp" else (),
-        # CMake lists are ;-separated: one option per element
-        "osqp_cmake_flags": tuple((s.format(p=p), ";".join(flags.split()))
-                                  for s, flags in osqp_sources(real) if flags)
-        if backend == "osqp" else (),
-    }
     x0, u0 = initial_conditions(spec)
     y0 = NumericModel(model).outputs(x0, u0)
-    context["example_x0"] = _constants(spec, "simulation.initial_state", x0, real)
-    context["example_u0"] = _constants(spec, "simulation.initial_input", u0, real)
-    context["example_r"] = _constants(spec, "outputs", y0, real, spec.output_names)
-    return context
+    vendor = chosen.vendor_sources(real)
+    linalg = linalg_context(p, real, spec.nx + spec.nu + 1)
+    return EmissionContext(
+        banner=f"{stamp(spec)} Do not edit: regenerate with slmpcgen build.",
+        prefix=p, PREFIX=p.upper(), real=real, f=str(linalg["f"]),
+        max_n=int(cast(int, linalg["max_n"])), header=str(linalg["header"]),
+        source=str(linalg["source"]), pade=cast(tuple[PadeRow, ...], linalg["pade"]),
+        pade_degrees=str(linalg["pade_degrees"]), pade_last=cast(int, linalg["pade_last"]),
+        nx=layout.nx, nu=layout.nu, ny=layout.ny, ng=layout.ng, horizon=layout.horizon,
+        n_var=layout.n_var, n_con=layout.n_con,
+        p_nnz=int(layout.p_pattern().sum()), a_nnz=int(layout.a_pattern().sum()),
+        nz=layout.nx + layout.nu, naug=layout.nx + layout.nu + 1,
+        ns=len(model.mass_index), ns_dim=max(1, len(model.mass_index)),
+        nb=len(layout.bounded_inputs), nb_dim=max(1, len(layout.bounded_inputs)),
+        n_g_rows=layout.n_g_rows, n_du=layout.n_du, n_soft=layout.n_soft,
+        soft_rows=layout.soft_rows, slack_rows=layout.slack_rows,
+        n_blocks=formulation.blocks(layout.horizon),
+        infty=literal(INFINITY[real], real),
+        soft_g=", ".join(str(c) for c in layout.soft),
+        soft_of=", ".join(str(layout.soft.index(c)) if c in layout.soft else "-1"
+                          for c in range(layout.ng)),
+        soft_linear=", ".join(_constants(spec, k, [w], real, ["linear"])
+                              for k, w in zip(soft_keys, layout.soft_linear)),
+        soft_quadratic=", ".join(_constants(spec, k, [w], real, ["quadratic"])
+                                 for k, w in zip(soft_keys, layout.soft_quadratic)),
+        soft_names=", ".join(spec.constraints[c].name for c in layout.soft),
+        sample_time=_constants(spec, "mpc", [layout.sample_time], real, ["sample_time"]),
+        q_weights=_constants(spec, "mpc.output_weights", layout.output_weights, real),
+        r_weights=_constants(spec, "mpc.input_rate_weights", layout.input_rate_weights, real),
+        # rounded inward: an input clipped to them never leaves the model file's bounds
+        u_lower=", ".join(literal(v, real) for v in bounds["u_lower"]),
+        u_upper=", ".join(literal(v, real) for v in bounds["u_upper"]),
+        bounded_index=", ".join(str(bounded.get(i, -1)) for i in range(layout.nu)),
+        bounded_inputs=", ".join(str(i) for i in layout.bounded_inputs) or "0",
+        g_lower=", ".join(literal(v, real) for v in bounds["g_lower"]),
+        g_upper=", ".join(literal(v, real) for v in bounds["g_upper"]),
+        g_names=", ".join(c.name for c in spec.constraints),
+        mass_rows=", ".join(str(i) for i in model.mass_index),
+        mass_names=", ".join(spec.states[i] for i in model.mass_index),
+        max_iter=spec.solver.max_iter,
+        example_x0=_constants(spec, "simulation.initial_state", x0, real),
+        example_u0=_constants(spec, "simulation.initial_input", u0, real),
+        example_r=_constants(spec, "outputs", y0, real, spec.output_names),
+        functions=functions, legend=legend(model),
+        members=workspace_members(spec, layout, chosen, formulation),
+        scratch=scratch_groups(p, layout), opaque_fields=chosen.opaque_fields(p),
+        mode=formulation.mode, ltv=formulation.along_plan,
+        backend=chosen.name, backend_summary=chosen.summary,
+        backend_instances=chosen.instances.format(p=p), status_comment=chosen.status_comment,
+        iterations_comment=chosen.iterations_comment,
+        condense_note=chosen.condense_note.format(p=p),
+        header_template=chosen.header_template, backend_includes=chosen.includes(p),
+        our_sources=tuple(s.format(p=p) for s in our_sources(chosen)),
+        include_dirs=chosen.include_dirs, vendor=chosen.vendor,
+        vendor_sources=tuple((v.path.format(p=p), v.flags) for v in vendor),
+        # CMake lists are ;-separated: one option per element
+        vendor_cmake_flags=tuple((v.path.format(p=p), ";".join(v.flags.split()))
+                                 for v in vendor if v.flags),
+        solver=chosen.context(BackendBuild(spec, model, layout, real)),
+    )
 
 
 def stamp(spec: ModelSpec) -> str:
@@ -355,135 +313,55 @@ def stamp(spec: ModelSpec) -> str:
 
 
 def generate(spec: ModelSpec, folder: Path, real: Real | None = None,
-             backend: Backend | None = None, mode: str | None = None) -> Generated:
+             backend: Backend | None = None, mode: Mode | None = None) -> Generated:
     """Write the generated controller of ``spec`` into ``folder``.
 
     Everything is rendered into a staging folder beside ``folder``, then installed by
     :func:`slmpcgen.codegen.output.install`: ``folder`` must not exist, be empty or carry the
-    manifest
-    of an earlier build, and no file of the user's is replaced or removed (an
+    manifest of an earlier build, and no file of the user's is replaced or removed (an
     :class:`OutputError` otherwise, before anything is changed). ``real``, ``backend`` and
     ``mode`` override the model file's ``codegen.precision``, ``solver.backend`` and
     ``mpc.mode``.
     """
     start = time.perf_counter()
-    backend = spec.solver.backend if backend is None else backend
+    chosen = backend_of(spec.solver.backend if backend is None else backend)
     real = spec.codegen.real if real is None else real
-    mode = spec.mpc.mode if mode is None else mode
-    if backend == "osqp" and (symbol := name_clash(spec.name)) is not None:
-        raise ModelFileError(spec.file, "name", clash_reason(spec.name, symbol))
+    formulation = formulation_of(spec.mpc.mode if mode is None else mode)
+    layout = make_layout(spec)
+    if (refusal := chosen.refuse(spec, layout)) is not None:
+        raise ModelFileError(spec.file, *refusal)
     check_target(folder)  # refuse a folder that is not ours before the work
     model = build_symbolic(spec)
-    layout = make_layout(spec)
-    context = emission_context(spec, model, layout, real, backend, mode)
-    solver_bytes = 0
+    context = emission_context(spec, model, layout, real, chosen.name, formulation.mode)
+    p = spec.name
     with staging_folder(folder) as stage:
         names: list[str] = []
         try:
-            for template, out in (*OUTPUT_FILES, *BACKEND_FILES[backend]):
-                name = out.format(p=spec.name)
-                template = FORMULATIONS[mode] if template == FORMULATIONS["slmpc"] else template
-                own = {**context, **qp_dense_context(spec.name, real,
-                                                     layout.n_var, layout.n_con)} \
-                    if template in QP_DENSE_FILES else context
-                (stage / name).write_text(render(template, own), encoding="utf-8")
+            for index, file in enumerate(controller_files(chosen)):
+                own = index >= len(OUTPUT_FILES)
+                template = formulation.condense_template \
+                    if file.template == "condensed.c.j2" and not own else file.template
+                text = render(template, context.names(backend_template=own),
+                              chosen.template_folder if own else None)
+                name = file.name.format(p=p)
+                (stage / name).write_text(text, encoding="utf-8")
                 names.append(name)
         except OSError as exc:
             raise OutputError(f"{stage}: cannot write ({exc.strerror})") from None
-        if backend == "osqp":
-            solver_files, solver_bytes = generate_osqp(spec, model, layout, stage / "osqp",
-                                                       real)
-            names += [p.relative_to(stage).as_posix() for p in solver_files]
-        installed = install(stage, folder, names)
-    return Generated(folder, installed.files,
-                     workspace_bytes(spec, layout, real, backend, mode), solver_bytes,
+        vendor_files, solver_bytes = chosen.write_vendor(BackendBuild(spec, model, layout, real),
+                                                         stage)
+        names += [f.relative_to(stage).as_posix() for f in vendor_files]
+        ws_bytes = workspace_bytes(spec, layout, real, chosen.name, formulation.mode)
+        sizes = {"nx": layout.nx, "nu": layout.nu, "ny": layout.ny, "ng": layout.ng,
+                 "horizon": layout.horizon, "n_var": layout.n_var, "n_con": layout.n_con,
+                 "n_soft": layout.n_soft, "workspace_bytes": ws_bytes,
+                 "solver_bytes": solver_bytes}
+        sources = (*((s, "") for s in context.our_sources), *context.vendor_sources)
+        record = build_record(spec, formulation.mode, chosen.name, real, sizes, sources,
+                              chosen.include_dirs)
+        installed = install(stage, folder, names, record)
+    return Generated(folder, installed.files, ws_bytes, solver_bytes,
                      time.perf_counter() - start, installed.removed)
-
-
-def scratch_groups(spec: ModelSpec, layout: QpLayout,
-                   real: Real) -> tuple[tuple[str, tuple[Member, ...]], ...]:
-    """Arrays only one stage uses: they share memory (a union) with the solver's work."""
-    nx, nu, n = layout.nx, layout.nu, layout.horizon
-    naug = nx + nu + 1
-    t = f"{spec.name}_real"
-    return (
-        ("discretize", (Member(t, "aug", naug * naug, "[[A_c, B_c, K_c], [0, 0, 0]] Ts"),
-                        Member(t, "expm", naug * naug, "its exponential"),
-                        Member(t, "expm_work", 7 * naug * naug, "expm work array"))),
-        ("condense", (Member(t, "gamma", n * nx * nu, "step responses Gamma_j, j = 0..N-1"),
-                      Member(t, "xfree", n * nx, "free response x_{k+1..k+N}"))),
-    )
-
-
-def workspace_bytes(spec: ModelSpec, layout: QpLayout, real: Real, backend: Backend,
-                    mode: str = "slmpc") -> int:
-    """sizeof the workspace struct: its arrays, two ints and the scratch union (the largest of
-    the stage scratch groups and the active-set solver's work struct)."""
-    real_bytes = 8 if real == "double" else 4
-
-    def size(members: tuple[Member, ...]) -> int:
-        return sum(m.size * (4 if m.ctype == "int" else real_bytes) for m in members)
-
-    scratch = [size(fields) for _, fields in scratch_groups(spec, layout, real)]
-    if backend == "active_set":
-        scratch.append(qp_work_bytes(layout.n_var, layout.n_con, real_bytes))
-    total = size(workspace_members(spec, layout, real, backend, mode)) + 2 * 4 + max(scratch)
-    return -(-total // real_bytes) * real_bytes  # padded to its alignment (a real's)
-
-
-_BACKEND_MACRO = re.compile(r"#define (\w+)_BACKEND_(\w+) 1")
-
-
-def _header(folder: Path, prefix: str) -> tuple[Path, str]:
-    """A generated folder's header and its text (what it was built with is declared there)."""
-    header = folder / f"{prefix}.h"
-    raw = read_limited(header, MAX_GENERATED_FILE_BYTES, "a file of a generated folder",
-                       lambda reason: OutputError(f"{escaped(header)}: {reason}"))
-    return header, raw.decode("utf-8", errors="replace")
-
-
-def folder_backend(folder: Path, prefix: str) -> Backend:
-    """The solver backend a generated folder was built with (declared in its header)."""
-    header, text = _header(folder, prefix)
-    for name, value in _BACKEND_MACRO.findall(text):
-        if name == prefix.upper() and value.lower() in BACKEND_FILES:
-            return cast(Backend, value.lower())
-    raise OutputError(f"{header}: no known solver backend is declared")
-
-
-_LTV_MACRO = re.compile(r"#define (\w+)_LTV ([01])\b")
-
-
-def folder_mode(folder: Path, prefix: str) -> str:
-    """The mode (``slmpc`` or ``ltv``) a generated folder was built with."""
-    _, text = _header(folder, prefix)
-    for name, value in _LTV_MACRO.findall(text):
-        if name == prefix.upper():
-            return "ltv" if value == "1" else "slmpc"
-    return "slmpc"
-
-
-_REAL_TYPEDEF = re.compile(r"^typedef (double|float) (\w+)_real;", re.M)
-
-
-def folder_real(folder: Path, prefix: str) -> Real:
-    """The floating type a generated folder was built with (its header's ``<prefix>_real``)."""
-    header, text = _header(folder, prefix)
-    for ctype, name in _REAL_TYPEDEF.findall(text):
-        if name == prefix:
-            return cast(Real, ctype)
-    raise OutputError(f"{header}: no {prefix}_real typedef")
-
-
-def folder_sources(folder: Path, prefix: str) -> tuple[tuple[Path, str], ...]:
-    """Every C source of a generated folder with its extra flags (OSQP's silencers, and in the
-    float build ``-fsingle-precision-constant`` for OSQP's double literals)."""
-    backend = folder_backend(folder, prefix)
-    ours = tuple((folder / s.format(p=prefix), "") for s in our_sources(backend))
-    if backend != "osqp":
-        return ours
-    return ours + tuple((folder / s.format(p=prefix), f)
-                        for s, f in osqp_sources(folder_real(folder, prefix)))
 
 
 def folder_digest(folder: Path) -> str:
@@ -493,10 +371,3 @@ def folder_digest(folder: Path) -> str:
         digest.update(str(path.relative_to(folder)).encode())
         digest.update(path.read_bytes())
     return digest.hexdigest()
-
-
-def qp_work_bytes(n: int, m: int, real_bytes: int) -> int:
-    """sizeof of the active-set solver's work struct (see qp_dense.h), padding included."""
-    reals = n * (n + 1) // 2 + 6 * n + 2 * max(m, 1)
-    size = reals * real_bytes + (2 * n + 1) * 4 + max(m, 1)
-    return -(-size // real_bytes) * real_bytes

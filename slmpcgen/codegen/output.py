@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import errno
 import hashlib
+import json
 import os
 import re
 import shutil
@@ -43,11 +44,13 @@ from pathlib import Path
 from slmpcgen.errors import SlmpcgenError, escaped
 from slmpcgen.limits import MAX_GENERATED_FILE_BYTES
 
-#: The manifest every generated folder carries (at its top).
-MANIFEST = ".slmpcgen-manifest"
-#: Its first line; the others are ``<sha256>  <path>`` (``sha256sum`` format), sorted by path.
-MANIFEST_HEADER = ("# slmpcgen build: the files it wrote into this folder (sha256, path); "
-                   "a build writes only into an empty folder or one with this file")
+#: The manifest every generated folder carries (at its top): JSON, what the build was (see
+#: :mod:`slmpcgen.codegen.manifest`) and ``files``, the path and sha256 of every file it wrote.
+MANIFEST = "slmpcgen.json"
+#: The manifest of folders written by slmpcgen before 0.2 (``<sha256>  <path>`` lines): such a
+#: folder is ours too; the next build replaces that file with :data:`MANIFEST`.
+LEGACY_MANIFEST = ".slmpcgen-manifest"
+_HEX64 = re.compile(r"^[0-9a-f]{64}$")
 #: Characters user text may keep in a generated file (comments of C, Make and CMake alike).
 SAFE_CHARACTERS = "A-Za-z0-9._+-"
 _UNSAFE = re.compile(f"[^{SAFE_CHARACTERS}]")
@@ -83,33 +86,59 @@ class Manifest:
     """The files a build wrote into a folder, sorted by path."""
 
     entries: tuple[ManifestEntry, ...]
+    #: What the build was (generator, model, formulation, backend, precision, sizes), in the
+    #: order it is written; empty for a legacy manifest.
+    record: tuple[tuple[str, object], ...] = ()
 
     @property
     def paths(self) -> frozenset[str]:
         return frozenset(e.path for e in self.entries)
 
     def text(self) -> str:
-        """The manifest file's content (deterministic)."""
-        lines = [MANIFEST_HEADER, *(f"{e.sha256}  {e.path}" for e in self.entries)]
-        return "\n".join(lines) + "\n"
+        """The manifest file's content (deterministic: keys in a fixed order, files sorted)."""
+        files = [{"path": e.path, "sha256": e.sha256} for e in self.entries]
+        return json.dumps({**dict(self.record), "files": files}, indent=2) + "\n"
 
     def union(self, other: Manifest) -> Manifest:
-        """Every path of either manifest (``other``'s sha256 where both list it)."""
+        """Every path of either manifest (``other``'s sha256 where both list it), with
+        ``other``'s record."""
         merged = {e.path: e for e in self.entries} | {e.path: e for e in other.entries}
-        return Manifest(tuple(merged[p] for p in sorted(merged)))
+        return Manifest(tuple(merged[p] for p in sorted(merged)), other.record)
 
 
 def parse_manifest(text: str, folder: Path) -> Manifest:
-    """Read a manifest file's ``text`` (of ``folder``); a line that is not an entry of safe
-    relative path components is refused (a manifest names what a build may replace or remove).
-    """
+    """Read a manifest file's ``text`` (of ``folder``); an entry that is not a safe relative
+    path with its sha256 is refused (a manifest names what a build may replace or remove)."""
+    bad = OutputError(f"{escaped(folder)}: {MANIFEST} is not the manifest slmpcgen build "
+                      "writes (edited by hand?): restore it or choose an empty folder")
+    try:
+        data = json.loads(text)
+    except ValueError:
+        raise bad from None
+    if not isinstance(data, dict) or not isinstance(data.get("files"), list):
+        raise bad
+    entries = []
+    for entry in data["files"]:
+        if not isinstance(entry, dict) or set(entry) != {"path", "sha256"}:
+            raise bad
+        path, digest = entry["path"], entry["sha256"]
+        if not (isinstance(path, str) and isinstance(digest, str) and valid_relative(path)
+                and _HEX64.match(digest)):
+            raise bad
+        entries.append(ManifestEntry(path, digest))
+    record = tuple((k, v) for k, v in data.items() if k != "files")
+    return Manifest(tuple(sorted(entries, key=lambda e: e.path)), record)
+
+
+def parse_legacy_manifest(text: str, folder: Path) -> Manifest:
+    """Read a :data:`LEGACY_MANIFEST` (``<sha256>  <path>`` lines, ``#`` comments)."""
     entries = []
     for number, line in enumerate(text.splitlines(), start=1):
         if not line or line.startswith("#"):
             continue
         match = _ENTRY.match(line)
         if match is None or not valid_relative(match.group(2)):
-            raise OutputError(f"{escaped(folder)}: {MANIFEST} line {number} is not "
+            raise OutputError(f"{escaped(folder)}: {LEGACY_MANIFEST} line {number} is not "
                               "'<sha256>  <relative path>' (edited by hand?): restore it or "
                               "choose an empty folder")
         entries.append(ManifestEntry(match.group(2), match.group(1)))
@@ -177,9 +206,10 @@ def staging_folder(folder: Path) -> Iterator[Path]:
         shutil.rmtree(stage, ignore_errors=True)
 
 
-def install(staged: Path, folder: Path, files: Sequence[str]) -> Installed:
+def install(staged: Path, folder: Path, files: Sequence[str],
+            record: Sequence[tuple[str, object]] = ()) -> Installed:
     """Move ``files`` (paths relative to ``staged``, ``/``-separated) into ``folder`` by the
-    rules of this module, and write its manifest.
+    rules of this module, and write its manifest (with ``record``: what the build was).
 
     Raises
     ------
@@ -189,13 +219,13 @@ def install(staged: Path, folder: Path, files: Sequence[str]) -> Installed:
     """
     names = tuple(files)
     for name in names:
-        if not valid_relative(name) or name == MANIFEST:
+        if not valid_relative(name) or name in (MANIFEST, LEGACY_MANIFEST):
             raise OutputError(f"{escaped(folder)}: slmpcgen would write the invalid file name "
                               f"{escaped(name)}")
     if len(set(names)) != len(names):
         twice = sorted({n for n in names if names.count(n) > 1})
         raise OutputError(f"{escaped(folder)}: slmpcgen would write {twice[0]} twice")
-    new = manifest_of(staged, names)
+    new = Manifest(manifest_of(staged, names).entries, tuple(record))
     target = _absolute(folder)
     try:
         os.mkdir(target)
@@ -224,6 +254,8 @@ def install(staged: Path, folder: Path, files: Sequence[str]) -> Installed:
             _put(fd, staged / name, name, folder)
         removed = _remove(fd, stale, folder)
         _write_manifest(fd, staged, new, folder)
+        if _existing(fd, LEGACY_MANIFEST, folder):  # replaced by the new manifest
+            _remove(fd, [LEGACY_MANIFEST], folder)
     finally:
         os.close(fd)  # releases the lock
     return Installed(folder, tuple(folder / n for n in names), tuple(folder / n for n in removed))
@@ -278,22 +310,24 @@ def _lock(fd: int, folder: Path) -> None:
 def _read_manifest(fd: int, folder: Path) -> Manifest | None:
     """The folder's manifest; ``None`` when it has none and is empty; refused when it has none
     and holds anything."""
-    try:
-        info = os.stat(MANIFEST, dir_fd=fd, follow_symlinks=False)
-    except FileNotFoundError:
-        if os.listdir(fd):
-            raise OutputError(f"{escaped(folder)}: not empty and not written by slmpcgen build "
-                              f"(no {MANIFEST}); choose an empty folder") from None
-        return None
-    if stat.S_ISLNK(info.st_mode):
-        raise _link_error(folder, MANIFEST)
-    if not stat.S_ISREG(info.st_mode):
-        raise OutputError(f"{escaped(folder)}: {MANIFEST} is not a file")
-    try:
-        data = _read(fd, MANIFEST)
-    except OSError as exc:
-        raise OutputError(f"{escaped(folder)}: cannot read {MANIFEST} ({exc.strerror})") from None
-    return parse_manifest(data.decode("utf-8", errors="replace"), folder)
+    for name, parse in ((MANIFEST, parse_manifest), (LEGACY_MANIFEST, parse_legacy_manifest)):
+        try:
+            info = os.stat(name, dir_fd=fd, follow_symlinks=False)
+        except FileNotFoundError:
+            continue
+        if stat.S_ISLNK(info.st_mode):
+            raise _link_error(folder, name)
+        if not stat.S_ISREG(info.st_mode):
+            raise OutputError(f"{escaped(folder)}: {name} is not a file")
+        try:
+            data = _read(fd, name)
+        except OSError as exc:
+            raise OutputError(f"{escaped(folder)}: cannot read {name} ({exc.strerror})") from None
+        return parse(data.decode("utf-8", errors="replace"), folder)
+    if os.listdir(fd):
+        raise OutputError(f"{escaped(folder)}: not empty and not written by slmpcgen build "
+                          f"(no {MANIFEST}); choose an empty folder")
+    return None
 
 
 def _read(fd: int, name: str) -> bytes:

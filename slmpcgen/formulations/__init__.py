@@ -1,2 +1,3 @@
-"""QP formulations: the row layout shared by all, and the numpy reference of each (condensed,
-condensed LTV)."""
+"""QP formulations: the row layout every one shares (:mod:`.layout`), the stages as data
+(:mod:`.stages`), the interface (:mod:`.base`), one module per formulation with its numpy
+reference (:mod:`.condensed`, :mod:`.condensed_ltv`), and their table (:mod:`.registry`)."""

@@ -151,10 +151,6 @@ import numpy as np
 from slmpcgen.errors import SimulationError
 from slmpcgen.formulations.condensed import (
     USABLE,
-    CondensedQP,
-    Discretization,
-    Linearization,
-    Prediction,
     ReferenceController,
     check_qp_finite,
     check_step_inputs,
@@ -163,6 +159,7 @@ from slmpcgen.formulations.condensed import (
     soften,
 )
 from slmpcgen.formulations.layout import Array, QpLayout, make_layout
+from slmpcgen.formulations.stages import CondensedQP, Discretization, Linearization, Prediction
 from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.spec import ModelSpec, SolverSettings
 from slmpcgen.model.symbolic import build_symbolic

@@ -33,12 +33,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
+from slmpcgen.arrays import Array as Array
+from slmpcgen.arrays import Mask
 from slmpcgen.model.spec import ModelSpec
-
-Array = NDArray[np.float64]
-Mask = NDArray[np.bool_]
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 from slmpcgen.codegen.creal import PRECISIONS, Real
 from slmpcgen.errors import ExpressionError, ModelFileError
@@ -66,14 +66,19 @@ REQUIRED_TOP = ("name", "states", "inputs", "dynamics", "outputs", "mpc")
 MPC_KEYS = ("sample_time", "horizon", "output_weights", "input_rate_weights")
 #: How the horizon is linearized: once at the measured state (the paper's SLMPC) or at every
 #: interval along the shifted previous plan (slmpcgen/formulations/condensed_ltv.py).
-MODES = ("slmpc", "ltv")
+Mode = Literal["slmpc", "ltv"]
+MODES: tuple[Mode, ...] = ("slmpc", "ltv")
+#: What a constraint bounds: a state, a definition or an output.
+ConstraintKind = Literal["state", "definition", "output"]
+#: The model file's ``codegen.precision`` (the C type of each: :data:`PRECISIONS`).
+Precision = Literal["double", "float32"]
 SOLVER_KEYS = ("backend", "max_iter", "eps_abs", "eps_rel")
 CODEGEN_KEYS = ("precision",)
 SOFT_CONSTRAINT_KEYS = ("bounds", "soft")
 SOFT_KEYS = ("linear", "quadratic")
-#: QP solvers the generated controller can use (see slmpcgen.codegen.emit.BACKENDS).
-Backend = Literal["osqp", "active_set"]
-BACKEND_NAMES: tuple[Backend, ...] = ("osqp", "active_set")
+#: A QP solver backend's name (``solver.backend``): one registered in
+#: :data:`slmpcgen.backends.registry.BACKENDS`, checked when the model file is read.
+Backend = str
 DEFAULT_BACKEND: Backend = "active_set"
 SIMULATION_KEYS = ("initial_state", "initial_input")
 MASS_KEYS = ("states", "matrix")
@@ -110,7 +115,7 @@ class Constraint:
     """A bound on a state, a definition or an output over the predicted horizon."""
 
     name: str
-    kind: str  # "state" | "definition" | "output"
+    kind: ConstraintKind
     bound: Bound
     soft: SoftPenalty | None = None  # None: a hard constraint
 
@@ -123,7 +128,7 @@ class MpcSettings:
     horizon: int
     output_weights: tuple[float, ...]
     input_rate_weights: tuple[float, ...]
-    mode: str = "slmpc"  # one of MODES
+    mode: Mode = "slmpc"
 
 
 @dataclass(frozen=True)
@@ -140,7 +145,7 @@ class SolverSettings:
 class CodegenSettings:
     """What the generated C looks like: its floating type (``double`` or ``float32``)."""
 
-    precision: str = "double"
+    precision: Precision = "double"
 
     @property
     def real(self) -> Real:
@@ -351,9 +356,10 @@ class _Validator:
         """Refuse a model name that would give two files of its generated folder one name
         (``example_main``: its ``.c`` is the example's), for any backend and mode; the names
         are :func:`slmpcgen.codegen.emit.output_file_names`', compared case folded."""
+        from slmpcgen.backends.registry import BACKENDS  # backends import this module
         from slmpcgen.codegen.emit import output_file_names  # emit imports this module
 
-        for backend in BACKEND_NAMES:
+        for backend in BACKENDS:
             seen: dict[str, str] = {}
             for file in output_file_names(name, backend):
                 if file.casefold() in seen:
@@ -362,15 +368,16 @@ class _Validator:
                                     "another name")
                 seen[file.casefold()] = file
 
-    def osqp_clash(self, name: str) -> None:
-        """Refuse, for backend ``osqp``, a model name whose C symbols ``<name>_*`` look like
-        one of OSQP's functions (``c``: ``c_strcpy``); emit checks an overriding ``--backend
-        osqp`` the same way, before writing anything."""
-        from slmpcgen.backends.osqp import clash_reason, name_clash  # it imports this module
+    def backend_refusal(self, spec: ModelSpec) -> None:
+        """Refuse a model its backend cannot serve (backend ``osqp``: a name whose C symbols
+        ``<name>_*`` look like one of OSQP's functions, ``c``: ``c_strcpy``); emit checks an
+        overriding ``--backend`` the same way, before writing anything."""
+        from slmpcgen.backends.registry import backend  # backends import this module
+        from slmpcgen.formulations.layout import make_layout  # layout imports this module
 
-        symbol = name_clash(name)
-        if symbol is not None:
-            raise self.fail("name", clash_reason(name, symbol))
+        refusal = backend(spec.solver.backend).refuse(spec, make_layout(spec))
+        if refusal is not None:
+            raise self.fail(*refusal)
 
     # -- sections -------------------------------------------------------------------------------
 
@@ -411,8 +418,6 @@ class _Validator:
         input_bounds = self.input_bounds(top.get("input_bounds"), inputs)
         mpc = self.mpc(top["mpc"], len(outputs), len(inputs))
         solver = self.solver(top.get("solver"))
-        if solver.backend == "osqp":
-            self.osqp_clash(name)
         codegen = self.codegen(top.get("codegen"))
         simulation = self.simulation(top.get("simulation"), len(states), len(inputs),
                                      parameters)
@@ -424,6 +429,7 @@ class _Validator:
             codegen=codegen)
         self.model_size(spec)
         self.qp_size(spec)
+        self.backend_refusal(spec)
         return spec
 
     # -- size bounds (slmpcgen/limits.py), from the sizes alone: before any heavy work ---------
@@ -472,6 +478,7 @@ class _Validator:
     def qp_size(self, spec: ModelSpec) -> None:
         """The condensed QP's dense arrays, then the generated workspace (largest over the
         backends and modes), from the sizes: before anything allocates them."""
+        from slmpcgen.backends.registry import BACKENDS  # backends import this module
         from slmpcgen.codegen.emit import workspace_bytes  # emit imports this module
         from slmpcgen.formulations.layout import make_layout  # layout imports this module
 
@@ -486,7 +493,7 @@ class _Validator:
                             f"more than the bound {mib(LIMITS.qp_dense_bytes)}: shorten the "
                             "horizon or use fewer inputs or constraints")
         workspace = max(workspace_bytes(spec, layout, "double", backend, mode)
-                        for backend in BACKEND_NAMES for mode in MODES)
+                        for backend in BACKENDS for mode in MODES)
         if workspace > LIMITS.workspace_bytes:
             raise self.fail("mpc.horizon", f"the generated workspace would need "
                             f"{mib(workspace)} of static RAM (in double, the largest over "
@@ -598,6 +605,7 @@ class _Validator:
         out = []
         for key, raw in section.items():
             where = f"constraints.{key}"
+            kind: ConstraintKind
             if key in states:
                 kind = "state"
             elif key in definitions:
@@ -682,10 +690,12 @@ class _Validator:
         section = self.mapping(value, "solver")
         self.keys(section, "solver", SOLVER_KEYS)
         defaults = SolverSettings()
+        from slmpcgen.backends.registry import BACKENDS  # backends import this module
+
         backend = section.get("backend", defaults.backend)
-        if backend not in BACKEND_NAMES:
+        if not isinstance(backend, str) or backend not in BACKENDS:
             raise self.fail("solver.backend", f"unknown backend {backend!r} (allowed: "
-                            f"{', '.join(BACKEND_NAMES)})")
+                            f"{', '.join(BACKENDS)})")
         return SolverSettings(
             backend=backend,
             max_iter=self.integer(section.get("max_iter", defaults.max_iter),
@@ -703,7 +713,7 @@ class _Validator:
         if not isinstance(precision, str) or precision not in PRECISIONS:
             raise self.fail("codegen.precision", f"unknown precision {precision!r} (allowed: "
                             f"{', '.join(PRECISIONS)})")
-        return CodegenSettings(precision=precision)
+        return CodegenSettings(precision=cast(Precision, precision))
 
     def simulation(self, value: Any, nx: int, nu: int,
                    parameters: tuple[tuple[str, float], ...]) -> SimulationSettings:

@@ -1,6 +1,6 @@
 """Cross-compile a generated folder for a Cortex-M4F and measure it with ``arm-none-eabi-size``.
 
-Every C source of the folder (:func:`slmpcgen.codegen.emit.folder_sources`: ours with the strict
+Every C source of the folder (:func:`slmpcgen.codegen.manifest.folder_sources`: ours with the strict
 flags,
 OSQP's with the same flags and its per-file silencers) is compiled to an object with
 ``arm-none-eabi-gcc`` for a Cortex-M4 with its single-precision FPU (hard-float ABI), in
@@ -22,8 +22,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-from slmpcgen.backends.osqp import OSQP_INCLUDES
-from slmpcgen.codegen.emit import folder_sources
+from slmpcgen.codegen.manifest import folder_sources, read_build
 from slmpcgen.errors import SlmpcgenError
 
 #: The GNU Arm Embedded tools: ``<prefix>gcc``, ``<prefix>size``, ``<prefix>ar``, ``<prefix>nm``.
@@ -89,8 +88,9 @@ def find_compiler() -> str | None:
 
 
 def include_flags(folder: Path) -> tuple[str, ...]:
-    """``-I`` flags of a generated folder (its own headers and OSQP's)."""
-    return (f"-I{folder}", *(f"-I{folder / inc}" for inc in OSQP_INCLUDES))
+    """``-I`` flags of a generated folder (its own headers and its vendor's), from its
+    manifest."""
+    return tuple(f"-I{path}" for path in read_build(folder).include_paths())
 
 
 def _run(command: Sequence[str]) -> str:

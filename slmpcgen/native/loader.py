@@ -15,12 +15,13 @@ from typing import Any
 
 import numpy as np
 
-from slmpcgen.backends.osqp import OSQP_INCLUDES
+from slmpcgen.arrays import Array
+from slmpcgen.backends.base import ConstraintAccess
+from slmpcgen.backends.registry import backend as backend_of
 from slmpcgen.codegen.creal import Real
-from slmpcgen.codegen.emit import folder_backend, folder_sources
+from slmpcgen.codegen.manifest import read_build
 from slmpcgen.errors import BuildError
-from slmpcgen.formulations.condensed import CondensedQP, Discretization, Linearization
-from slmpcgen.formulations.layout import Array
+from slmpcgen.formulations.stages import CondensedQP, Discretization, Linearization
 from slmpcgen.limits import MAX_GENERATED_FILE_BYTES
 from slmpcgen.model.spec import Backend
 from slmpcgen.model.yamlio import read_limited
@@ -62,15 +63,20 @@ class GeneratedController:
         match = _API.search(raw.decode("utf-8", errors="replace"))
         if match is None:
             raise BuildError(f"{headers[0]}: no slmpcgen:api-begin/api-end section")
-        self.backend: Backend = folder_backend(folder, prefix)
-        found = folder_sources(folder, prefix)
+        built = read_build(folder)
+        if built.prefix != prefix:
+            raise BuildError(f"{folder}: its manifest is that of {built.prefix}, not {prefix}")
+        self.backend: Backend = built.backend
+        #: How the C's constraint matrix is read back (the backend's, from the registry).
+        self.constraint_access = backend_of(built.backend).constraint_access
+        found = built.source_paths()
         sources = [path for path, _ in found]
         quiet = {path: flags.split() for path, flags in found if flags}
         # Fields only C needs (the solver's work struct) are left to the compiler: "...;".
         cdef = re.sub(r"/\* slmpcgen:opaque-begin.*?slmpcgen:opaque-end \*/", "...;",
                       match.group(1), flags=re.S)
         self.c: LoadedC = load_c(cdef, sources,
-                                 [folder, *(folder / d for d in OSQP_INCLUDES)], build_dir,
+                                 list(built.include_paths()), build_dir,
                                  DEFAULT_COMPILE_ARGS, headers=[headers[0].name],
                                  source_flags=quiet)
         lib = self.c.lib
@@ -178,9 +184,7 @@ class GeneratedController:
         once, which moves the C's OSQP on by one solve)."""
         xb, _ = self._in(x, self.nx)
         rb, _ = self._in(preview, self.horizon * self.ny)
-        code = self._fn("condense")(self.ws, xb, rb)
-        if self.ltv:
-            self._check(int(code), "condense")
+        self._check(int(self._fn("condense")(self.ws, xb, rb)), "condense")
         P = np.zeros(p_mask.shape)
         P.T[p_mask.T] = self._ws("P_x", int(p_mask.sum()))
         P = P + np.triu(P, 1).T
@@ -192,15 +196,21 @@ class GeneratedController:
         """The constraint matrix of the QP in the workspace (after ``<name>_condense``) as the
         C's solver is given it, never rebuilt here.
 
-        ``active_set``: A is an operator over the condensing's blocks (never stored); its rows
-        are read through ``<name>_qp_a_row``, the row function the solver calls.
-        ``osqp``: A's CSC values ``ws->A_x``, which ``<name>_solve`` writes from the blocks
-        before handing the QP to OSQP, so the solve is run (its result is left in the
-        workspace: a C step overwrites it) and ``A_x`` expanded with ``a_mask``.
+        By the backend's :class:`~slmpcgen.backends.base.ConstraintAccess`: ``OPERATOR``
+        (``active_set``): A is an operator over the condensing's blocks (never stored); its
+        rows are read through ``<name>_qp_a_row``, the row function the solver calls.
+        ``CSC_AFTER_SOLVE`` (``osqp``): A's CSC values ``ws->A_x``, which ``<name>_solve``
+        writes from the blocks before handing the QP to OSQP, so the solve is run (its result
+        is left in the workspace: a C step overwrites it) and ``A_x`` expanded with
+        ``a_mask``. ``NONE``: a backend of QPs without rows (an empty A).
         """
         shape = tuple(a_mask.shape)
         A = np.zeros(shape)
-        if self.backend == "osqp":
+        if self.constraint_access is ConstraintAccess.NONE or shape[0] == 0:
+            if shape[0]:
+                raise BuildError(f"the {self.backend!r} backend exposes no constraint matrix")
+            return A
+        if self.constraint_access is ConstraintAccess.CSC_AFTER_SOLVE:
             self._fn("solve")(self.ws)  # its status is that of the solver stage, not this one
             A.T[a_mask.T] = self._ws("A_x", int(a_mask.sum()))
             return A

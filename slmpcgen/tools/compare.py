@@ -32,6 +32,7 @@ import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -40,7 +41,7 @@ from slmpcgen.errors import SlmpcgenError
 from slmpcgen.formulations.layout import Array
 from slmpcgen.model import expr as ex
 from slmpcgen.model.numeric import NumericModel
-from slmpcgen.model.spec import ModelSpec, load_spec
+from slmpcgen.model.spec import Mode, ModelSpec, load_spec
 from slmpcgen.model.symbolic import build_symbolic
 from slmpcgen.native.loader import GeneratedController
 from slmpcgen.tools.casadi_model import INSTALL_HINT, import_casadi
@@ -177,7 +178,7 @@ def _make(key: str, spec: ModelSpec, tmp: Path) -> Controller:
 
         return NmpcController(spec)
     folder = tmp / key / spec.name
-    generate(spec, folder, mode=key)
+    generate(spec, folder, mode=cast(Mode, key))
     return GeneratedController(folder, tmp / key / "build")
 
 

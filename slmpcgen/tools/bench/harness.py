@@ -27,21 +27,13 @@ import osqp
 import scipy
 
 from slmpcgen import __version__
-from slmpcgen.backends.osqp import OSQP_INCLUDES, _static_bytes
 from slmpcgen.codegen.creal import Real
-from slmpcgen.codegen.emit import (
-    folder_backend,
-    folder_mode,
-    folder_real,
-    folder_sources,
-    workspace_bytes,
-)
+from slmpcgen.codegen.manifest import BuildRecord, mismatch, read_build
+from slmpcgen.codegen.templates import render
 from slmpcgen.errors import BuildError
-from slmpcgen.formulations.layout import Array, QpLayout
+from slmpcgen.formulations.layout import Array
 from slmpcgen.limits import MAX_GENERATED_FILE_BYTES
-from slmpcgen.model.spec import Backend, ModelSpec
-from slmpcgen.model.yamlio import read_limited
-from slmpcgen.native.cbuild import render
+from slmpcgen.model.spec import Backend, Mode, ModelSpec
 from slmpcgen.tools.bench.errors import BenchError
 
 #: The stages of ``<p>_step``, in the order the harness times them.
@@ -103,64 +95,46 @@ class Machine:
 
 
 # --------------------------------------------------------------------------- the folder's build
-# The only code of the benchmark that reads what a generated folder was built with (the
-# header's declarations, the OSQP workspace's arrays): everything else asks a FolderBuild.
+# What a generated folder was built with comes from its manifest (slmpcgen.json) alone:
+# everything else of the benchmark asks a FolderBuild.
 
 
 @dataclass(frozen=True)
 class FolderBuild:
     """What the generated folder ``folder`` of the controller ``prefix`` was built with, read
-    anew from its files at each call."""
+    anew from its manifest at each call (:func:`slmpcgen.codegen.manifest.read_build`)."""
 
     folder: Path
     prefix: str
 
-    @property
-    def header(self) -> Path:
-        """The controller's header ``<prefix>.h``."""
-        return self.folder / f"{self.prefix}.h"
-
-    @property
-    def osqp_workspace(self) -> Path:
-        """OSQP's generated workspace (there when the backend is ``osqp``)."""
-        return self.folder / "osqp" / f"{self.prefix}_osqp_workspace.c"
-
-    def from_model(self, spec: ModelSpec) -> bool:
-        """Whether the header was generated from this very model file (its sha256).
-
-        Raises
-        ------
-        BenchError
-            The header cannot be read or is too large for a generated file.
-        """
-        header = self.header
-        raw = read_limited(header, MAX_GENERATED_FILE_BYTES, "a file of a generated folder",
-                           lambda reason: BenchError(f"{header}: {reason}"))
-        return f"sha256 {spec.sha256}".encode() in raw
+    def record(self) -> BuildRecord:
+        built = read_build(self.folder)
+        if built.prefix != self.prefix:
+            raise BenchError(f"{self.folder}: holds the controller {built.prefix}, not "
+                             f"{self.prefix}")
+        return built
 
     def backend(self) -> Backend:
-        """The solver backend declared in the header."""
-        return folder_backend(self.folder, self.prefix)
+        return self.record().backend
 
     def real(self) -> Real:
-        """The floating type of the header's ``<prefix>_real``."""
-        return folder_real(self.folder, self.prefix)
+        return self.record().real
 
-    def mode(self) -> str:
-        """The mode (``slmpc`` or ``ltv``) declared in the header."""
-        return folder_mode(self.folder, self.prefix)
+    def mode(self) -> Mode:
+        return self.record().mode
 
     def sources(self) -> tuple[tuple[Path, str], ...]:
-        """Every C source with its extra flags (OSQP's silencers ...)."""
-        return folder_sources(self.folder, self.prefix)
+        """Every C source with its extra flags (a vendor's silencers ...)."""
+        return self.record().source_paths()
 
-    def ram(self, spec: ModelSpec, layout: QpLayout) -> tuple[int, int]:
-        """The static RAM ``generate`` reports for this folder, from the same functions:
-        bytes of the workspace struct and of OSQP's generated data (0 for other backends)."""
-        used = self.backend()
-        ws_bytes = workspace_bytes(spec, layout, self.real(), used, self.mode())
-        solver_bytes = _static_bytes(self.osqp_workspace, self.real()) if used == "osqp" else 0
-        return ws_bytes, solver_bytes
+    def include_paths(self) -> tuple[Path, ...]:
+        return self.record().include_paths()
+
+    def ram(self) -> tuple[int, int]:
+        """The static RAM ``generate`` reported for this folder: bytes of the workspace struct
+        and of the backend's vendor data (0 for a backend without)."""
+        built = self.record()
+        return built.size("workspace_bytes"), built.size("solver_bytes")
 
 
 # --------------------------------------------------------------------------- the C side
@@ -193,30 +167,23 @@ def _first_line(output: str, fallback: str) -> str:
 
 
 def check_folder(folder: Path, spec: ModelSpec) -> None:
-    """A folder given with ``--generated`` must hold the controller of this very model file.
+    """A folder given with ``--generated`` must hold the controller of this very model file,
+    as generated (the one staleness rule, :func:`slmpcgen.codegen.manifest.mismatch`).
 
     Raises
     ------
     BenchError
-        No ``<name>.h`` or OSQP workspace, or it was generated from another model file (other
-        sha256).
+        The folder is another model's, stale, or a file of it is too large to compile.
     """
     build = FolderBuild(folder, spec.name)
-    header = build.header
-    needed = [header]
-    if header.is_file() and build.backend() == "osqp":
-        needed.append(build.osqp_workspace)
-    for path in needed:
-        if not path.is_file():
-            raise BenchError(f"{folder}: no {path.relative_to(folder)}: not the generated "
-                             f"controller of {Path(spec.file).name}")
-    if not build.from_model(spec):
-        raise BenchError(f"{header}: generated from another version of {Path(spec.file).name} "
-                         f"(regenerate it with slmpcgen build)")
-    for source, _ in build.sources():  # compiled whole by the harness build
-        size = source.stat().st_size if source.is_file() else 0
+    found = mismatch(spec, folder)
+    if found is not None:
+        raise BenchError(found.message)
+    for name, _ in build.record().files:  # sources and headers, compiled by the harness build
+        path = folder / name
+        size = path.stat().st_size if path.is_file() else 0
         if size > MAX_GENERATED_FILE_BYTES:
-            raise BenchError(f"{source}: file is {size} bytes, more than the "
+            raise BenchError(f"{path}: file is {size} bytes, more than the "
                              f"{MAX_GENERATED_FILE_BYTES} a file of a generated folder may have")
 
 
@@ -251,7 +218,7 @@ def build_harness(folder: Path, prefix: str, build_dir: Path,
     main_c = build_dir / "bench_main.c"
     main_c.write_text(harness_source(prefix), encoding="utf-8")
     sources = [(main_c, ""), *FolderBuild(folder, prefix).sources()]
-    includes = [f"-I{folder}", *(f"-I{folder / d}" for d in OSQP_INCLUDES)]
+    includes = [f"-I{path}" for path in FolderBuild(folder, prefix).include_paths()]
     objects = [build_dir / f"{i:02d}_{src.stem}.o" for i, (src, _) in enumerate(sources)]
 
     def compile_one(index: int) -> subprocess.CompletedProcess[str]:

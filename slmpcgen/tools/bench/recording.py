@@ -13,15 +13,18 @@ import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
 from slmpcgen.errors import ReferenceFileError
-from slmpcgen.formulations.condensed import CondensedQP, ReferenceController, StepResult
+from slmpcgen.formulations.condensed import ReferenceController, StepResult
 from slmpcgen.formulations.condensed_ltv import LtvReferenceController, LtvStepResult
 from slmpcgen.formulations.layout import Array
+from slmpcgen.formulations.registry import formulation as formulation_of
+from slmpcgen.formulations.stages import CondensedQP
 from slmpcgen.model.numeric import NumericModel
-from slmpcgen.model.spec import ModelSpec
+from slmpcgen.model.spec import Mode, ModelSpec
 from slmpcgen.tools.bench.errors import BenchError
 from slmpcgen.tools.simulate import Reference, initial_conditions, simulate
 
@@ -159,15 +162,15 @@ def closed_loop_qps(spec: ModelSpec, model: NumericModel,
 
 
 def reference_controller(spec: ModelSpec, model: NumericModel,
-                         mode: str = "slmpc") -> ReferenceController | LtvReferenceController:
-    """The numpy reference of the generated controller's mode."""
-    if mode == "ltv":
-        return LtvReferenceController(spec, model=model)
-    return ReferenceController(spec, model=model)
+                         mode: Mode = "slmpc") -> ReferenceController | LtvReferenceController:
+    """The numpy reference of the generated controller's formulation (the recording reads
+    its steps' QPs, which both formulations' references give)."""
+    return cast(ReferenceController | LtvReferenceController,
+                formulation_of(mode).reference(spec, model))
 
 
 def record(spec: ModelSpec, model: NumericModel, reference: Reference, repeat: int = 1,
-           progress: Progress | None = None, mode: str = "slmpc") -> Recording:
+           progress: Progress | None = None, mode: Mode = "slmpc") -> Recording:
     """Run the reference closed loop on ``reference`` and record every step, then replay the
     recorded steps ``repeat - 1`` times through a fresh reference controller for more timings.
 
@@ -201,7 +204,7 @@ def record(spec: ModelSpec, model: NumericModel, reference: Reference, repeat: i
 
 
 def replay_reference(spec: ModelSpec, model: NumericModel, recording: Recording,
-                     mode: str = "slmpc") -> Array:
+                     mode: Mode = "slmpc") -> Array:
     """Time the reference controller on the recorded steps (previous input set each step, the
     OSQP warm start carried over as in the closed loop).
 

@@ -10,9 +10,8 @@ from pathlib import Path
 
 from slmpcgen.codegen.creal import PRECISION_OF, Real
 from slmpcgen.codegen.emit import generate
-from slmpcgen.formulations.layout import make_layout
 from slmpcgen.model.numeric import NumericModel
-from slmpcgen.model.spec import Backend, load_spec
+from slmpcgen.model.spec import Backend, Mode, load_spec
 from slmpcgen.model.symbolic import build_symbolic
 from slmpcgen.tools.bench.errors import BenchError
 from slmpcgen.tools.bench.harness import (
@@ -37,7 +36,7 @@ from slmpcgen.tools.simulate import load_reference
 def run_bench(model_file: str | Path, reference_file: str | Path | None = None,
               steps: int | None = None, repeat: int = 3, generated: str | Path | None = None,
               progress: Progress | None = None, backend: Backend | None = None,
-              real: Real | None = None, mode: str | None = None) -> BenchResult:
+              real: Real | None = None, mode: Mode | None = None) -> BenchResult:
     """Measure the generated C controller of ``model_file`` against the reference controller.
 
     Parameters
@@ -83,14 +82,13 @@ def run_bench(model_file: str | Path, reference_file: str | Path | None = None,
     chosen = (FolderBuild(folder, spec.name).mode() if folder is not None
               else (mode or spec.mpc.mode))
     recording = record(spec, numeric, reference, repeat, progress, chosen)
-    layout = make_layout(spec)
     with tempfile.TemporaryDirectory(prefix="slmpcgen-bench-") as tmp:
         if folder is None:
             folder = Path(tmp) / spec.name
             made = generate(spec, folder, real=real, backend=backend, mode=mode)
             ws_bytes, solver_bytes = made.workspace_bytes, made.solver_bytes
-        else:  # the numbers generate reports, from the same functions
-            ws_bytes, solver_bytes = FolderBuild(folder, spec.name).ram(spec, layout)
+        else:  # the numbers generate reported, from the folder's manifest
+            ws_bytes, solver_bytes = FolderBuild(folder, spec.name).ram()
         exe = build_harness(folder, spec.name, Path(tmp) / "build", cc)
         data = Path(tmp) / "recording.bin"
         write_recording(data, recording)

@@ -61,7 +61,7 @@ from slmpcgen.tools.validate.points import (
     sample_points,
 )
 from slmpcgen.tools.validate.report import Report, format_report, validate_model
-from slmpcgen.tools.validate.subject import Subject, folder_mismatch, folder_stamps
+from slmpcgen.tools.validate.subject import Subject, folder_mismatch
 from slmpcgen.tools.validate.tolerance import (
     STAGES,
     TOLERANCES,
@@ -93,7 +93,6 @@ __all__ = [
     "check_solver",
     "feasibility_margin",
     "folder_mismatch",
-    "folder_stamps",
     "format_report",
     "load_spec",
     "model_box",

@@ -8,18 +8,16 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from functools import partial
 from typing import Any, TypeVar
 
 import numpy as np
 
-from slmpcgen.formulations.condensed import (
-    OSQP_INFTY,
-    CondensedQP,
-    Discretization,
-    discretize,
-    linearize,
-)
+from slmpcgen.backends.base import ConstraintAccess
+from slmpcgen.backends.registry import backend as backend_of
+from slmpcgen.formulations.condensed import OSQP_INFTY, discretize, linearize
 from slmpcgen.formulations.layout import Array, QpLayout
+from slmpcgen.formulations.stages import CondensedQP, Discretization
 from slmpcgen.model.spec import ModelSpec
 from slmpcgen.tools.simulate import initial_conditions
 from slmpcgen.tools.validate import solvers
@@ -345,15 +343,18 @@ def check_discretization(subject: Subject, points: Sequence[Point],
 
 def _c_qp(subject: Subject, p: Point) -> CondensedQP:
     """The C's QP at the point: linearize, discretize and condense, as the step does, with A
-    read from the C (:meth:`~slmpcgen.native.loader.GeneratedController.constraint_matrix`). For the
-    ``osqp`` backend that runs the C's solve once, so the mirror
-    (:func:`~slmpcgen.tools.validate.solvers.mirror`) is given the same QP to follow it."""
+    read from the C (:meth:`~slmpcgen.native.loader.GeneratedController.constraint_matrix`).
+    When reading A runs the C's solve (``CSC_AFTER_SOLVE``: ``osqp``), the backend's reference
+    solver (:func:`~slmpcgen.tools.validate.solvers.reference_solver`) follows the same QP."""
     subject.c.linearize(p.x, p.u)
     subject.c.discretize()
     qp = subject.c.condense(p.x, p.preview, subject.p_mask, subject.a_mask)
-    if subject.c.backend == "osqp" and subject.real == "double" and all(
-            np.all(np.isfinite(getattr(qp, k))) for k in QP_FIELDS):
-        solvers._osqp_solve(subject, qp)
+    if subject.c.constraint_access is ConstraintAccess.CSC_AFTER_SOLVE \
+            and subject.real == "double" \
+            and all(np.all(np.isfinite(getattr(qp, k))) for k in QP_FIELDS):
+        follower = solvers.reference_solver(subject)
+        if follower is not None:
+            follower.follow(qp)
     return qp
 
 
@@ -400,7 +401,7 @@ def check_qp(subject: Subject, points: Sequence[Point], tolerance: float | None 
             worst.array(p.index, name, getattr(ours, name), target,
                         () if own_norms else terms.get(name, ()),
                         infinite_bounds=name in ("l", "u"))
-        if subject.c.backend == "active_set":
+        if subject.c.constraint_access is ConstraintAccess.OPERATOR:
             # the solver's other use of its operator, A x, on the unit vectors
             worst.array(p.index, "A_product", subject.c.constraint_product_matrix(),
                         expected.A)
@@ -464,13 +465,13 @@ def check_solver(subject: Subject, points: Sequence[Point], tolerance: float | N
     (:data:`~slmpcgen.tools.validate.tolerance.TOLERANCES_FLOAT` gives why).
     """
     worst = _start(subject, "solver", tolerance, point_class)
-    backend = subject.c.backend
-    reference = (solvers._float_solve if subject.real == "float" else
-                 solvers.SOLVER_REFERENCES.get(backend))
-    if reference is None:
+    backend = backend_of(subject.c.backend)
+    own = solvers.reference_solver(subject)
+    if own is None:
         return StageCheck("solver", point_class, 0, 0.0, 0.0, worst.tolerance, False, -1, "",
-                          skipped=f"the {backend!r} backend has no reference solver "
-                          f"here (known: {', '.join(solvers.SOLVER_REFERENCES)})")
+                          skipped=f"the {backend.name!r} backend has no reference solver")
+    reference = (partial(solvers.float_solve, subject) if subject.real == "float"
+                 else own.solve)
     wanted_count = len(points) if count is None else count
     margin = FEASIBILITY_MARGIN[subject.real]
     layout = subject.layout
@@ -498,11 +499,12 @@ def check_solver(subject: Subject, points: Sequence[Point], tolerance: float | N
         if qp is None:
             continue
         worst.c_call(p, subject.c.reset, p.u)
-        said, wanted, iterations, du = reference(subject, qp)
+        found = reference(qp)
+        said, wanted, iterations, du = found.said, found.status, found.iterations, found.du
         ours = subject.c.step(p.x, p.preview)
         worst.points += 1
         worst.statuses.append(ours.status)
-        if subject.real == "float" and backend == "osqp" and wanted == "solved":
+        if subject.real == "float" and backend.float_may_stop_early and wanted == "solved":
             wanted = ours.status if ours.status == "warn_not_solved" else wanted  # see below
         if ours.status.startswith("err"):
             same = (f": {SAME_ALGORITHM_FAILS}" if wanted == ours.status else "")
@@ -516,7 +518,7 @@ def check_solver(subject: Subject, points: Sequence[Point], tolerance: float | N
         # one is kept is a tie that the summation order decides; found by the property tests,
         # 1-3 iterations apart with the inputs equal to 3e-14), so there the inputs decide; in
         # float rounding decides more ties, so iterations are not compared.
-        exact = backend == "osqp" and subject.real == "double"
+        exact = backend.exact_iterations and subject.real == "double"
         if exact and ours.iterations != iterations and not ours.status == wanted == "err_solver":
             worst.problems.append(f"point {p.index}: {ours.iterations} iterations in C, "
                                   f"{iterations} in {said.split(':')[0]}")

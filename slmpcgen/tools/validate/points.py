@@ -8,8 +8,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from slmpcgen.formulations.condensed import OSQP_INFTY, CondensedQP
+from slmpcgen.formulations.condensed import OSQP_INFTY
 from slmpcgen.formulations.layout import Array
+from slmpcgen.formulations.stages import CondensedQP
 from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.spec import ModelSpec
 from slmpcgen.tools.simulate import initial_conditions

@@ -12,13 +12,14 @@ from pathlib import Path
 
 from slmpcgen.codegen.creal import Real
 from slmpcgen.codegen.emit import generate
+from slmpcgen.codegen.manifest import Mismatch
 from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.spec import ModelSpec, load_spec
 from slmpcgen.model.symbolic import build_symbolic
 from slmpcgen.native.loader import GeneratedController
 from slmpcgen.tools.validate.checks import StageCheck, run_all
 from slmpcgen.tools.validate.points import DEFAULT_POINTS, DEFAULT_SEED
-from slmpcgen.tools.validate.subject import Mismatch, Subject, folder_mismatch
+from slmpcgen.tools.validate.subject import Subject, folder_mismatch
 from slmpcgen.tools.validate.tolerance import (
     ValidationUsageError,
     parse_tolerances,
@@ -92,7 +93,7 @@ def format_report(report: Report) -> str:
     spec = report.spec
     where = ("built into a temporary folder" if not report.folder else
              f"{report.folder}/" if report.mismatch is not None else
-             f"{report.folder}/ (stamped with the model file's sha256)")
+             f"{report.folder}/ (its manifest names the model file's sha256)")
     lines = [f"validate {spec.name}: {spec.file} (sha256 {spec.sha256[:16]})",
              f"generated C: {where}"]
     if report.mismatch is not None:

@@ -1,0 +1,97 @@
+"""Solver backend "active_set": the condensed QP by the dense dual active-set method of
+Goldfarb and Idnani, hot-started from the previous step's active set.
+
+Its C is ``active_set_solver.c.j2`` (the constraint matrix as an operator over the
+formulation's blocks, never stored) and the solver proper ``qp_dense.{h,c}.j2``, whose numpy
+twin, step for step, is :mod:`slmpcgen.backends.qp_dense`; the twin is also the reference
+solver ``slmpcgen validate`` compares the C with.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+from slmpcgen.backends.base import (
+    BackendBuild,
+    ConstraintAccess,
+    OutputFile,
+    ReferenceSolution,
+    SolverBackend,
+)
+from slmpcgen.backends.qp_dense import QP_DENSE_FILES, QpStatus, qp_dense_context, solve_qp_dual
+from slmpcgen.codegen.creal import Real
+from slmpcgen.codegen.workspace import Member, ints, reals
+from slmpcgen.formulations.layout import QpLayout
+from slmpcgen.formulations.stages import CondensedQP
+from slmpcgen.model.spec import ModelSpec
+from slmpcgen.model.symbolic import SymbolicModel
+
+#: The C status a twin's outcome implies.
+_STATUS = {QpStatus.OK: "solved", QpStatus.MAX_ITER: "warn_not_solved"}
+
+
+@dataclass(frozen=True)
+class TwinSolver:
+    """The numpy twin of the C solver, cold-started on every QP (as after ``<p>_init``: the
+    solver stage resets the C before each step it compares)."""
+
+    max_iter: int
+
+    def solve(self, qp: CondensedQP) -> ReferenceSolution:
+        twin = solve_qp_dual(qp.P, qp.q, qp.A, qp.l, qp.u, max_iter=self.max_iter)
+        return ReferenceSolution(f"the numpy twin: {twin.status.name.lower()}",
+                                 _STATUS.get(twin.status, "err_solver"), twin.iterations, twin.x)
+
+    def follow(self, qp: CondensedQP) -> None:
+        """Cold-started: nothing to follow."""
+
+
+def qp_work_bytes(n: int, m: int, real_bytes: int) -> int:
+    """sizeof of the active-set solver's work struct (see qp_dense.h), padding included."""
+    reals_count = n * (n + 1) // 2 + 6 * n + 2 * max(m, 1)
+    size = reals_count * real_bytes + (2 * n + 1) * 4 + max(m, 1)
+    return -(-size // real_bytes) * real_bytes
+
+
+@dataclass(frozen=True)
+class ActiveSetBackend(SolverBackend):
+    """The ``active_set`` backend (see the module docstring)."""
+
+    def members(self, prefix: str, layout: QpLayout) -> tuple[Member, ...]:
+        return reals(prefix, [("P_x", layout.n_var**2, "QP Hessian: packed upper triangle "
+                               "from the condensing, then the solver's n x n array")]) + ints([
+            ("active", layout.n_var, "warm start: the previous active set"),
+            ("n_active", 1, "its size")])
+
+    def context(self, build: BackendBuild) -> Mapping[str, object]:
+        layout = build.layout
+        return qp_dense_context(build.spec.name, build.real, layout.n_var, layout.n_con)
+
+    def reference_solver(self, spec: ModelSpec, model: SymbolicModel,
+                         layout: QpLayout) -> TwinSolver:
+        return TwinSolver(spec.solver.max_iter)
+
+    def includes(self, prefix: str) -> tuple[str, ...]:
+        return (f"{prefix}_qp_dense.h",)
+
+    def opaque_fields(self, prefix: str) -> tuple[tuple[str, str, str], ...]:
+        return ((f"{prefix}_qp_work", "qp", "the active-set solver's work"),)
+
+    def work_bytes(self, layout: QpLayout, real: Real) -> int:
+        return qp_work_bytes(layout.n_var, layout.n_con, 8 if real == "double" else 4)
+
+
+ACTIVE_SET = ActiveSetBackend(
+    name="active_set",
+    summary="the dense dual active-set method of Goldfarb and Idnani, hot-started from the "
+            "previous step's active set",
+    files=(OutputFile("active_set_solver.c.j2", "{p}_solver.c", source=True),
+           *(OutputFile(t, o.replace("{prefix}", "{p}"), source=o.endswith(".c"))
+             for t, o in QP_DENSE_FILES.items())),
+    instances="Every workspace is a controller of its own: a program may hold several.",
+    status_comment="the active-set solver's status of the last solve (0 = solved)",
+    iterations_comment="active-set iterations (additions and drops) of the last solve",
+    constraint_access=ConstraintAccess.OPERATOR,
+    header_template="active_set_api.h.j2",
+)

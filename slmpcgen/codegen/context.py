@@ -1,0 +1,116 @@
+"""The emission context: everything the templates of one controller print, prepared once.
+
+:func:`slmpcgen.codegen.emit.emission_context` builds it from the validated spec, the symbolic
+model, the QP layout, the formulation and the backend; templates receive its fields (and the
+backend's own variables, :attr:`EmissionContext.solver`) as their names, and only loop over
+them and test booleans.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+
+from slmpcgen.codegen.cprint import CFunction
+from slmpcgen.codegen.creal import Real
+from slmpcgen.codegen.templates import PadeRow
+from slmpcgen.codegen.workspace import Member
+
+
+@dataclass(frozen=True)
+class EmissionContext:
+    """What the templates print (see the module docstring). Strings named like C arrays are
+    comma-separated C literals."""
+
+    # -- names, types and the linear-algebra kernels (linalg_context)
+    banner: str
+    prefix: str
+    PREFIX: str
+    real: Real
+    f: str  # the literal suffix of the real type
+    max_n: int
+    header: str
+    source: str
+    pade: tuple[PadeRow, ...]
+    pade_degrees: str
+    pade_last: int
+    # -- sizes
+    nx: int
+    nu: int
+    ny: int
+    ng: int
+    horizon: int
+    n_var: int
+    n_con: int
+    p_nnz: int
+    a_nnz: int
+    nz: int
+    naug: int
+    ns: int
+    ns_dim: int
+    nb: int
+    nb_dim: int
+    n_g_rows: int
+    n_du: int
+    n_soft: int
+    soft_rows: int
+    slack_rows: int
+    n_blocks: int
+    # -- constants
+    infty: str
+    soft_g: str
+    soft_of: str
+    soft_linear: str
+    soft_quadratic: str
+    soft_names: str
+    sample_time: str
+    q_weights: str
+    r_weights: str
+    u_lower: str
+    u_upper: str
+    bounded_index: str
+    bounded_inputs: str
+    g_lower: str
+    g_upper: str
+    g_names: str
+    mass_rows: str
+    mass_names: str
+    max_iter: int
+    example_x0: str
+    example_u0: str
+    example_r: str
+    # -- the model's functions and the header's legend
+    functions: tuple[CFunction, ...]
+    legend: tuple[str, ...]
+    # -- the workspace
+    members: tuple[Member, ...]
+    scratch: tuple[tuple[str, tuple[Member, ...]], ...]
+    opaque_fields: tuple[tuple[str, str, str], ...]
+    # -- the formulation
+    mode: str
+    ltv: bool  # linearized along the plan (the formulation's capability)
+    # -- the backend, as the controller's own files speak of it
+    backend: str
+    backend_summary: str
+    backend_instances: str
+    status_comment: str
+    iterations_comment: str
+    condense_note: str
+    header_template: str | None
+    backend_includes: tuple[str, ...]
+    # -- the build files
+    our_sources: tuple[str, ...]
+    include_dirs: tuple[str, ...]
+    vendor: str
+    vendor_sources: tuple[tuple[str, str], ...]
+    vendor_cmake_flags: tuple[tuple[str, str], ...]  # CMake lists: ;-separated options
+    # -- the backend's own variables, for its templates
+    solver: Mapping[str, object]
+
+    def names(self, backend_template: bool = False) -> dict[str, object]:
+        """The names a template sees: every field, and for a backend's own template also the
+        backend's variables (which take precedence, as its templates are written for them)."""
+        names: dict[str, object] = {f.name: getattr(self, f.name) for f in fields(self)}
+        if backend_template:
+            names.update(self.solver)
+        return names

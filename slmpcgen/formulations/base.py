@@ -1,0 +1,57 @@
+"""What a QP formulation of the generated C is: one frozen interface, implemented once per
+formulation and registered in :data:`slmpcgen.formulations.registry.FORMULATIONS`.
+
+A formulation turns the linearized model into the QP every backend solves: its condensing
+template defines ``<p>_condense(ws, x, r)``, which leaves ``P_x`` (the packed upper triangle),
+``q``, ``l``, ``u`` and the constraint blocks in the workspace, in the row layout of
+:mod:`slmpcgen.formulations.layout`; its numpy reference computes the same QP and closes the
+loop in Python (:mod:`slmpcgen.tools.simulate`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+from slmpcgen.codegen.workspace import Member, ints, reals
+from slmpcgen.formulations.layout import QpLayout
+from slmpcgen.model.numeric import NumericModel
+from slmpcgen.model.spec import Mode, ModelSpec
+
+if TYPE_CHECKING:  # a Protocol of the closed loop: tools depend on formulations, not back
+    from slmpcgen.tools.simulate import Controller
+
+
+@dataclass(frozen=True)
+class Formulation:
+    """One QP formulation (``mpc.mode`` in the model file)."""
+
+    #: ``mpc.mode`` and the ``--mode`` option's value.
+    mode: Mode
+    #: The template of ``<p>_condense.c``.
+    condense_template: str
+    #: The model is linearized on every interval along the shifted previous plan (templates
+    #: test this capability, never a mode's name).
+    along_plan: bool
+    #: The numpy reference controller of this formulation.
+    reference: Callable[[ModelSpec, NumericModel], Controller]
+
+    def blocks(self, horizon: int) -> int:
+        """Output and constraint blocks in ``ybl`` and ``gbl``: one per lag (Toeplitz), or one
+        per step and earlier increment along a plan."""
+        return horizon * (horizon + 1) // 2 if self.along_plan else horizon
+
+    def members(self, prefix: str, layout: QpLayout) -> tuple[Member, ...]:
+        """Its own arrays of the workspace (reals, then ints)."""
+        if not self.along_plan:
+            return ()
+        nx, nu, n = layout.nx, layout.nu, layout.horizon
+        return reals(prefix, [
+            ("plan_u", n * nu, "LTV: the last solution's inputs u_k .. u_{k+N-1}"),
+            ("xbar", n * nx, "LTV: the intervals' operating states"),
+            ("ubar", n * nu, "LTV: the intervals' operating inputs"),
+            ("gamma", n * nx * nu, "LTV: one block row of d x / d du"),
+            ("xfree", n * nx, "LTV: free response x_{k+1..k+N}"),
+            ("tmp", nx * nu, "LTV: one block"),
+        ]) + ints([("plan_warm", 1, "LTV: 1 when plan_u holds a plan")])
