@@ -33,9 +33,11 @@ from typing import Any
 import numpy as np
 import osqp
 
-from slmpcgen.backends.qp_dense import QP_INFTY, render_qp_dense, solve_qp_dual
+from slmpcgen.arrays import Array, Mask
+from slmpcgen.backends.active_set import render_qp_dense
+from slmpcgen.backends.qp_dense import QP_INFTY, solve_qp_dual
 from slmpcgen.formulations.condensed import csc_pattern, csc_values
-from slmpcgen.formulations.layout import Array, Mask, make_layout
+from slmpcgen.formulations.layout import make_layout
 from slmpcgen.formulations.stages import CondensedQP
 from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.spec import load_spec

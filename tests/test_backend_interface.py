@@ -15,10 +15,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import example
+from click.testing import CliRunner
+from conftest import EXAMPLES, example
 from toy_backend import TOY
 
+from slmpcgen.backends.active_set import ActiveSetBackend
 from slmpcgen.backends.registry import BACKENDS, register, unregister
+from slmpcgen.cli import main
 from slmpcgen.codegen.emit import generate
 from slmpcgen.codegen.manifest import read_build
 from slmpcgen.errors import ModelFileError
@@ -136,3 +139,19 @@ def test_build_files_follow_the_backend(backend: str, tmp_path: Path) -> None:
     assert "/*  */" not in texts["cartpole.h"]  # no empty member comment
     subprocess.run(["make", "-s", "-C", str(folder), "libcartpole.a"], check=True,
                    capture_output=True)
+
+
+def test_a_bug_in_a_backend_is_a_traceback_not_a_user_error(
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """Only SlmpcgenError is a one-line user error (exit 2); anything else raised in our code
+    (here a KeyError in a backend's context) propagates: exit 1 with the exception."""
+
+    def broken(self: ActiveSetBackend, build: object) -> dict[str, object]:
+        raise KeyError("a bug of ours")
+
+    monkeypatch.setattr(ActiveSetBackend, "context", broken)
+    result = CliRunner().invoke(main, ["build", str(EXAMPLES / "cartpole.yaml"), "-o",
+                                       str(tmp_path / "out"), "--backend", "active_set"])
+    assert result.exit_code == 1
+    assert isinstance(result.exception, KeyError)
+    assert "error:" not in result.output

@@ -29,9 +29,9 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import nnls
 
 import slmpcgen.tools
+from slmpcgen.arrays import Array
 from slmpcgen.errors import SlmpcgenError
 from slmpcgen.formulations.condensed import ReferenceController
-from slmpcgen.formulations.layout import Array
 from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.spec import ModelSpec
 from slmpcgen.tools.casadi_model import RK4_SUBSTEPS, NmpcUnavailableError, build_casadi

@@ -305,8 +305,8 @@ def test_manifest_records_the_build_and_is_the_one_staleness_rule(tmp_path: Path
     folder = tmp_path / "cartpole"
     made = generate(spec, folder, real="float", backend="osqp", mode="ltv")
     built = read_build(folder)
-    assert (built.prefix, built.backend, built.mode, built.real, built.precision) == (
-        "cartpole", "osqp", "ltv", "float", "float32")
+    assert (built.prefix, built.backend, built.formulation, built.mode, built.real,
+            built.precision) == ("cartpole", "osqp", "condensed_ltv", "ltv", "float", "float32")
     assert built.model_sha256 == spec.sha256
     assert built.size("workspace_bytes") == made.workspace_bytes
     assert built.size("solver_bytes") == made.solver_bytes > 0

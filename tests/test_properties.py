@@ -39,11 +39,11 @@ from hypothesis import HealthCheck, event, given, note, settings
 from hypothesis import strategies as st
 from model_strategies import RandomModel, model_text, random_models
 
+from slmpcgen.arrays import Array
 from slmpcgen.backends.qp_dense import QpStatus, kkt, solve_qp_dual
 from slmpcgen.codegen.emit import generate
 from slmpcgen.errors import ModelFileError, SlmpcgenError
 from slmpcgen.formulations.condensed import OSQP_INFTY
-from slmpcgen.formulations.layout import Array
 from slmpcgen.formulations.stages import CondensedQP
 from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.spec import load_spec

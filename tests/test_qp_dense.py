@@ -15,6 +15,8 @@ import pytest
 import scipy.sparse as sparse
 from conftest import EXAMPLES, compilers, defined_symbols, example
 
+from slmpcgen.arrays import Array
+from slmpcgen.backends.active_set import qp_dense_context, render_qp_dense
 from slmpcgen.backends.qp_dense import (
     QP_INFTY,
     DualQpResult,
@@ -22,11 +24,8 @@ from slmpcgen.backends.qp_dense import (
     decode_side,
     encode_side,
     kkt,
-    qp_dense_context,
-    render_qp_dense,
     solve_qp_dual,
 )
-from slmpcgen.formulations.layout import Array
 from slmpcgen.formulations.stages import CondensedQP
 from slmpcgen.native.cbuild import DEFAULT_COMPILE_ARGS, LoadedC, load_c
 from slmpcgen.tools.bench import closed_loop_qps

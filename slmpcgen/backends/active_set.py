@@ -19,13 +19,20 @@ from slmpcgen.backends.base import (
     ReferenceSolution,
     SolverBackend,
 )
-from slmpcgen.backends.qp_dense import QP_DENSE_FILES, QpStatus, qp_dense_context, solve_qp_dual
-from slmpcgen.codegen.creal import Real
+from slmpcgen.backends.qp_dense import QpStatus, solve_qp_dual
+from slmpcgen.codegen.creal import INFINITY, Real, literal, suffix
+from slmpcgen.codegen.templates import check_prefix_and_real, render
 from slmpcgen.codegen.workspace import Member, ints, reals
 from slmpcgen.formulations.layout import QpLayout
 from slmpcgen.formulations.stages import CondensedQP
 from slmpcgen.model.spec import ModelSpec
 from slmpcgen.model.symbolic import SymbolicModel
+
+#: The C templates and the file each one becomes (``{prefix}`` substituted).
+QP_DENSE_FILES: Mapping[str, str] = {
+    "qp_dense.h.j2": "{prefix}_qp_dense.h",
+    "qp_dense.c.j2": "{prefix}_qp_dense.c",
+}
 
 #: The C status a twin's outcome implies.
 _STATUS = {QpStatus.OK: "solved", QpStatus.MAX_ITER: "warn_not_solved"}
@@ -52,6 +59,51 @@ def qp_work_bytes(n: int, m: int, real_bytes: int) -> int:
     reals_count = n * (n + 1) // 2 + 6 * n + 2 * max(m, 1)
     size = reals_count * real_bytes + (2 * n + 1) * 4 + max(m, 1)
     return -(-size // real_bytes) * real_bytes
+
+
+def qp_dense_context(prefix: str, real: Real, max_n: int,
+                     max_m: int) -> dict[str, object]:
+    """The context of the ``qp_dense`` templates.
+
+    Parameters
+    ----------
+    prefix
+        Lowercase C prefix of every emitted symbol (``vsa`` gives ``vsa_qp_solve``).
+    real
+        The floating type of the generated code.
+    max_n, max_m
+        Largest number of variables (>= 1) and of rows (>= 0): they size the work struct.
+
+    Returns
+    -------
+    dict
+        ``prefix``, ``PREFIX``, ``real``, ``max_n``, ``max_m`` and the file names ``header``
+        and ``source``.
+    """
+    check_prefix_and_real(prefix, real)
+    for name, value, low in (("max_n", max_n, 1), ("max_m", max_m, 0)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise ValueError(f"{name} must be an integer >= {low}, not {value!r}")
+    return {
+        "prefix": prefix,
+        "PREFIX": prefix.upper(),
+        "real": real,
+        "f": suffix(real),
+        "infty": literal(INFINITY[real], real),
+        "max_n": max_n,
+        # A zero-length array is not C99: size the row arrays for at least one row.
+        "max_m": max(max_m, 1),
+        "header": QP_DENSE_FILES["qp_dense.h.j2"].format(prefix=prefix),
+        "source": QP_DENSE_FILES["qp_dense.c.j2"].format(prefix=prefix),
+    }
+
+
+def render_qp_dense(prefix: str, real: Real, max_n: int,
+                    max_m: int) -> dict[str, str]:
+    """The solver's C files as ``{file name: text}`` (arguments: :func:`qp_dense_context`)."""
+    context = qp_dense_context(prefix, real, max_n, max_m)
+    return {out.format(prefix=prefix): render(template, context)
+            for template, out in QP_DENSE_FILES.items()}
 
 
 @dataclass(frozen=True)

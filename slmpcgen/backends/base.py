@@ -126,6 +126,9 @@ class SolverBackend(ABC):
     vendor: str = ""
     #: Include folders of its vendor sources, relative to the generated folder.
     include_dirs: tuple[str, ...] = ()
+    #: Its vendor's header names (without ``.h``): a model named like one is refused, its
+    #: ``<name>.h`` would shadow that header on the include path.
+    headers: frozenset[str] = frozenset()
     #: The sentence the header adds after the condensing's, or "".
     condense_note: str = ""
     #: ``validate``: the reference solver follows the double C iteration for iteration.

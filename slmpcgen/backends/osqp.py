@@ -47,10 +47,9 @@ from slmpcgen.formulations.condensed import (
 )
 from slmpcgen.formulations.layout import QpLayout
 from slmpcgen.formulations.stages import CondensedQP
-from slmpcgen.model.numeric import NumericModel
+from slmpcgen.model.numeric import NumericModel, initial_conditions
 from slmpcgen.model.spec import ModelSpec
 from slmpcgen.model.symbolic import SymbolicModel
-from slmpcgen.tools.simulate import initial_conditions
 
 #: OSQP's C sources in the generated folder and the only warnings each raises under
 #: -std=c99 -Wall -Wextra -pedantic (osqp 1.1): silenced for that file alone. A test compiles
@@ -72,6 +71,15 @@ OSQP_SOURCES: tuple[tuple[str, str], ...] = (
     ("osqp/{p}_osqp_workspace.c", "-Wno-missing-field-initializers"),
 )
 OSQP_INCLUDES = ("osqp", "osqp/inc/public", "osqp/inc/private")
+#: The headers of OSQP's embedded sources (osqp 1.1), which a model's ``<name>.h`` must not
+#: shadow.
+OSQP_HEADERS = frozenset({
+    "algebra_impl", "algebra_matrix", "algebra_vector", "auxil", "csc_math", "csc_utils",
+    "error", "glob_opts", "kkt", "lin_alg", "osqp", "osqp_api_constants",
+    "osqp_api_functions", "osqp_api_types", "osqp_configure", "osqp_export_define",
+    "printing", "profilers", "qdldl", "qdldl_interface", "qdldl_types", "qdldl_version",
+    "scaling", "timing", "types", "util", "version",
+})
 #: OSQP's float build (``use_float``) still has double literals in its sources, which pull
 #: double routines into a single-precision target: this flag makes them float.
 FLOAT_FLAG = "-fsingle-precision-constant"
@@ -340,6 +348,7 @@ OSQP = OsqpBackend(
     constraint_access=ConstraintAccess.CSC_AFTER_SOLVE,
     vendor="OSQP",
     include_dirs=OSQP_INCLUDES,
+    headers=OSQP_HEADERS,
     condense_note="{p}_solve writes A's CSC values ws->A_x\n * from them before it hands the QP "
                   "to OSQP.",
     exact_iterations=True,

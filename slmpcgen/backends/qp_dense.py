@@ -32,8 +32,9 @@ Givens rotations. ``H = V'V`` is factorized from the last variable to the first,
 that the rotations keep) in its products and rotations, which only leaves out exact zeros; this
 module computes the dense products. Here ``J`` is stored transposed (``Jt``, its rows are the
 columns of ``J``), the layout of the C code, so this module can be compared with it step for step:
-:func:`render_qp_dense` renders the C templates ``qp_dense.h.j2`` and ``qp_dense.c.j2``, which
-carry out the same operations in the same order, with the same tolerances and tie-breaks.
+:func:`slmpcgen.backends.active_set.render_qp_dense` renders the C templates ``qp_dense.h.j2``
+and ``qp_dense.c.j2``, which carry out the same operations in the same order, with the same
+tolerances and tie-breaks.
 
 Active set encoding (shared with the C): the upper side of row ``i`` is ``i``, the lower side
 ``-(i + 1)`` (:func:`encode_side`, :func:`decode_side`). An equality row is active on the side
@@ -44,16 +45,14 @@ free.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import IntEnum
 
 import numpy as np
 import scipy.linalg
 
-from slmpcgen.codegen.creal import INFINITY, Real, literal, suffix
-from slmpcgen.codegen.templates import check_prefix_and_real, render
-from slmpcgen.formulations.layout import Array
+from slmpcgen.arrays import Array
 
 #: Bounds at least this large in magnitude are absent (OSQP's and the C solver's infinity).
 QP_INFTY = 1.0e30
@@ -78,13 +77,6 @@ FEAS_TOL = 1024.0 * EPS
 DEP_TOL = math.sqrt(EPS) / 16.0
 #: Default bound on constraint additions plus drops.
 DEFAULT_MAX_ITER = 1000
-
-#: The C templates and the file each one becomes (``{prefix}`` substituted).
-QP_DENSE_FILES: Mapping[str, str] = {
-    "qp_dense.h.j2": "{prefix}_qp_dense.h",
-    "qp_dense.c.j2": "{prefix}_qp_dense.c",
-}
-
 
 class QpStatus(IntEnum):
     """Outcome of a solve; the values are the C status codes.
@@ -502,48 +494,3 @@ def kkt(H: Array, g: Array, A: Array, lb: Array, ub: Array, x: Array, y: Array) 
     stationarity = float(np.max(np.abs(hx + g + aty), initial=0.0)) / denominator
     return KktResiduals(primal=primal, dual_sign=dual_sign, complementarity=complementarity,
                         stationarity=stationarity)
-
-
-def qp_dense_context(prefix: str, real: Real, max_n: int,
-                     max_m: int) -> dict[str, object]:
-    """The context of the ``qp_dense`` templates.
-
-    Parameters
-    ----------
-    prefix
-        Lowercase C prefix of every emitted symbol (``vsa`` gives ``vsa_qp_solve``).
-    real
-        The floating type of the generated code.
-    max_n, max_m
-        Largest number of variables (>= 1) and of rows (>= 0): they size the work struct.
-
-    Returns
-    -------
-    dict
-        ``prefix``, ``PREFIX``, ``real``, ``max_n``, ``max_m`` and the file names ``header``
-        and ``source``.
-    """
-    check_prefix_and_real(prefix, real)
-    for name, value, low in (("max_n", max_n, 1), ("max_m", max_m, 0)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < low:
-            raise ValueError(f"{name} must be an integer >= {low}, not {value!r}")
-    return {
-        "prefix": prefix,
-        "PREFIX": prefix.upper(),
-        "real": real,
-        "f": suffix(real),
-        "infty": literal(INFINITY[real], real),
-        "max_n": max_n,
-        # A zero-length array is not C99: size the row arrays for at least one row.
-        "max_m": max(max_m, 1),
-        "header": QP_DENSE_FILES["qp_dense.h.j2"].format(prefix=prefix),
-        "source": QP_DENSE_FILES["qp_dense.c.j2"].format(prefix=prefix),
-    }
-
-
-def render_qp_dense(prefix: str, real: Real, max_n: int,
-                    max_m: int) -> dict[str, str]:
-    """The solver's C files as ``{file name: text}`` (arguments: :func:`qp_dense_context`)."""
-    context = qp_dense_context(prefix, real, max_n, max_m)
-    return {out.format(prefix=prefix): render(template, context)
-            for template, out in QP_DENSE_FILES.items()}

@@ -51,19 +51,18 @@ from slmpcgen.codegen.workspace import (
 from slmpcgen.errors import ModelFileError
 from slmpcgen.formulations.base import Formulation
 from slmpcgen.formulations.layout import QpLayout, make_layout
+from slmpcgen.formulations.registry import FORMULATIONS
 from slmpcgen.formulations.registry import formulation as formulation_of
-from slmpcgen.model.numeric import NumericModel
+from slmpcgen.model.numeric import NumericModel, initial_conditions
 from slmpcgen.model.spec import Backend, Mode, ModelSpec
 from slmpcgen.model.symbolic import SymbolicModel, build_symbolic
-from slmpcgen.tools.simulate import initial_conditions
 
-#: The files every controller has, in the order they are written (the backend's follow).
-#: ``condensed.c.j2`` stands for the formulation's condensing template.
+#: The files every controller has, in the order they are written: these, the formulation's
+#: condensing (:data:`CONDENSE_FILE`) after ``{p}.c``, then the backend's files.
 OUTPUT_FILES: tuple[OutputFile, ...] = (
     OutputFile("controller.h.j2", "{p}.h"),
     OutputFile("data.h.j2", "{p}_data.h"),
     OutputFile("controller.c.j2", "{p}.c", source=True),
-    OutputFile("condensed.c.j2", "{p}_condense.c", source=True),
     OutputFile("model.h.j2", "{p}_model.h"),
     OutputFile("model.c.j2", "{p}_model.c", source=True),
     OutputFile("linalg.h.j2", "{p}_linalg.h"),
@@ -76,16 +75,24 @@ OUTPUT_FILES: tuple[OutputFile, ...] = (
 MAKE_PRODUCTS = ("lib{p}.a", "example_main")
 
 
-def controller_files(backend: SolverBackend) -> tuple[OutputFile, ...]:
-    """Every template of a controller with ``backend`` and the file it becomes."""
-    return OUTPUT_FILES + backend.files
+#: The file the formulation's condensing template becomes.
+CONDENSE_FILE = "{p}_condense.c"
+
+
+def controller_files(backend: SolverBackend,
+                     formulation: Formulation | None = None) -> tuple[OutputFile, ...]:
+    """Every template of a controller with ``backend`` and ``formulation`` (default: the first
+    registered; every formulation writes the same names) and the file it becomes."""
+    chosen = formulation if formulation is not None else next(iter(FORMULATIONS.values()))
+    condense = OutputFile(chosen.condense_template, CONDENSE_FILE, source=True)
+    return (*OUTPUT_FILES[:3], condense, *OUTPUT_FILES[3:], *backend.files)
 
 
 def our_sources(backend: Backend | SolverBackend) -> tuple[str, ...]:
     """Our C sources of a controller with this backend (``{p}`` for the prefix), in the order
     the build files list them: the controller's, its solver file, then the backend's others."""
     chosen = backend_of(backend) if isinstance(backend, str) else backend
-    ours = [f.name for f in OUTPUT_FILES if f.source]
+    ours = [f.name for f in controller_files(chosen)[:len(OUTPUT_FILES) + 1] if f.source]
     solver = [f.name for f in chosen.files if f.source]
     return (*ours[:2], *solver[:1], *ours[2:], *solver[1:])
 
@@ -337,11 +344,9 @@ def generate(spec: ModelSpec, folder: Path, real: Real | None = None,
     with staging_folder(folder) as stage:
         names: list[str] = []
         try:
-            for index, file in enumerate(controller_files(chosen)):
-                own = index >= len(OUTPUT_FILES)
-                template = formulation.condense_template \
-                    if file.template == "condensed.c.j2" and not own else file.template
-                text = render(template, context.names(backend_template=own),
+            for index, file in enumerate(controller_files(chosen, formulation)):
+                own = index > len(OUTPUT_FILES)  # the backend's files come last
+                text = render(file.template, context.names(backend_template=own),
                               chosen.template_folder if own else None)
                 name = file.name.format(p=p)
                 (stage / name).write_text(text, encoding="utf-8")
@@ -357,8 +362,8 @@ def generate(spec: ModelSpec, folder: Path, real: Real | None = None,
                  "n_soft": layout.n_soft, "workspace_bytes": ws_bytes,
                  "solver_bytes": solver_bytes}
         sources = (*((s, "") for s in context.our_sources), *context.vendor_sources)
-        record = build_record(spec, formulation.mode, chosen.name, real, sizes, sources,
-                              chosen.include_dirs)
+        record = build_record(spec, formulation.name, formulation.mode, chosen.name, real,
+                              sizes, sources, chosen.include_dirs)
         installed = install(stage, folder, names, record)
     return Generated(folder, installed.files, ws_bytes, solver_bytes,
                      time.perf_counter() - start, installed.removed)

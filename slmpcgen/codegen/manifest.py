@@ -4,9 +4,10 @@ one rule that says whether it is still the build of a model file.
 ``generate`` writes the manifest (through :func:`slmpcgen.codegen.output.install`); the
 loader, ``validate``, ``bench`` and the cross build read it with :func:`read_build`, never
 the generated C. Its keys, in order: ``generator``, ``model`` (file name and sha256),
-``formulation`` (``mpc.mode``), ``backend``, ``precision`` (``codegen.precision``) and
-``real`` (its C type), ``prefix``, ``sizes``, ``sources`` (every C source with its extra
-compiler flags), ``include_dirs``, then ``files`` (path and sha256 of every file written).
+``formulation`` (``condensed``, ``condensed_ltv``), ``mode`` (``mpc.mode``), ``backend``,
+``precision`` (``codegen.precision``) and ``real`` (its C type), ``prefix``, ``sizes``,
+``sources`` (every C source with its extra compiler flags), ``include_dirs``, then ``files``
+(path and sha256 of every file written).
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ class BuildRecord:
     generator: str
     model_file: str
     model_sha256: str
+    formulation: str
     mode: Mode
     backend: str
     precision: Precision
@@ -57,7 +59,7 @@ class BuildRecord:
         return dict(self.sizes)[name]
 
 
-def build_record(spec: ModelSpec, mode: Mode, backend: str, real: Real,
+def build_record(spec: ModelSpec, formulation: str, mode: Mode, backend: str, real: Real,
                  sizes: dict[str, int], sources: tuple[tuple[str, str], ...],
                  include_dirs: tuple[str, ...]) -> tuple[tuple[str, object], ...]:
     """The manifest's record of a build (the keys before ``files``), in their order."""
@@ -65,7 +67,8 @@ def build_record(spec: ModelSpec, mode: Mode, backend: str, real: Real,
     return (
         ("generator", f"slmpcgen {__version__}"),
         ("model", {"file": Path(spec.file).name, "sha256": spec.sha256}),
-        ("formulation", mode),
+        ("formulation", formulation),
+        ("mode", mode),
         ("backend", backend),
         ("precision", precision),
         ("real", real),
@@ -98,7 +101,7 @@ def read_build(folder: Path) -> BuildRecord:
                       "writes: regenerate the folder")
     try:
         model = cast(dict[str, str], record["model"])
-        mode, real = record["formulation"], record["real"]
+        mode, real = record["mode"], record["real"]
         precision = record["precision"]
         sizes = cast(dict[str, int], record["sizes"])
         sources = tuple((str(s["path"]), str(s["flags"]))
@@ -106,7 +109,8 @@ def read_build(folder: Path) -> BuildRecord:
         include_dirs = tuple(str(d) for d in cast(list[str], record["include_dirs"]))
         built = BuildRecord(
             folder=folder, generator=str(record["generator"]), model_file=str(model["file"]),
-            model_sha256=str(model["sha256"]), mode=cast(Mode, mode),
+            model_sha256=str(model["sha256"]), formulation=str(record["formulation"]),
+            mode=cast(Mode, mode),
             backend=str(record["backend"]), precision=cast(Precision, precision),
             real=cast(Real, real), prefix=str(record["prefix"]),
             sizes=tuple((str(k), int(v)) for k, v in sizes.items()), sources=sources,

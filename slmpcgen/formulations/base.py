@@ -27,6 +27,8 @@ if TYPE_CHECKING:  # a Protocol of the closed loop: tools depend on formulations
 class Formulation:
     """One QP formulation (``mpc.mode`` in the model file)."""
 
+    #: Its name (the manifest's ``formulation``).
+    name: str
     #: ``mpc.mode`` and the ``--mode`` option's value.
     mode: Mode
     #: The template of ``<p>_condense.c``.
@@ -41,6 +43,11 @@ class Formulation:
         """Output and constraint blocks in ``ybl`` and ``gbl``: one per lag (Toeplitz), or one
         per step and earlier increment along a plan."""
         return horizon * (horizon + 1) // 2 if self.along_plan else horizon
+
+    def block_of(self, i: int, l: int) -> int:
+        """The block of step ``i = 1..N`` and increment ``l < i`` (``<P>_BLOCK_OF`` of
+        ``<p>_data.h``): by lag ``i - 1 - l``, or along a plan ``(i - 1) i / 2 + l``."""
+        return (i - 1) * i // 2 + l if self.along_plan else i - 1 - l
 
     def members(self, prefix: str, layout: QpLayout) -> tuple[Member, ...]:
         """Its own arrays of the workspace (reals, then ints)."""

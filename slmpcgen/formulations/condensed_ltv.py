@@ -148,6 +148,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from slmpcgen.arrays import Array
 from slmpcgen.errors import SimulationError
 from slmpcgen.formulations.condensed import (
     USABLE,
@@ -158,7 +159,7 @@ from slmpcgen.formulations.condensed import (
     linearize,
     soften,
 )
-from slmpcgen.formulations.layout import Array, QpLayout, make_layout
+from slmpcgen.formulations.layout import QpLayout, make_layout
 from slmpcgen.formulations.stages import CondensedQP, Discretization, Linearization, Prediction
 from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.spec import ModelSpec, SolverSettings

@@ -34,7 +34,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from slmpcgen.arrays import Array as Array
 from slmpcgen.arrays import Mask
 from slmpcgen.model.spec import ModelSpec
 

@@ -9,9 +9,9 @@ from slmpcgen.model.spec import Mode
 
 #: Every formulation, by ``mpc.mode``: the one place a new formulation is registered.
 FORMULATIONS: dict[Mode, Formulation] = {
-    "slmpc": Formulation("slmpc", "condensed.c.j2", along_plan=False,
+    "slmpc": Formulation("condensed", "slmpc", "condensed.c.j2", along_plan=False,
                          reference=lambda spec, model: ReferenceController(spec, model=model)),
-    "ltv": Formulation("ltv", "condensed_ltv.c.j2", along_plan=True,
+    "ltv": Formulation("condensed_ltv", "ltv", "condensed_ltv.c.j2", along_plan=True,
                        reference=lambda spec, model: LtvReferenceController(spec, model=model)),
 }
 

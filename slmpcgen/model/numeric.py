@@ -13,11 +13,12 @@ from dataclasses import dataclass
 
 import numpy as np
 import sympy as sp
-from numpy.typing import NDArray
 
+from slmpcgen.arrays import Array
+from slmpcgen.model import expr as ex
+from slmpcgen.model.spec import ModelSpec
 from slmpcgen.model.symbolic import SymbolicModel
 
-Array = NDArray[np.float64]
 _Fn = Callable[..., object]
 
 
@@ -103,3 +104,10 @@ class NumericModel:
             return Linear(np.zeros(0), np.zeros((0, self.nx)), np.zeros((0, self.nu)))
         jac = self._eval(self._gj, self.ng, self.nx + self.nu, *(*x, *u))
         return Linear(self.constraints(x, u), jac[:, :self.nx], jac[:, self.nx:])
+
+
+def initial_conditions(spec: ModelSpec) -> tuple[Array, Array]:
+    """The spec's ``simulation`` initial state and input, evaluated (they use parameters only)."""
+    scope = dict(spec.parameters)
+    return (np.array([ex.evaluate(e, scope) for e in spec.simulation.initial_state]),
+            np.array([ex.evaluate(e, scope) for e in spec.simulation.initial_input]))

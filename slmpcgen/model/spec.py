@@ -42,17 +42,12 @@ RESERVED = frozenset(
         "errno", "INFINITY", "NAN", "isnan", "isinf", "isfinite", "HUGE_VAL",
         # the generated code's own identifiers all start with "slmpc" (refused below)
     })
-#: Headers the generated code includes, directly or through OSQP (the C99 library and OSQP's
-#: own): a model named like one would put <name>.h on the include path in its place.
+#: The C99 library's headers: a model named like one would put <name>.h on the include path
+#: in its place (a backend's vendor headers are its own: SolverBackend.headers).
 HEADER_NAMES = frozenset({
     "assert", "complex", "ctype", "errno", "fenv", "float", "inttypes", "iso646", "limits",
     "locale", "math", "setjmp", "signal", "stdarg", "stdbool", "stddef", "stdint", "stdio",
     "stdlib", "string", "tgmath", "time", "wchar", "wctype",
-    "algebra_impl", "algebra_matrix", "algebra_vector", "auxil", "csc_math", "csc_utils",
-    "error", "glob_opts", "kkt", "lin_alg", "osqp", "osqp_api_constants",
-    "osqp_api_functions", "osqp_api_types", "osqp_configure", "osqp_export_define",
-    "printing", "profilers", "qdldl", "qdldl_interface", "qdldl_types", "qdldl_version",
-    "scaling", "timing", "types", "util", "version",
 })
 _IDENT = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 MAX_IDENT = 63
@@ -389,9 +384,13 @@ class _Validator:
         name = self.identifier(top["name"], "name")
         if name != name.lower():
             raise self.fail("name", f"{name!r} must be lowercase (it becomes the C prefix)")
-        if name in HEADER_NAMES:
+        from slmpcgen.backends.registry import BACKENDS  # backends import this module
+
+        shadowed = [b.name for b in BACKENDS.values() if name in b.headers]
+        if name in HEADER_NAMES or shadowed:
+            whose = "the C library" if name in HEADER_NAMES else f"backend {shadowed[0]}"
             raise self.fail("name", f"{name!r} would make the generated header {name}.h, which "
-                            "shadows a header of the C library or of OSQP: choose another name")
+                            f"shadows a header of {whose}: choose another name")
         self.file_name_clash(name)
         self.prefix = name
         description = top.get("description", "")

@@ -21,6 +21,7 @@ from slmpcgen.backends.registry import backend as backend_of
 from slmpcgen.codegen.creal import Real
 from slmpcgen.codegen.manifest import read_build
 from slmpcgen.errors import BuildError
+from slmpcgen.formulations.registry import formulation as formulation_of
 from slmpcgen.formulations.stages import CondensedQP, Discretization, Linearization
 from slmpcgen.limits import MAX_GENERATED_FILE_BYTES
 from slmpcgen.model.spec import Backend
@@ -54,18 +55,14 @@ class GeneratedController:
 
     def __init__(self, folder: Path, build_dir: Path) -> None:
         folder = Path(folder)
-        headers = sorted(p for p in folder.glob("*.h") if (folder / f"{p.stem}_data.h").exists())
-        if len(headers) != 1:
-            raise BuildError(f"{folder}: not a generated controller folder (no <name>.h)")
-        self.prefix = prefix = headers[0].stem
-        raw = read_limited(headers[0], MAX_GENERATED_FILE_BYTES, "a file of a generated folder",
-                           lambda reason: BuildError(f"{headers[0]}: {reason}"))
+        built = read_build(folder)  # what the folder is: its manifest, never its C
+        self.prefix = prefix = built.prefix
+        header = folder / f"{prefix}.h"
+        raw = read_limited(header, MAX_GENERATED_FILE_BYTES, "a file of a generated folder",
+                           lambda reason: BuildError(f"{header}: {reason}"))
         match = _API.search(raw.decode("utf-8", errors="replace"))
         if match is None:
-            raise BuildError(f"{headers[0]}: no slmpcgen:api-begin/api-end section")
-        built = read_build(folder)
-        if built.prefix != prefix:
-            raise BuildError(f"{folder}: its manifest is that of {built.prefix}, not {prefix}")
+            raise BuildError(f"{header}: no slmpcgen:api-begin/api-end section")
         self.backend: Backend = built.backend
         #: How the C's constraint matrix is read back (the backend's, from the registry).
         self.constraint_access = backend_of(built.backend).constraint_access
@@ -77,7 +74,7 @@ class GeneratedController:
                       match.group(1), flags=re.S)
         self.c: LoadedC = load_c(cdef, sources,
                                  list(built.include_paths()), build_dir,
-                                 DEFAULT_COMPILE_ARGS, headers=[headers[0].name],
+                                 DEFAULT_COMPILE_ARGS, headers=[header.name],
                                  source_flags=quiet)
         lib = self.c.lib
         P = prefix.upper()
@@ -94,8 +91,9 @@ class GeneratedController:
         self.dtype: type[np.floating[Any]] = np.float32 if self.real == "float" else np.float64
         self.bounded_index = [int(v) for v in getattr(lib, f"{prefix}_bounded_index")]
         self.n_soft = int(getattr(lib, f"{P}_NSOFT"))
-        #: Mode "ltv": the condensing linearizes every interval along the plan.
-        self.ltv = bool(getattr(lib, f"{P}_LTV"))
+        #: The formulation (its block numbering); mode "ltv": linearized along the plan.
+        self.formulation = formulation_of(built.mode)
+        self.ltv = self.formulation.along_plan
         self.soft_g = [int(v) for v in getattr(lib, f"{prefix}_soft_g")] if self.n_soft else []
 
     def _fn(self, name: str) -> Any:
@@ -243,13 +241,12 @@ class GeneratedController:
 
     @property
     def n_blocks(self) -> int:
-        """Blocks in ``ybl`` and ``gbl``: one per lag, or one per (step, increment) in LTV."""
-        n = int(self.horizon)
-        return n * (n + 1) // 2 if self.ltv else n
+        """Blocks in ``ybl`` and ``gbl`` (the formulation's count)."""
+        return self.formulation.blocks(int(self.horizon))
 
     def block_of(self, i: int, l: int) -> int:
         """The block of step ``i = 1..N`` and increment ``l < i`` (``<NAME>_BLOCK_OF``)."""
-        return (i - 1) * i // 2 + l if self.ltv else i - 1 - l
+        return self.formulation.block_of(i, l)
 
     def set_plan(self, plan_u: Array | None) -> None:
         """LTV: the plan the next condense shifts (``None``: no plan, a cold start)."""

@@ -24,8 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from slmpcgen.arrays import Array
 from slmpcgen.errors import ModelFileError, SlmpcgenError
-from slmpcgen.formulations.layout import Array
 from slmpcgen.model import expr as ex
 from slmpcgen.model.spec import ModelSpec
 

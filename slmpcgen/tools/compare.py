@@ -36,9 +36,9 @@ from typing import cast
 
 import numpy as np
 
+from slmpcgen.arrays import Array
 from slmpcgen.codegen.emit import OutputError, generate
 from slmpcgen.errors import SlmpcgenError
-from slmpcgen.formulations.layout import Array
 from slmpcgen.model import expr as ex
 from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.spec import Mode, ModelSpec, load_spec

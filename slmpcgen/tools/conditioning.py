@@ -14,9 +14,8 @@ from __future__ import annotations
 import numpy as np
 
 from slmpcgen.formulations.condensed import ReferenceController
-from slmpcgen.model.numeric import NumericModel
+from slmpcgen.model.numeric import NumericModel, initial_conditions
 from slmpcgen.model.spec import ModelSpec
-from slmpcgen.tools.simulate import initial_conditions
 
 #: ``cond(P)`` at the initial state above which ``check`` and ``build`` warn about float32.
 FLOAT_CONDITION_LIMIT = 1e7

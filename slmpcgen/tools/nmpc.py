@@ -49,8 +49,9 @@ from typing import Any
 
 import numpy as np
 
+from slmpcgen.arrays import Array
 from slmpcgen.errors import SimulationError
-from slmpcgen.formulations.layout import Array, make_layout
+from slmpcgen.formulations.layout import make_layout
 from slmpcgen.model.spec import ModelSpec
 from slmpcgen.tools.casadi_model import RK4_SUBSTEPS, CasadiModel, build_casadi, import_casadi
 

@@ -22,10 +22,10 @@ from typing import Protocol
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from slmpcgen.arrays import Array
 from slmpcgen.errors import ReferenceFileError, SimulationError, escaped, quoted
-from slmpcgen.formulations.layout import Array
-from slmpcgen.model import expr as ex
 from slmpcgen.model.numeric import NumericModel
+from slmpcgen.model.numeric import initial_conditions as initial_conditions  # re-exported
 from slmpcgen.model.spec import ModelSpec
 from slmpcgen.model.yamlio import read_limited
 
@@ -219,13 +219,6 @@ def _columns(header: list[str]) -> str:
     shown = [escaped(h, 60) for h in header[:20]]
     more = f", ... ({len(header)} columns)" if len(header) > 20 else ""
     return ", ".join(shown) + more
-
-
-def initial_conditions(spec: ModelSpec) -> tuple[Array, Array]:
-    """The spec's ``simulation`` initial state and input, evaluated (they use parameters only)."""
-    scope = dict(spec.parameters)
-    return (np.array([ex.evaluate(e, scope) for e in spec.simulation.initial_state]),
-            np.array([ex.evaluate(e, scope) for e in spec.simulation.initial_input]))
 
 
 def simulate(spec: ModelSpec, model: NumericModel, controller: Controller, reference: Reference,

@@ -1,4 +1,4 @@
-# expect: name | 'math' would make the generated header math.h, which shadows a header of the C library or of OSQP: choose another name
+# expect: name | 'math' would make the generated header math.h, which shadows a header of the C library: choose another name
 name: math
 description: Double integrator with viscous friction (position x, velocity v, force f).
 parameters:

@@ -1,4 +1,4 @@
-# expect: name | 'qdldl' would make the generated header qdldl.h, which shadows a header of the C library or of OSQP: choose another name
+# expect: name | 'qdldl' would make the generated header qdldl.h, which shadows a header of backend osqp: choose another name
 name: qdldl
 description: Double integrator with viscous friction (position x, velocity v, force f).
 parameters:

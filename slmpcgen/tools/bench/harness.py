@@ -27,11 +27,11 @@ import osqp
 import scipy
 
 from slmpcgen import __version__
+from slmpcgen.arrays import Array
 from slmpcgen.codegen.creal import Real
 from slmpcgen.codegen.manifest import BuildRecord, mismatch, read_build
 from slmpcgen.codegen.templates import render
 from slmpcgen.errors import BuildError
-from slmpcgen.formulations.layout import Array
 from slmpcgen.limits import MAX_GENERATED_FILE_BYTES
 from slmpcgen.model.spec import Backend, Mode, ModelSpec
 from slmpcgen.tools.bench.errors import BenchError

@@ -17,10 +17,10 @@ from typing import cast
 
 import numpy as np
 
+from slmpcgen.arrays import Array
 from slmpcgen.errors import ReferenceFileError
 from slmpcgen.formulations.condensed import ReferenceController, StepResult
 from slmpcgen.formulations.condensed_ltv import LtvReferenceController, LtvStepResult
-from slmpcgen.formulations.layout import Array
 from slmpcgen.formulations.registry import formulation as formulation_of
 from slmpcgen.formulations.stages import CondensedQP
 from slmpcgen.model.numeric import NumericModel

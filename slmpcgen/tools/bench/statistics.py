@@ -12,7 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from slmpcgen.formulations.layout import Array, make_layout
+from slmpcgen.arrays import Array
+from slmpcgen.formulations.layout import make_layout
 from slmpcgen.model.spec import ModelSpec
 from slmpcgen.tools.bench.harness import STAGES, STATUS_NAMES, CReplay, Machine
 from slmpcgen.tools.bench.recording import Recording

@@ -13,13 +13,14 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from slmpcgen.arrays import Array
 from slmpcgen.backends.base import ConstraintAccess
 from slmpcgen.backends.registry import backend as backend_of
 from slmpcgen.formulations.condensed import OSQP_INFTY, discretize, linearize
-from slmpcgen.formulations.layout import Array, QpLayout
+from slmpcgen.formulations.layout import QpLayout
 from slmpcgen.formulations.stages import CondensedQP, Discretization
+from slmpcgen.model.numeric import initial_conditions
 from slmpcgen.model.spec import ModelSpec
-from slmpcgen.tools.simulate import initial_conditions
 from slmpcgen.tools.validate import solvers
 from slmpcgen.tools.validate.points import (
     DEFAULT_POINTS,

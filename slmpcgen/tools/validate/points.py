@@ -8,12 +8,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from slmpcgen.arrays import Array
 from slmpcgen.formulations.condensed import OSQP_INFTY
-from slmpcgen.formulations.layout import Array
 from slmpcgen.formulations.stages import CondensedQP
-from slmpcgen.model.numeric import NumericModel
+from slmpcgen.model.numeric import NumericModel, initial_conditions
 from slmpcgen.model.spec import ModelSpec
-from slmpcgen.tools.simulate import initial_conditions
 from slmpcgen.tools.validate.tolerance import ValidationUsageError
 
 POINT_CLASSES: tuple[str, ...] = ("box", "near")
