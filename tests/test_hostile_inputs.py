@@ -19,7 +19,9 @@ import os
 import resource
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 from click.testing import CliRunner
@@ -502,3 +504,45 @@ def test_a_huge_file_in_a_generated_folder_is_not_read_whole(work: Path, which: 
         assert done.returncode in (1, 2), (command, done.returncode, done.stdout, done.stderr)
         said = done.stderr + done.stdout
         assert "more than the" in said or "stale" in said.lower(), (command, said)
+
+
+# --------------------------------------------------------------------------- the manifest
+
+
+def _edit_manifest(folder: Path, edit: Callable[[dict[str, Any]], None]) -> None:
+    path = folder / "slmpcgen.json"
+    data = json.loads(path.read_text())
+    edit(data)
+    path.write_text(json.dumps(data))
+
+
+MANIFEST_EDITS: dict[str, tuple[Callable[[dict[str, Any]], None], str]] = {
+    # a compiler flag that would load code into the compiler
+    "plugin_flag": (lambda d: d["sources"][0].update(flags="-fplugin=/tmp/evil.so"),
+                    "sources, compiler flags or include folders are not those of"),
+    "include_dir": (lambda d: d.update(include_dirs=["/usr/include/../../tmp"]),
+                    "sources, compiler flags or include folders are not those of"),
+    "extra_source": (lambda d: d["sources"].append({"path": "../../etc/x.c", "flags": ""}),
+                     "sources, compiler flags or include folders are not those of"),
+    "prefix_path": (lambda d: d.update(prefix="../dint"), "not the manifest this slmpcgen"),
+    "unknown_backend": (lambda d: d.update(backend="evil\u001b[2J"),
+                        "does not have (known: osqp, active_set)"),
+    "not_json": (lambda d: d.clear(), "not the manifest slmpcgen build writes"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(MANIFEST_EDITS))
+def test_an_edited_manifest_is_refused_before_anything_compiles(work: Path, case: str) -> None:
+    """slmpcgen.json is data in a folder a user hands us: the sources, flags and include
+    folders compiled are this slmpcgen's backend's, never the file's, and a manifest that says
+    otherwise is one line, exit 2 (validate and bench alike), before any compiler runs."""
+    folder = work / "gen"
+    assert run_runner(["build", str(work / "dint.yaml"), "-o", str(folder)])[0] == 0
+    edit, needle = MANIFEST_EDITS[case]
+    _edit_manifest(folder, edit)
+    for command in (["validate", str(work / "dint.yaml"), "--generated", str(folder)],
+                    ["bench", str(work / "dint.yaml"), "--reference", str(work / "ref.csv"),
+                     "--generated", str(folder)]):
+        line = assert_one_error_line(run_runner(command), needle)
+        assert "\u001b" not in line
+    assert not list(folder.rglob("*.o"))

@@ -27,13 +27,17 @@ from typing import cast
 import sympy as sp
 
 from slmpcgen import __version__
-from slmpcgen.backends.base import BackendBuild, OutputFile, SolverBackend
+from slmpcgen.backends.base import BackendBuild, SolverBackend
 from slmpcgen.backends.registry import backend as backend_of
 from slmpcgen.codegen.cmodel import legend, model_functions
 from slmpcgen.codegen.context import EmissionContext
 from slmpcgen.codegen.cprint import CodegenError, argument_symbols, straight_line
 from slmpcgen.codegen.creal import INFINITY, LARGEST, PRECISION_OF, Real, Side, inward, literal
-from slmpcgen.codegen.manifest import MANIFEST, build_record
+from slmpcgen.codegen.files import CONDENSE_FILE as CONDENSE_FILE  # re-exported
+from slmpcgen.codegen.files import MAKE_PRODUCTS as MAKE_PRODUCTS  # re-exported
+from slmpcgen.codegen.files import OUTPUT_FILES, controller_files, our_sources
+from slmpcgen.codegen.files import output_file_names as output_file_names  # re-exported
+from slmpcgen.codegen.manifest import build_record
 from slmpcgen.codegen.manifest import folder_backend as folder_backend  # re-exported
 from slmpcgen.codegen.manifest import folder_mode as folder_mode  # re-exported
 from slmpcgen.codegen.manifest import folder_real as folder_real  # re-exported
@@ -51,64 +55,10 @@ from slmpcgen.codegen.workspace import (
 from slmpcgen.errors import ModelFileError
 from slmpcgen.formulations.base import Formulation
 from slmpcgen.formulations.layout import QpLayout, make_layout
-from slmpcgen.formulations.registry import FORMULATIONS
 from slmpcgen.formulations.registry import formulation as formulation_of
 from slmpcgen.model.numeric import NumericModel, initial_conditions
 from slmpcgen.model.spec import Backend, Mode, ModelSpec
 from slmpcgen.model.symbolic import SymbolicModel, build_symbolic
-
-#: The files every controller has, in the order they are written: these, the formulation's
-#: condensing (:data:`CONDENSE_FILE`) after ``{p}.c``, then the backend's files.
-OUTPUT_FILES: tuple[OutputFile, ...] = (
-    OutputFile("controller.h.j2", "{p}.h"),
-    OutputFile("data.h.j2", "{p}_data.h"),
-    OutputFile("controller.c.j2", "{p}.c", source=True),
-    OutputFile("model.h.j2", "{p}_model.h"),
-    OutputFile("model.c.j2", "{p}_model.c", source=True),
-    OutputFile("linalg.h.j2", "{p}_linalg.h"),
-    OutputFile("linalg.c.j2", "{p}_linalg.c", source=True),
-    OutputFile("Makefile.j2", "Makefile"),
-    OutputFile("cmake.j2", "{p}.cmake"),
-    OutputFile("example_main.c.j2", "example_main.c"),
-)
-#: What the generated Makefile builds in the folder besides each source's object (``.o``).
-MAKE_PRODUCTS = ("lib{p}.a", "example_main")
-
-
-#: The file the formulation's condensing template becomes.
-CONDENSE_FILE = "{p}_condense.c"
-
-
-def controller_files(backend: SolverBackend,
-                     formulation: Formulation | None = None) -> tuple[OutputFile, ...]:
-    """Every template of a controller with ``backend`` and ``formulation`` (default: the first
-    registered; every formulation writes the same names) and the file it becomes."""
-    chosen = formulation if formulation is not None else next(iter(FORMULATIONS.values()))
-    condense = OutputFile(chosen.condense_template, CONDENSE_FILE, source=True)
-    return (*OUTPUT_FILES[:3], condense, *OUTPUT_FILES[3:], *backend.files)
-
-
-def our_sources(backend: Backend | SolverBackend) -> tuple[str, ...]:
-    """Our C sources of a controller with this backend (``{p}`` for the prefix), in the order
-    the build files list them: the controller's, its solver file, then the backend's others."""
-    chosen = backend_of(backend) if isinstance(backend, str) else backend
-    ours = [f.name for f in controller_files(chosen)[:len(OUTPUT_FILES) + 1] if f.source]
-    solver = [f.name for f in chosen.files if f.source]
-    return (*ours[:2], *solver[:1], *ours[2:], *solver[1:])
-
-
-def output_file_names(prefix: str, backend: Backend) -> tuple[str, ...]:
-    """Every name a build with ``backend`` puts in its folder, relative, in the order of
-    :func:`controller_files` (every mode writes the same names): our templates' files, the
-    backend's vendor sources, the manifest, and what ``make`` builds there. Two equal names
-    (case folded) mean one file would overwrite another (``spec`` refuses such model names)."""
-    chosen = backend_of(backend)
-    files = [f.name.format(p=prefix) for f in controller_files(chosen)]
-    files += [src.path.format(p=prefix) for src in chosen.vendor_sources("double")]
-    files.append(MANIFEST)
-    files += [f"{f[:-2]}.o" for f in files if f.endswith(".c")]
-    files += [product.format(p=prefix) for product in MAKE_PRODUCTS]
-    return tuple(files)
 
 
 @dataclass(frozen=True)
@@ -222,7 +172,8 @@ def workspace_bytes(spec: ModelSpec, layout: QpLayout, real: Real, backend: Back
     """sizeof the workspace struct: its arrays, two ints and the scratch union (the largest of
     the stage scratch groups and the backend's work)."""
     chosen, formulation = backend_of(backend), formulation_of(mode)
-    scratch = [group_bytes(fields, real) for _, fields in scratch_groups(spec.name, layout)]
+    groups = scratch_groups(spec.name, layout) + formulation.scratch(spec.name, layout)
+    scratch = [group_bytes(fields, real) for _, fields in groups]
     scratch.append(chosen.work_bytes(layout, real))
     return struct_bytes(workspace_members(spec, layout, chosen, formulation), scratch, real)
 
@@ -289,7 +240,8 @@ def emission_context(spec: ModelSpec, model: SymbolicModel, layout: QpLayout,
         example_r=_constants(spec, "outputs", y0, real, spec.output_names),
         functions=functions, legend=legend(model),
         members=workspace_members(spec, layout, chosen, formulation),
-        scratch=scratch_groups(p, layout), opaque_fields=chosen.opaque_fields(p),
+        scratch=scratch_groups(p, layout) + formulation.scratch(p, layout),
+        opaque_fields=chosen.opaque_fields(p),
         mode=formulation.mode, ltv=formulation.along_plan,
         backend=chosen.name, backend_summary=chosen.summary,
         backend_instances=chosen.instances.format(p=p), status_comment=chosen.status_comment,

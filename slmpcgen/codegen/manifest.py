@@ -12,17 +12,23 @@ the generated C. Its keys, in order: ``generator``, ``model`` (file name and sha
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import cast
 
 from slmpcgen import __version__
+from slmpcgen.backends.registry import BACKENDS
 from slmpcgen.codegen.creal import PRECISIONS, Real
-from slmpcgen.codegen.output import MANIFEST, OutputError, parse_manifest, valid_relative
-from slmpcgen.errors import escaped
+from slmpcgen.codegen.files import our_sources
+from slmpcgen.codegen.output import MANIFEST, OutputError, parse_manifest
+from slmpcgen.errors import escaped, quoted
 from slmpcgen.limits import MAX_GENERATED_FILE_BYTES
 from slmpcgen.model.spec import MODES, Mode, ModelSpec, Precision
 from slmpcgen.model.yamlio import read_limited
+
+#: A model's prefix (the spec's rule for names, lowercase): the manifest's must be one.
+_PREFIX = re.compile(r"^[a-z][a-z0-9_]{0,62}$")
 
 __all__ = ["MANIFEST", "BuildRecord", "Mismatch", "build_record", "folder_backend", "folder_mode",
            "folder_real", "folder_sources", "mismatch", "read_build"]
@@ -119,9 +125,22 @@ def read_build(folder: Path) -> BuildRecord:
     except (KeyError, TypeError, ValueError, AttributeError):
         raise bad from None
     if (mode not in MODES or real not in ("double", "float") or precision not in PRECISIONS
-            or not all(valid_relative(p) for p, _ in (*sources, *((d, "") for d in
-                                                                  include_dirs)))):
+            or PRECISIONS[cast(Precision, precision)] != real or not _PREFIX.match(built.prefix)):
         raise bad
+    # The sources, their compiler flags and the include folders are what this slmpcgen's
+    # backend writes, never taken from the file: a manifest is data in a folder a user hands
+    # us, and a flag such as -fplugin=... would run code when the folder is compiled.
+    chosen = BACKENDS.get(built.backend)
+    if chosen is None:
+        raise OutputError(f"{escaped(path)}: built with the backend {quoted(built.backend)}, "
+                          f"which this slmpcgen does not have (known: {', '.join(BACKENDS)})")
+    expected = (*((s.format(p=built.prefix), "") for s in our_sources(chosen)),
+                *((v.path.format(p=built.prefix), v.flags)
+                  for v in chosen.vendor_sources(built.real)))
+    if built.sources != expected or built.include_dirs != chosen.include_dirs:
+        raise OutputError(f"{escaped(path)}: its sources, compiler flags or include folders "
+                          f"are not those of the {chosen.name} backend (edited by hand?): "
+                          "regenerate the folder")
     return built
 
 
@@ -144,13 +163,13 @@ def mismatch(spec: ModelSpec, folder: Path) -> Mismatch | None:
     """
     built = read_build(folder)
     if built.prefix != spec.name:
-        return Mismatch(False, f"{folder} holds the controller of another model "
-                        f"({built.prefix}), not that of {spec.name} ({spec.file})")
+        return Mismatch(False, f"{escaped(folder)} holds the controller of another model "
+                        f"({built.prefix}), not that of {spec.name} ({escaped(spec.file)})")
     if built.model_sha256 != spec.sha256:
-        return Mismatch(True, f"{folder} is stale: it was generated from a model file with "
-                        f"sha256 {built.model_sha256}, but {spec.file} has sha256 "
-                        f"{spec.sha256} now: regenerate with slmpcgen build {spec.file} -o "
-                        f"{folder}")
+        return Mismatch(True, f"{escaped(folder)} is stale: it was generated from a model "
+                        f"file with sha256 {escaped(built.model_sha256)}, but "
+                        f"{escaped(spec.file)} has sha256 {spec.sha256} now: regenerate with "
+                        f"slmpcgen build {escaped(spec.file)} -o {escaped(folder)}")
     return None
 
 

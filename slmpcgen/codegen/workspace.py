@@ -71,16 +71,15 @@ def common_members(prefix: str, layout: QpLayout, blocks: int) -> tuple[Member, 
 
 def scratch_groups(prefix: str,
                    layout: QpLayout) -> tuple[tuple[str, tuple[Member, ...]], ...]:
-    """Arrays only one stage uses: they share memory (a union) with the solver's work."""
-    nx, nu, n = layout.nx, layout.nu, layout.horizon
+    """The controller's own arrays that only one stage uses (the discretization's): they share
+    memory (a union) with the formulation's and the backend's work."""
+    nx, nu = layout.nx, layout.nu
     naug = nx + nu + 1
     t = f"{prefix}_real"
     return (
         ("discretize", (Member(t, "aug", naug * naug, "[[A_c, B_c, K_c], [0, 0, 0]] Ts"),
                         Member(t, "expm", naug * naug, "its exponential"),
                         Member(t, "expm_work", 7 * naug * naug, "expm work array"))),
-        ("condense", (Member(t, "gamma", n * nx * nu, "step responses Gamma_j, j = 0..N-1"),
-                      Member(t, "xfree", n * nx, "free response x_{k+1..k+N}"))),
     )
 
 

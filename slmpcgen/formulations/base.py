@@ -49,6 +49,17 @@ class Formulation:
         ``<p>_data.h``): by lag ``i - 1 - l``, or along a plan ``(i - 1) i / 2 + l``."""
         return (i - 1) * i // 2 + l if self.along_plan else i - 1 - l
 
+    def scratch(self, prefix: str,
+                layout: QpLayout) -> tuple[tuple[str, tuple[Member, ...]], ...]:
+        """Its work that only the condensing uses, in the workspace's scratch union (the step
+        responses and free response of one linearization; along a plan they are members, as
+        every interval's are kept, and this group is left unused)."""
+        nx, nu, n = layout.nx, layout.nu, layout.horizon
+        t = f"{prefix}_real"
+        return (("condense", (Member(t, "gamma", n * nx * nu,
+                                     "step responses Gamma_j, j = 0..N-1"),
+                              Member(t, "xfree", n * nx, "free response x_{k+1..k+N}"))),)
+
     def members(self, prefix: str, layout: QpLayout) -> tuple[Member, ...]:
         """Its own arrays of the workspace (reals, then ints)."""
         if not self.along_plan:
