@@ -172,6 +172,12 @@ def _number(value: int | float) -> Num:
     return Num(float(value))
 
 
+#: How the operators an expression may not use are written, for the message.
+_OPERATOR_SIGNS: dict[type[ast.operator], str] = {
+    ast.Mod: "'%'", ast.FloorDiv: "'//'", ast.MatMult: "'@'", ast.BitAnd: "'&'",
+    ast.BitOr: "'|'", ast.LShift: "'<<'", ast.RShift: "'>>'"}
+
+
 def _convert(node: ast.AST, depth: int) -> Expr:
     if depth > MAX_DEPTH:
         raise ExpressionError(f"expression is nested more than {MAX_DEPTH} levels deep")
@@ -192,9 +198,13 @@ def _convert(node: ast.AST, depth: int) -> Expr:
         raise ExpressionError(f"operator {type(node.op).__name__} is not allowed")
     if isinstance(node, ast.BinOp):
         op = _BINOPS.get(type(node.op))
+        if isinstance(node.op, ast.BitXor):  # the power of other languages, XOR in Python's
+            raise ExpressionError("'^' is not a power here: write x**2 for x squared "
+                                  "(operators: + - * / **)")
         if op is None:
             raise ExpressionError(
-                f"operator {type(node.op).__name__} is not allowed (use + - * / **)")
+                f"operator {_OPERATOR_SIGNS.get(type(node.op), type(node.op).__name__)} is not "
+                "allowed (use + - * / **)")
         if op != "**":
             return _chain(node, depth)
         left = _convert(node.left, depth + 1)

@@ -1,4 +1,4 @@
-# expect: dynamics.v | operator BitXor is not allowed
+# expect: dynamics.v | '^' is not a power here: write x**2 for x squared
 name: dint
 description: Double integrator with viscous friction (position x, velocity v, force f).
 parameters:
