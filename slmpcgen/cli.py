@@ -7,6 +7,7 @@ Errors the user caused (a bad model file, a bad reference, a bad option) print o
 from __future__ import annotations
 
 import math
+import signal
 import sys
 import tempfile
 from collections.abc import Callable, Iterable, Iterator
@@ -112,7 +113,11 @@ def _precision_option(action: Callable[..., T]) -> Callable[..., T]:
 
 
 def _reference_options(action: Callable[..., T]) -> Callable[..., T]:
-    """``--reference`` (required) and ``--duration`` of the closed-loop commands."""
+    """``--reference`` (required), ``--duration`` and ``--hold-last`` of the closed-loop
+    commands."""
+    action = click.option("--hold-last", is_flag=True, default=False,
+                          help="With a --duration beyond the reference's last time: hold its "
+                          "last row (without it, such a duration is an error).")(action)
     action = click.option("--duration", type=_Seconds(), default=None, help="Seconds to "
                           "simulate, a finite number >= 0 (default: the whole reference); at "
                           f"most {MAX_SAMPLES:,} samples (fewer for a large model, see "
@@ -256,7 +261,7 @@ def build(model: str, output: str | None, backend: Backend | None,
 @_mode_option
 @_allow_failures_option
 def simulate_command(model: str, reference_csv: str, duration: float | None,
-                     csv_out: str | None, controller: str, backend: Backend | None,
+                     hold_last: bool, csv_out: str | None, controller: str, backend: Backend | None,
                      precision: str | None, mode: Mode | None, allow_failures: bool) -> None:
     """Closed loop of MODEL.yaml against the nonlinear plant.
 
@@ -267,7 +272,8 @@ def simulate_command(model: str, reference_csv: str, duration: float | None,
 
     def work() -> tuple[ModelSpec, SimulationResult]:
         spec = load_spec(model)
-        reference = load_reference(reference_csv, spec, duration)  # before the slow part
+        reference = load_reference(reference_csv, spec, duration,  # before the slow part
+                                   hold_last)
         numeric = NumericModel(build_symbolic(spec))
         x0, u0 = initial_conditions(spec)
         show = len(reference.t) > 200 and sys.stderr.isatty()
@@ -410,8 +416,8 @@ def validate_command(model: str, points: int, seed: int, generated: str | None,
               help="Leave out the NMPC baseline (it needs CasADi: slmpcgen[nmpc]).")
 @_allow_failures_option
 def compare_command(model: str, reference_csv: str, duration: float | None,
-                    figure_out: str | None, markdown_out: str | None, no_nmpc: bool,
-                    allow_failures: bool) -> None:
+                    hold_last: bool, figure_out: str | None, markdown_out: str | None,
+                    no_nmpc: bool, allow_failures: bool) -> None:
     """Closed loops of the generated SLMPC, the LTV controller and the NMPC baseline.
 
     Exit status 1 when a closed loop has steps that did not solve, after the table and the
@@ -430,7 +436,8 @@ def compare_command(model: str, reference_csv: str, duration: float | None,
                 compare.check_output(out)
         try:
             return compare.run_compare(model, reference_csv, duration, controllers,
-                                       progress=progress if sys.stderr.isatty() else None)
+                                       progress=progress if sys.stderr.isatty() else None,
+                                       hold_last=hold_last)
         except NmpcUnavailableError as exc:
             raise NmpcUnavailableError(f"{exc} (or leave the baseline out: --no-nmpc)") \
                 from None
@@ -458,5 +465,15 @@ def compare_command(model: str, reference_csv: str, duration: float | None,
         sys.exit(EXIT_FAILED)
 
 
-if __name__ == "__main__":  # pragma: no cover
+def run() -> None:
+    """The ``slmpcgen`` command: :func:`main` as a process of its own. A reader that stops
+    early (``slmpcgen check MODEL | head``) ends it quietly, as it ends ``cat``: SIGPIPE's
+    default action, not a BrokenPipeError message. (Not in :func:`main`, which tests invoke
+    inside their own process.)"""
+    if hasattr(signal, "SIGPIPE"):
+        signal.signal(signal.SIGPIPE, signal.SIG_DFL)
     main()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    run()

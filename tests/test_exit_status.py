@@ -131,3 +131,22 @@ def test_build_warns_when_the_cross_compiler_cannot_build(
     assert result.stdout.splitlines()[-1].startswith("generated in ")
     for name in ("cartpole.h", "cartpole.c", "cartpole_solver.c", "Makefile"):
         assert (out / name).is_file(), name
+
+
+def test_a_reader_that_stops_early_ends_the_command_quietly() -> None:
+    """``slmpcgen check MODEL | head -0``: the reader is gone before anything is written. No
+    BrokenPipeError message, no traceback (it was exit 1 with both): the process ends by
+    SIGPIPE, as coreutils do (a shell reports the reader's status)."""
+    import signal
+    import subprocess
+    import sys
+
+    process = subprocess.Popen([sys.executable, "-m", "slmpcgen.cli", "check",
+                                str(EXAMPLES / "cartpole.yaml")],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert process.stdout is not None and process.stderr is not None
+    process.stdout.close()  # the reader stops before the first line
+    err = process.stderr.read().decode()
+    code = process.wait(timeout=120)
+    assert "Broken pipe" not in err and "Traceback" not in err, err
+    assert code == -signal.SIGPIPE, (code, err)
