@@ -228,6 +228,21 @@ def test_reference_fields(work: Path, body: str, reason: str) -> None:
                                       str(work / "bad.csv")]), f"bad.csv: {reason}")
 
 
+def test_duration_beyond_the_reference_needs_hold_last(work: Path) -> None:
+    """ref.csv ends at 1 s: --duration 2 was silently the last row held for 1 s; now it is one
+    line naming both times, and --hold-last asks for the hold explicitly."""
+    args = ["simulate", str(work / "dint.yaml"), "--reference", str(work / "ref.csv"),
+            "--duration", "2"]
+    assert_one_error_line(run_runner(args), "ref.csv: --duration 2 s is beyond the "
+                          "reference's last time 1 s: shorten it, or hold the last row with "
+                          "--hold-last")
+    code, out, err = run_runner([*args, "--hold-last"])
+    assert (code, err) == (0, ""), err
+    assert "21 steps (2 s)" in out
+    code, out, err = run_runner([*args[:-1], "1"])  # up to the last time: no flag needed
+    assert (code, err) == (0, ""), err
+
+
 def test_reference_with_a_byte_order_mark_and_cr_lines_is_read(work: Path) -> None:
     (work / "bom.csv").write_bytes(b"\xef\xbb\xbft,x_ref\r0,0\r1,1\r")
     code, out, err = run_runner(["simulate", str(work / "dint.yaml"), "--reference",
@@ -357,7 +372,7 @@ MEMORY_CASES: dict[str, tuple[list[str], tuple[str, ...]]] = {
          "than the 1000000 a closed loop of this model may have",))
        for command in ("simulate", "compare", "bench")},
     **{f"duration_{duration}_{command}": (
-        [command, "dint.yaml", "--reference", "ref.csv", "--duration", duration,
+        [command, "dint.yaml", "--reference", "ref.csv", "--duration", duration, "--hold-last",
          *(["--no-nmpc"] if command == "compare" else [])],
         (f"--duration {float(duration):g} s at the sample time 0.1 s is ",
          "more than the 1000000 a closed loop of this model may have"))
@@ -365,7 +380,8 @@ MEMORY_CASES: dict[str, tuple[list[str], tuple[str, ...]]] = {
                                  ("simulate", "100000.1"))},
     # 20 states and outputs: 63 values a sample, 20,000,000 / 63 = 317,460 samples at most
     "large_model_fewer_samples": (
-        ["simulate", "big20.yaml", "--reference", "big20.csv", "--duration", "400"],
+        ["simulate", "big20.yaml", "--reference", "big20.csv", "--duration", "400",
+         "--hold-last"],
         ("--duration 400 s at the sample time 0.001 s is 4e+05 samples, more than the 317460 "
          "a closed loop of this model may have",)),
 }

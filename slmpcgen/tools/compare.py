@@ -131,7 +131,7 @@ def require_matplotlib() -> None:
 
 def run_compare(spec_path: str | Path, reference_csv: str | Path, duration: float | None = None,
                 controllers: Sequence[str] = CONTROLLERS,
-                progress: Progress | None = None) -> CompareResult:
+                progress: Progress | None = None, hold_last: bool = False) -> CompareResult:
     """Run each of ``controllers`` (a subset of :data:`CONTROLLERS`, in that order) in closed
     loop on the model of ``spec_path`` and the reference of ``reference_csv`` up to
     ``duration`` seconds (default: the whole reference).
@@ -153,7 +153,7 @@ def run_compare(spec_path: str | Path, reference_csv: str | Path, duration: floa
         import_casadi()  # fail before minutes of other runs
     spec = load_spec(spec_path)
     model = NumericModel(build_symbolic(spec))
-    reference = load_reference(reference_csv, spec, duration)
+    reference = load_reference(reference_csv, spec, duration, hold_last)
     x0, u0 = initial_conditions(spec)
     runs: list[ControllerRun] = []
     with tempfile.TemporaryDirectory(prefix="slmpcgen-compare-") as tmp:

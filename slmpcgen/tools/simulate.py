@@ -109,9 +109,13 @@ class SimulationResult:
     metrics: Metrics
 
 
-def load_reference(path: str | Path, spec: ModelSpec, duration: float | None) -> Reference:
+def load_reference(path: str | Path, spec: ModelSpec, duration: float | None,
+                   hold_last: bool = False) -> Reference:
     """Read a reference CSV (``t`` and one column per output, named ``<output>`` or
     ``<output>_ref``) and resample it linearly on the grid ``k T_s`` up to ``duration``.
+
+    A ``duration`` beyond the file's last time is refused unless ``hold_last`` (the last row
+    is then held to the end).
 
     The file is read with a bounded read (a regular file of at most
     :data:`MAX_REFERENCE_BYTES`), and the grid is refused beyond :func:`max_samples` samples
@@ -173,6 +177,9 @@ def load_reference(path: str | Path, spec: ModelSpec, duration: float | None) ->
     t_ref = data[:, 0]
     if t_ref[0] != 0.0 or np.any(np.diff(t_ref) <= 0):
         raise fail("'t' must start at 0 and increase strictly")
+    if duration is not None and duration > t_ref[-1] and not hold_last:
+        raise fail(f"--duration {duration:g} s is beyond the reference's last time "
+                   f"{t_ref[-1]:g} s: shorten it, or hold the last row with --hold-last")
     end = float(t_ref[-1]) if duration is None else duration
     what = f"--duration {duration:g} s" if duration is not None else \
         f"{display}: the last time {end:g} s"
