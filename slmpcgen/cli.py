@@ -10,7 +10,7 @@ import math
 import signal
 import sys
 import tempfile
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -306,6 +306,24 @@ def simulate_command(model: str, reference_csv: str, duration: float | None,
         sys.exit(EXIT_FAILED)
 
 
+#: Statuses after which the step applies the solver's iterate (a stopped solver's best point):
+#: the reference's OSQP statuses of that kind and the C's warning. Every other status other
+#: than "solved" is an error, after which the step holds the previous input.
+ITERATE_APPLIED = frozenset({"solved inaccurate", "maximum iterations reached",
+                             "warn_not_solved"})
+
+
+def _not_solved(counts: Sequence[tuple[str, int]]) -> str:
+    """What the steps that did not solve applied: ``0 not solved``, or the split between an
+    iterate applied and the previous input held."""
+    applied = sum(n for s, n in counts if s in ITERATE_APPLIED)
+    held = sum(n for s, n in counts if s != "solved" and s not in ITERATE_APPLIED)
+    if not applied + held:
+        return "0 not solved"
+    return (f"{applied + held} not solved: the solver's iterate applied at {applied}, "
+            f"the previous input held at {held}")
+
+
 def failures_line(failed: int, steps: int, allow_failures: bool) -> str:
     """The last line of the ``simulate`` table: how many steps failed, and what that makes the
     exit status."""
@@ -342,7 +360,7 @@ def metrics_table(spec: ModelSpec, result: SimulationResult,
         hi = "inf" if b.upper is None else f"{b.upper:g}"
         lines.append(f"{name + ' (in)':<12}{lo:>12}{hi:>12}{v:>16.3g}")
     lines += ["", "solver status: " + ", ".join(f"{s} {n}" for s, n in m.status_counts)
-              + f" ({m.failures} not solved)",
+              + f" ({_not_solved(m.status_counts)})",
               f"step time [us]: median {m.step_seconds_median * 1e6:.0f}, "
               f"p90 {m.step_seconds_p90 * 1e6:.0f}, max {m.step_seconds_max * 1e6:.0f}",
               failures_line(m.failures, len(result.t), allow_failures)]

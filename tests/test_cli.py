@@ -59,3 +59,16 @@ def test_missing_model_file_is_one_line_exit_2(tmp_path) -> None:  # type: ignor
     assert result.exit_code == 2
     assert result.stderr == f"error: {tmp_path / 'nope.yaml'}: cannot read file " \
         "(No such file or directory)\n"
+
+
+def test_status_line_says_what_the_steps_that_did_not_solve_applied() -> None:
+    """"solved inaccurate 24 (24 not solved)" read as alarming: the line now says that those
+    steps applied the solver's iterate, and how many held the previous input (an error)."""
+    from slmpcgen.cli import _not_solved
+
+    assert _not_solved((("solved", 51),)) == "0 not solved"
+    assert _not_solved((("solved", 5), ("solved inaccurate", 2), ("primal infeasible", 1))) == (
+        "3 not solved: the solver's iterate applied at 2, the previous input held at 1")
+    assert _not_solved((("solved", 1), ("warn_not_solved", 4), ("err_solver", 2),
+                        ("err_nonfinite", 1))) == (
+        "7 not solved: the solver's iterate applied at 4, the previous input held at 3")

@@ -38,7 +38,7 @@ def _invoke(*args: str) -> Result:
 
 def _not_solved(output: str) -> int:
     """The count of the ``solver status: ... (N not solved)`` line."""
-    found = re.search(r"^solver status: .* \((\d+) not solved\)$", output, re.M)
+    found = re.search(r"^solver status: .* \((\d+) not solved[):]", output, re.M)
     assert found is not None, output
     return int(found.group(1))
 

@@ -65,6 +65,8 @@ def format_table(result: BenchResult) -> str:
         f"C inputs vs reference inputs: max |u_C - u_ref| / max(1, |u_ref|) = "
         f"{result.max_input_deviation:.2g} (tolerance {INPUT_TOLERANCE:g}: "
         f"{'pass' if result.max_input_deviation <= INPUT_TOLERANCE else 'FAIL'})",
+        "  (a gross check: the reference is OSQP stopped at eps 1e-5, so values up to ~0.3 "
+        "are its own error; slmpcgen validate checks the C solver to 1e-6)",
     ]
     reasons = failures(result)
     if reasons:

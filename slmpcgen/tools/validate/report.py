@@ -102,9 +102,11 @@ def format_report(report: Report) -> str:
                           "FAILED: the folder is not the build of this model file (nothing "
                           "checked)"])
     lines += [f"points: {report.count} per class, seed {report.seed} (box: the model's box, "
-              "near: the operating region)", "",
+              "near: the operating region)",
+              "a stage passes when its worst rel (the error over the reference array's norm, "
+              "or its terms') is at most rel tol", "",
               f"{'stage':<16}{'class':<7}{'points':>6}{'worst abs':>11}{'worst rel':>11}"
-              f"{'tolerance':>11}  result"]
+              f"{'rel tol':>11}  result"]
     for c in report.checks:
         notes = [] if c.passed else [c.where]
         if c.stage == "solver" and c.drawn:
