@@ -57,3 +57,31 @@ def test_preview_is_clipped_at_the_end() -> None:
     # exact: the preview copies reference rows (no arithmetic)
     np.testing.assert_array_equal(preview[:3], reference.values[last - 2:])
     np.testing.assert_array_equal(preview[3:], np.tile(reference.values[last], (17, 1)))
+
+
+def test_a_qp_osqp_would_refuse_is_never_given_to_it(capfd: pytest.CaptureFixture[str]) -> None:
+    """OSQP's update refuses l > u (or a NaN bound) with a C error message and keeps the
+    previous QP, whose solution a following solve returns as "solved". The reference checks
+    first: such a QP is "problem data invalid", zeros (the previous input held, as the C's
+    ERR_SOLVER), nothing printed, and the next valid QP is solved as if nothing happened."""
+    spec, model = example("cartpole")
+    controller = ReferenceController(spec, model=model)
+    x0, u0 = initial_conditions(spec)
+    controller.reset(u0)
+    preview = np.tile(model.outputs(x0, u0) + 0.1, (spec.mpc.horizon, 1))  # off the start
+    *_, qp = controller.build_qp(x0, preview)
+    first, status, _ = controller.solve_qp(qp)
+    assert status == "solved" and np.any(first != 0)
+    for crossed in (qp.l.copy(), np.full_like(qp.l, np.nan)):
+        crossed[0] = qp.u[0] + 1.0 if not np.isnan(crossed[0]) else crossed[0]
+        bad = type(qp)(P=qp.P, q=-qp.q, A=qp.A, l=crossed, u=qp.u)
+        du, status, iterations = controller.solve_qp(bad)
+        assert (status, iterations) == ("problem data invalid", 0)
+        assert not np.any(du)
+    again, status, _ = controller.solve_qp(qp)
+    assert status == "solved"
+    # warm-started from the same QP's solution, OSQP stops at eps 1e-5 at another iterate:
+    # measured 5e-5 apart with max |du| = 10, so 1e-4 of the largest entry
+    np.testing.assert_allclose(again, first, rtol=0, atol=1e-4 * float(np.max(np.abs(first))))
+    out, err = capfd.readouterr()
+    assert "ERROR" not in out + err, out + err

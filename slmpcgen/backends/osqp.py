@@ -39,11 +39,13 @@ from slmpcgen.codegen.creal import Real
 from slmpcgen.codegen.workspace import Member, reals
 from slmpcgen.errors import SimulationError, SlmpcgenError
 from slmpcgen.formulations.condensed import (
+    DATA_INVALID,
     OSQP_INFTY,
     ReferenceController,
     check_qp_finite,
     csc_pattern,
     csc_values,
+    osqp_refuses,
 )
 from slmpcgen.formulations.layout import QpLayout
 from slmpcgen.formulations.stages import CondensedQP
@@ -294,10 +296,12 @@ class MirrorSolver:
 
     def solve(self, qp: CondensedQP) -> ReferenceSolution:
         layout = self.layout
+        low, up = np.maximum(qp.l, -OSQP_INFTY), np.minimum(qp.u, OSQP_INFTY)
+        px, ax = csc_values(qp.P, self.p_mask), csc_values(qp.A, self.a_mask)
+        if osqp_refuses(qp.q, low, up, px, ax):  # the C's update fails: ERR_SOLVER, no solve
+            return ReferenceSolution(f"OSQP: {DATA_INVALID}", "err_solver", 0, None)
         self.solver.warm_start(x=np.zeros(layout.n_var), y=np.zeros(layout.n_con))
-        self.solver.update(q=qp.q, l=np.maximum(qp.l, -OSQP_INFTY),
-                           u=np.minimum(qp.u, OSQP_INFTY),
-                           Px=csc_values(qp.P, self.p_mask), Ax=csc_values(qp.A, self.a_mask))
+        self.solver.update(q=qp.q, l=low, u=up, Px=px, Ax=ax)
         solution = self.solver.solve(raise_error=False)
         status = str(solution.info.status)
         x = None if solution.x is None else np.asarray(solution.x, dtype=float)

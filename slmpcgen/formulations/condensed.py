@@ -39,6 +39,18 @@ from slmpcgen.model.symbolic import build_symbolic
 OSQP_INFTY = 1.0e30
 #: OSQP statuses after which the returned iterate is used.
 USABLE = frozenset({"solved", "solved inaccurate", "maximum iterations reached"})
+#: The status of a QP OSQP would refuse (see :func:`osqp_refuses`): it is never given to it.
+DATA_INVALID = "problem data invalid"
+
+
+def osqp_refuses(q: Array, low: Array, up: Array, px: Array, ax: Array) -> bool:
+    """Whether OSQP's data validation would refuse this data (a non-finite entry, or a row
+    with ``l > u`` after clamping to +-OSQP_INFTY). OSQP's Python ``update`` then prints a C
+    error, keeps the previous QP and a following ``solve`` returns that QP's solution as
+    "solved"; the generated C returns ERR_SOLVER there. Checked before every setup or update."""
+    finite = all(bool(np.all(np.isfinite(v))) for v in (q, px, ax)) and not (
+        np.any(np.isnan(low)) or np.any(np.isnan(up)))
+    return not finite or bool(np.any(low > up))
 
 
 @dataclass(frozen=True)
@@ -254,6 +266,8 @@ class ReferenceController:
         ax = csc_values(qp.A, self._a_mask)
         low = np.maximum(qp.l, -OSQP_INFTY)
         up = np.minimum(qp.u, OSQP_INFTY)
+        if osqp_refuses(qp.q, low, up, px, ax):  # held, as the C's ERR_SOLVER
+            return np.zeros(self.layout.n_var), DATA_INVALID, 0
         if self._solver is None:
             self._solver = osqp.OSQP()
             s = self.settings
