@@ -98,6 +98,12 @@ def pytest_configure(config: pytest.Config) -> None:
                                         "--slmpcgen-generated folders")
     config.stash[_SETTINGS] = _Settings(paths, points, config.getoption("slmpcgen_seed"), tol,
                                         generated)
+    # Without paths on the command line pytest would collect its testpaths (or the whole
+    # folder) too: a project's test suite, run by `pytest --slmpcgen MODEL` from its root. Then
+    # the models are the only arguments; paths given explicitly are collected as well.
+    sources = getattr(pytest.Config, "ArgsSource", None)  # pytest >= 7.4 says where args came from
+    if sources is not None and config.args_source is not sources.ARGS:
+        config.args.clear()
     # collected like a test file given on the command line (see pytest_collect_file)
     config.args.extend(str(p) for p in paths if str(p) not in config.args)
 

@@ -315,6 +315,19 @@ def test_plugin_bad_model_fails_its_items_with_one_line(model_dir: pytest.Pytest
     result.stdout.fnmatch_lines(["*error: examples/bad.yaml: mpc.horizon: *"])
 
 
+def test_plugin_run_from_a_project_root_collects_the_models_only(
+        model_dir: pytest.Pytester) -> None:
+    """`pytest --slmpcgen MODEL` at the root of a project with testpaths collected the whole
+    suite too; now only the model's checks, unless paths are given explicitly."""
+    model_dir.makeini("[pytest]\ntestpaths = tests\n")
+    (model_dir.path / "tests").mkdir()
+    (model_dir.path / "tests" / "test_project.py").write_text("def test_project():\n    pass\n")
+    args = ("--slmpcgen", "examples/cartpole.yaml", "--slmpcgen-points", "2", "-k",
+            "dynamics or project")
+    model_dir.runpytest(*args).assert_outcomes(passed=2, deselected=8)
+    model_dir.runpytest(*args, "tests").assert_outcomes(passed=3, deselected=8)
+
+
 def test_plugin_is_inert_without_its_option(model_dir: pytest.Pytester) -> None:
     model_dir.makepyfile("def test_one():\n    pass\n")
     result = model_dir.runpytest()
