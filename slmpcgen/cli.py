@@ -32,6 +32,7 @@ from slmpcgen.tools.simulate import (
     MAX_SAMPLES,
     Controller,
     SimulationResult,
+    find_reference,
     initial_conditions,
     load_reference,
     simulate,
@@ -122,9 +123,10 @@ def _reference_options(action: Callable[..., T]) -> Callable[..., T]:
                           "simulate, a finite number >= 0 (default: the whole reference); at "
                           f"most {MAX_SAMPLES:,} samples (fewer for a large model, see "
                           "docs/model-file.md).")(action)
-    return click.option("--reference", "reference_csv", required=True,
+    return click.option("--reference", "reference_csv", default=None,
                         type=click.Path(dir_okay=False),
-                        help="CSV with a 't' column and one column per output.")(action)
+                        help="CSV with a 't' column and one column per output (default, as "
+                        "for bench: the model's sibling <name>_reference.csv).")(action)
 
 
 def _mode_option(action: Callable[..., T]) -> Callable[..., T]:
@@ -260,7 +262,7 @@ def build(model: str, output: str | None, backend: Backend | None,
 @_precision_option
 @_mode_option
 @_allow_failures_option
-def simulate_command(model: str, reference_csv: str, duration: float | None,
+def simulate_command(model: str, reference_csv: str | None, duration: float | None,
                      hold_last: bool, csv_out: str | None, controller: str, backend: Backend | None,
                      precision: str | None, mode: Mode | None, allow_failures: bool) -> None:
     """Closed loop of MODEL.yaml against the nonlinear plant.
@@ -272,8 +274,8 @@ def simulate_command(model: str, reference_csv: str, duration: float | None,
 
     def work() -> tuple[ModelSpec, SimulationResult]:
         spec = load_spec(model)
-        reference = load_reference(reference_csv, spec, duration,  # before the slow part
-                                   hold_last)
+        reference = load_reference(find_reference(model, spec, reference_csv), spec,
+                                   duration, hold_last)  # before the slow part
         numeric = NumericModel(build_symbolic(spec))
         x0, u0 = initial_conditions(spec)
         show = len(reference.t) > 200 and sys.stderr.isatty()
@@ -433,7 +435,7 @@ def validate_command(model: str, points: int, seed: int, generated: str | None,
 @click.option("--no-nmpc", is_flag=True, default=False,
               help="Leave out the NMPC baseline (it needs CasADi: slmpcgen[nmpc]).")
 @_allow_failures_option
-def compare_command(model: str, reference_csv: str, duration: float | None,
+def compare_command(model: str, reference_csv: str | None, duration: float | None,
                     hold_last: bool, figure_out: str | None, markdown_out: str | None,
                     no_nmpc: bool, allow_failures: bool) -> None:
     """Closed loops of the generated SLMPC, the LTV controller and the NMPC baseline.

@@ -72,3 +72,16 @@ def test_status_line_says_what_the_steps_that_did_not_solve_applied() -> None:
     assert _not_solved((("solved", 1), ("warn_not_solved", 4), ("err_solver", 2),
                         ("err_nonfinite", 1))) == (
         "7 not solved: the solver's iterate applied at 4, the previous input held at 3")
+
+
+def test_simulate_and_compare_find_the_reference_as_bench_does() -> None:
+    """bench found the model's sibling <name>_reference.csv, simulate and compare required
+    --reference (issue 17): now all three find it the same way."""
+    result = CliRunner().invoke(main, ["simulate", str(EXAMPLES / "cartpole.yaml"),
+                                       "--duration", "0.1"])
+    assert result.exit_code == 0, result.output
+    assert "closed loop: cartpole, 6 steps (0.1 s)" in result.output
+    result = CliRunner().invoke(main, ["compare", str(EXAMPLES / "vsa_reaction_wheel.yaml"),
+                                       "--duration", "0.05", "--no-nmpc"])
+    assert result.exit_code == 0, result.output
+    assert "vsa_reference_16s.csv" in result.output

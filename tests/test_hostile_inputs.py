@@ -305,7 +305,7 @@ def test_csv_output_path_with_a_newline(work: Path) -> None:
     (["simulate", "M", "--reference", "R", "--duration", "abc"], "'abc' is not a number"),
     (["compare", "M", "--reference", "R", "--no-nmpc", "--duration", "nan"], "is not a finite"),
     (["compare", "M", "--reference", "R", "--no-nmpc", "--duration", "-1e-9"], "not a finite"),
-    (["simulate", "M"], "Missing option '--reference'"),
+    (["simulate", "M"], "dint.yaml: no reference found (looked for "),
     (["check"], "Missing argument 'MODEL'"),
     (["check", "M", "--bogus"], "No such option '--bogus' (see '"),
     (["frobnicate"], "No such command 'frobnicate'"),

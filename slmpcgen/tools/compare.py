@@ -49,6 +49,7 @@ from slmpcgen.tools.simulate import (
     Controller,
     Metrics,
     SimulationResult,
+    find_reference,
     initial_conditions,
     load_reference,
     simulate,
@@ -129,7 +130,8 @@ def require_matplotlib() -> None:
             f"the figure needs matplotlib, which is not installed: {INSTALL_HINT}") from None
 
 
-def run_compare(spec_path: str | Path, reference_csv: str | Path, duration: float | None = None,
+def run_compare(spec_path: str | Path, reference_csv: str | Path | None,
+                duration: float | None = None,
                 controllers: Sequence[str] = CONTROLLERS,
                 progress: Progress | None = None, hold_last: bool = False) -> CompareResult:
     """Run each of ``controllers`` (a subset of :data:`CONTROLLERS`, in that order) in closed
@@ -153,7 +155,8 @@ def run_compare(spec_path: str | Path, reference_csv: str | Path, duration: floa
         import_casadi()  # fail before minutes of other runs
     spec = load_spec(spec_path)
     model = NumericModel(build_symbolic(spec))
-    reference = load_reference(reference_csv, spec, duration, hold_last)
+    reference_path = find_reference(spec_path, spec, reference_csv)
+    reference = load_reference(reference_path, spec, duration, hold_last)
     x0, u0 = initial_conditions(spec)
     runs: list[ControllerRun] = []
     with tempfile.TemporaryDirectory(prefix="slmpcgen-compare-") as tmp:
@@ -167,7 +170,7 @@ def run_compare(spec_path: str | Path, reference_csv: str | Path, duration: floa
             runs.append(ControllerRun(key=key, label=LABELS[key], timed=TIMED[key],
                                       result=result, setup_seconds=made - start,
                                       loop_seconds=time.perf_counter() - made))
-    return CompareResult(spec=spec, reference_file=str(reference_csv), runs=tuple(runs))
+    return CompareResult(spec=spec, reference_file=str(reference_path), runs=tuple(runs))
 
 
 def _make(key: str, spec: ModelSpec, tmp: Path) -> Controller:

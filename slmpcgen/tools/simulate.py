@@ -109,6 +109,34 @@ class SimulationResult:
     metrics: Metrics
 
 
+#: References of the examples that are not named ``<model>_reference.csv``.
+KNOWN_REFERENCES: dict[str, str] = {"vsa_reaction_wheel": "vsa_reference_16s.csv"}
+
+
+def find_reference(model_file: str | Path, spec: ModelSpec, explicit: str | Path | None) -> Path:
+    """The reference CSV: ``explicit``, else the model file's sibling ``<name>_reference.csv``
+    (``<name>`` the file's stem or the model's name), else the one of :data:`KNOWN_REFERENCES`.
+
+    Raises
+    ------
+    ReferenceFileError
+        Nothing was given and none of the candidates exists.
+    """
+    if explicit is not None:
+        return Path(explicit)
+    folder = Path(model_file).parent
+    names = [f"{Path(model_file).stem}_reference.csv", f"{spec.name}_reference.csv"]
+    if spec.name in KNOWN_REFERENCES:
+        names.append(KNOWN_REFERENCES[spec.name])
+    candidates = [folder / n for n in dict.fromkeys(names)]
+    for path in candidates:
+        if path.is_file():
+            return path
+    raise ReferenceFileError(f"{model_file}: no reference found (looked for "
+                             f"{', '.join(str(c) for c in candidates)}): pass --reference "
+                             f"REF.csv")
+
+
 def load_reference(path: str | Path, spec: ModelSpec, duration: float | None,
                    hold_last: bool = False) -> Reference:
     """Read a reference CSV (``t`` and one column per output, named ``<output>`` or

@@ -18,7 +18,6 @@ from typing import cast
 import numpy as np
 
 from slmpcgen.arrays import Array
-from slmpcgen.errors import ReferenceFileError
 from slmpcgen.formulations.condensed import ReferenceController, StepResult
 from slmpcgen.formulations.condensed_ltv import LtvReferenceController, LtvStepResult
 from slmpcgen.formulations.registry import formulation as formulation_of
@@ -27,9 +26,8 @@ from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.spec import Mode, ModelSpec
 from slmpcgen.tools.bench.errors import BenchError
 from slmpcgen.tools.simulate import Reference, initial_conditions, simulate
+from slmpcgen.tools.simulate import find_reference as find_reference  # re-exported
 
-#: References of the examples that are not named ``<model>_reference.csv``.
-KNOWN_REFERENCES: dict[str, str] = {"vsa_reaction_wheel": "vsa_reference_16s.csv"}
 #: First bytes of a recording file (see the harness template for the layout).
 MAGIC = b"SLMPCB1\0"
 
@@ -73,30 +71,6 @@ class Recording:
     def steps(self) -> int:
         """Number of recorded steps."""
         return int(self.x.shape[0])
-
-
-def find_reference(model_file: str | Path, spec: ModelSpec, explicit: str | Path | None) -> Path:
-    """The reference CSV: ``explicit``, else the model file's sibling ``<name>_reference.csv``
-    (``<name>`` the file's stem or the model's name), else the one of :data:`KNOWN_REFERENCES`.
-
-    Raises
-    ------
-    ReferenceFileError
-        Nothing was given and none of the candidates exists.
-    """
-    if explicit is not None:
-        return Path(explicit)
-    folder = Path(model_file).parent
-    names = [f"{Path(model_file).stem}_reference.csv", f"{spec.name}_reference.csv"]
-    if spec.name in KNOWN_REFERENCES:
-        names.append(KNOWN_REFERENCES[spec.name])
-    candidates = [folder / n for n in dict.fromkeys(names)]
-    for path in candidates:
-        if path.is_file():
-            return path
-    raise ReferenceFileError(f"{model_file}: no reference found (looked for "
-                             f"{', '.join(str(c) for c in candidates)}): pass --reference "
-                             f"REF.csv")
 
 
 @dataclass(frozen=True)
