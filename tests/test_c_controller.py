@@ -276,3 +276,15 @@ def test_model_name_clashing_with_osqp_is_refused(tmp_path: Path) -> None:
     result = CliRunner().invoke(main, ["check", str(path)])
     assert result.exit_code == 2
     assert "would make the generated header osqp.h" in result.stderr
+
+
+@pytest.mark.parametrize("name", ["cartpole", "vsa_reaction_wheel"])
+def test_header_documents_the_reference_layout(name: str, tmp_path: Path) -> None:
+    """The header names each column of a reference row (issue 17: it listed x and u only) and
+    says what v is when the model has a mass matrix."""
+    spec, _ = example(name)
+    folder = generate(spec, tmp_path / name).folder
+    header = (folder / f"{name}.h").read_text()
+    columns = re.findall(rf"r\[j \* {name.upper()}_NY \+ (\d+)\] = (\w+)", header)
+    assert columns == [(str(i), out) for i, out in enumerate(spec.output_names)]
+    assert ("accelerations of the mass-matrix rows" in header) == (spec.mass_matrix is not None)

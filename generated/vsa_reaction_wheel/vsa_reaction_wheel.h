@@ -29,6 +29,12 @@
  *     v[0] = d/dt dpsi
  *     v[1] = d/dt dzeta
  *
+ * References r: row j = 0 .. N-1 holds the outputs wanted at step k+1+j, one column each:
+ *     r[j * VSA_REACTION_WHEEL_NY + 0] = psi
+ *     r[j * VSA_REACTION_WHEEL_NY + 1] = dpsi
+ * v (above) are the accelerations of the mass-matrix rows, solved from M v = f inside
+ * vsa_reaction_wheel_dynamics and vsa_reaction_wheel_linearize: not an argument of this API.
+ *
  * Every workspace is a controller of its own: a program may hold several.
  * All functions return VSA_REACTION_WHEEL_OK (0) on success; see the status codes below.
  */

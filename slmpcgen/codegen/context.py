@@ -82,6 +82,7 @@ class EmissionContext:
     # -- the model's functions and the header's legend
     functions: tuple[CFunction, ...]
     legend: tuple[str, ...]
+    output_names: tuple[str, ...]  # the columns of a reference row, in order
     # -- the workspace
     members: tuple[Member, ...]
     scratch: tuple[tuple[str, tuple[Member, ...]], ...]
