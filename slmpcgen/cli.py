@@ -303,6 +303,7 @@ def simulate_command(model: str, reference_csv: str | None, duration: float | No
         except OSError as exc:
             click.echo(f"error: {escaped(csv_out)}: cannot write ({exc.strerror})", err=True)
             sys.exit(EXIT_USAGE)
+        click.echo(f"wrote {escaped(csv_out)} ({len(result.t)} rows)")
     click.echo(metrics_table(spec, result, label, allow_failures))
     if result.metrics.failures and not allow_failures:
         sys.exit(EXIT_FAILED)

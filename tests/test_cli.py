@@ -33,6 +33,7 @@ def test_simulate_prints_metrics_and_writes_the_trajectory(tmp_path) -> None:  #
                                        "--duration", "0.5", "--csv", str(out)])
     assert result.exit_code == 0, result.output
     assert "51 steps (0.5 s)" in result.output
+    assert result.output.splitlines()[0] == f"wrote {out} (51 rows)"  # never silently
     assert "solver status: solved 51 (0 not solved)" in result.output
     assert result.output.splitlines()[-1] == "every step solved (51 of 51)"
     for word in ("psi", "dpsi", "delta1", "Iw (in)", "step time [us]: median"):
