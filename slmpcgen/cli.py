@@ -149,8 +149,31 @@ def _real(precision: str | None) -> Real | None:
 
 @click.group(cls=_Group)
 @click.version_option(package_name="slmpcgen")
-def main() -> None:
+@click.option("-q", "--quiet", is_flag=True, default=False,
+              help="No progress bars (they are off anyway when stderr is not a terminal).")
+def main(quiet: bool) -> None:
     """slmpcgen: successive-linearization MPC from a YAML model file to embedded C."""
+
+
+def _stderr_is_terminal() -> bool:
+    return sys.stderr.isatty()
+
+
+def _progress_wanted() -> bool:
+    """Progress bars go to stderr when it is a terminal, unless ``slmpcgen --quiet``."""
+    context = click.get_current_context(silent=True)
+    quiet = bool(context is not None and context.find_root().params.get("quiet"))
+    return not quiet and _stderr_is_terminal()
+
+
+def _bar(label: str) -> Callable[[Iterable[int]], Iterator[int]]:
+    """A progress function (``steps -> steps``) drawing a bar labelled ``label`` on stderr."""
+
+    def progress(steps: Iterable[int]) -> Iterator[int]:
+        with click.progressbar(steps, label=label, file=sys.stderr) as bar:
+            yield from bar
+
+    return progress
 
 
 @main.command()
@@ -278,7 +301,7 @@ def simulate_command(model: str, reference_csv: str | None, duration: float | No
                                    duration, hold_last)  # before the slow part
         numeric = NumericModel(build_symbolic(spec))
         x0, u0 = initial_conditions(spec)
-        show = len(reference.t) > 200 and sys.stderr.isatty()
+        show = len(reference.t) > 200 and _progress_wanted()
         with tempfile.TemporaryDirectory(prefix="slmpcgen-") as tmp:
             chosen: Controller
             if controller == "c":
@@ -288,7 +311,7 @@ def simulate_command(model: str, reference_csv: str | None, duration: float | No
             else:  # the numpy reference of the formulation
                 chosen = formulation_of(mode or spec.mpc.mode).reference(spec, numeric)
             return spec, simulate(spec, numeric, chosen, reference, x0, u0,
-                                  progress=_progress if show else None)
+                                  progress=_bar("simulating") if show else None)
 
     spec, result = _run(work)
     label = "generated C (cffi)" if controller == "c" else "reference controller (numpy + osqp)"
@@ -335,11 +358,6 @@ def failures_line(failed: int, steps: int, allow_failures: bool) -> str:
     what = f"{failed} of {steps} steps not solved (an error or not-solved status)"
     return f"{what}; allowed by --allow-failures" if allow_failures else \
         f"FAILED: {what}; exit status {EXIT_FAILED} (--allow-failures: 0)"
-
-
-def _progress(steps: Iterable[int]) -> Iterator[int]:
-    with click.progressbar(steps, label="simulating", file=sys.stderr) as bar:
-        yield from bar
 
 
 def metrics_table(spec: ModelSpec, result: SimulationResult,
@@ -395,9 +413,9 @@ def bench_command(model: str, reference_csv: str | None, steps: int | None, repe
     """
     from slmpcgen.tools import bench
 
-    show = sys.stderr.isatty()
+    show = _progress_wanted()
     result = _run(lambda: bench.run_bench(model, reference_csv, steps, repeat, generated,
-                                          progress=_progress if show else None,
+                                          progress=_bar("recording") if show else None,
                                           backend=backend, real=_real(precision), mode=mode))
     click.echo(bench.format_table(result))
     if bench.failures(result):
@@ -420,8 +438,10 @@ def validate_command(model: str, points: int, seed: int, generated: str | None,
     """Check the generated C of MODEL.yaml stage by stage against the reference."""
     from slmpcgen.tools import validate
 
+    show = _progress_wanted()
     report = _run(lambda: validate.validate_model(model, points, seed, generated, tol,
-                                                  _real(precision)))
+                                                  _real(precision),
+                                                  _bar("validating") if show else None))
     click.echo(validate.format_report(report))
     sys.exit(0 if report.passed else 1)
 
@@ -457,7 +477,7 @@ def compare_command(model: str, reference_csv: str | None, duration: float | Non
                 compare.check_output(out)
         try:
             return compare.run_compare(model, reference_csv, duration, controllers,
-                                       progress=progress if sys.stderr.isatty() else None,
+                                       progress=progress if _progress_wanted() else None,
                                        hold_last=hold_last)
         except NmpcUnavailableError as exc:
             raise NmpcUnavailableError(f"{exc} (or leave the baseline out: --no-nmpc)") \

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 
+import pytest
 from click.testing import CliRunner
 from conftest import EXAMPLES
 
@@ -86,3 +87,18 @@ def test_simulate_and_compare_find_the_reference_as_bench_does() -> None:
                                        "--duration", "0.05", "--no-nmpc"])
     assert result.exit_code == 0, result.output
     assert "vsa_reference_16s.csv" in result.output
+
+
+def test_progress_bars_on_a_terminal_unless_quiet(monkeypatch: pytest.MonkeyPatch) -> None:
+    """validate draws a bar over its checks on stderr when stderr is a terminal (issue 17: it
+    ran 31 s silent); --quiet turns every bar off; stdout is the same either way."""
+    import slmpcgen.cli as cli
+
+    monkeypatch.setattr(cli, "_stderr_is_terminal", lambda: True)
+    args = ["validate", str(EXAMPLES / "cartpole.yaml"), "--points", "1"]
+    shown = CliRunner().invoke(main, args)
+    quiet = CliRunner().invoke(main, ["--quiet", *args])
+    assert shown.exit_code == quiet.exit_code == 0, shown.output + quiet.output
+    assert "validating" in shown.stderr
+    assert "validating" not in quiet.stderr
+    assert shown.stdout == quiet.stdout

@@ -6,7 +6,7 @@ points and run them."""
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from functools import partial
 from typing import Any, TypeVar
@@ -562,9 +562,17 @@ def run_check(subject: Subject, stage: str, point_class: str, count: int = DEFAU
     return CHECKS[stage](subject, points, tolerance, point_class)
 
 
+#: Wraps an iteration over indices (a progress bar), returning the same indices.
+Progress = Callable[[Iterable[int]], Iterator[int]]
+
+
 def run_all(subject: Subject, count: int = DEFAULT_POINTS, seed: int = DEFAULT_SEED,
-            tol: Mapping[str, float] | None = None) -> tuple[StageCheck, ...]:
-    """Every stage at both classes of points, in pipeline order."""
+            tol: Mapping[str, float] | None = None,
+            progress: Progress | None = None) -> tuple[StageCheck, ...]:
+    """Every stage at both classes of points, in pipeline order (``progress`` sees one index
+    per check)."""
     values = {**tolerances(real=subject.real), **(tol or {})}
-    return tuple(run_check(subject, stage, point_class, count, seed, values[stage])
-                 for stage in STAGES for point_class in POINT_CLASSES)
+    plan = [(stage, point_class) for stage in STAGES for point_class in POINT_CLASSES]
+    order: Iterable[int] = range(len(plan)) if progress is None else progress(range(len(plan)))
+    return tuple(run_check(subject, plan[i][0], plan[i][1], count, seed, values[plan[i][0]])
+                 for i in order)

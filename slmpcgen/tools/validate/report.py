@@ -17,7 +17,7 @@ from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.spec import ModelSpec, load_spec
 from slmpcgen.model.symbolic import build_symbolic
 from slmpcgen.native.loader import GeneratedController
-from slmpcgen.tools.validate.checks import StageCheck, run_all
+from slmpcgen.tools.validate.checks import Progress, StageCheck, run_all
 from slmpcgen.tools.validate.points import DEFAULT_POINTS, DEFAULT_SEED
 from slmpcgen.tools.validate.subject import Subject, folder_mismatch
 from slmpcgen.tools.validate.tolerance import (
@@ -49,7 +49,7 @@ class Report:
 
 def validate_model(model: str | Path, count: int = DEFAULT_POINTS, seed: int = DEFAULT_SEED,
                    generated: str | Path | None = None, tol: Sequence[str] = (),
-                   real: Real | None = None) -> Report:
+                   real: Real | None = None, progress: Progress | None = None) -> Report:
     """``slmpcgen validate``: build ``model`` into a temporary folder (or take the
     ``generated`` folder, which must be the build of the model file as it is now), compile it
     and run every check.
@@ -77,7 +77,7 @@ def validate_model(model: str | Path, count: int = DEFAULT_POINTS, seed: int = D
                               mismatch, chosen)
         subject = Subject(spec, GeneratedController(folder, Path(tmp) / "build"), numeric)
         values = tolerances(overrides, subject.real)
-        checks = run_all(subject, count, seed, values)
+        checks = run_all(subject, count, seed, values, progress)
     return Report(spec, "" if generated is None else str(generated), count, seed, values,
                   checks, None, subject.real)
 
