@@ -29,6 +29,7 @@ from slmpcgen.native.crossbuild import cross_build, tool
 from slmpcgen.native.loader import GeneratedController
 from slmpcgen.tools.conditioning import float32_warning
 from slmpcgen.tools.simulate import (
+    ITERATE_APPLIED,
     MAX_SAMPLES,
     Controller,
     SimulationResult,
@@ -277,6 +278,9 @@ def build(model: str, output: str | None, backend: Backend | None,
 @_reference_options
 @click.option("--csv", "csv_out", type=click.Path(dir_okay=False), default=None,
               help="Write the trajectory to this CSV file.")
+@click.option("--figure", "figure_out", type=click.Path(dir_okay=False), default=None,
+              help="Write a PNG: outputs and references, inputs and bounds, constraint "
+              "margins, the solver status of each step (needs matplotlib).")
 @click.option("--controller", type=click.Choice(["reference", "c"]), default="reference",
               show_default=True, help="The numpy reference, or the generated C (built into a "
               "temporary folder and loaded with cffi).")
@@ -286,8 +290,9 @@ def build(model: str, output: str | None, backend: Backend | None,
 @_mode_option
 @_allow_failures_option
 def simulate_command(model: str, reference_csv: str | None, duration: float | None,
-                     hold_last: bool, csv_out: str | None, controller: str, backend: Backend | None,
-                     precision: str | None, mode: Mode | None, allow_failures: bool) -> None:
+                     hold_last: bool, csv_out: str | None, figure_out: str | None,
+                     controller: str, backend: Backend | None, precision: str | None,
+                     mode: Mode | None, allow_failures: bool) -> None:
     """Closed loop of MODEL.yaml against the nonlinear plant.
 
     Exit status 1 when a step did not solve (an error or not-solved status), after the metrics:
@@ -296,6 +301,11 @@ def simulate_command(model: str, reference_csv: str | None, duration: float | No
     """
 
     def work() -> tuple[ModelSpec, SimulationResult]:
+        if figure_out is not None:  # before the slow part
+            from slmpcgen.tools.compare import check_output, require_matplotlib
+
+            require_matplotlib()
+            check_output(figure_out)
         spec = load_spec(model)
         reference = load_reference(find_reference(model, spec, reference_csv), spec,
                                    duration, hold_last)  # before the slow part
@@ -327,16 +337,14 @@ def simulate_command(model: str, reference_csv: str | None, duration: float | No
             click.echo(f"error: {escaped(csv_out)}: cannot write ({exc.strerror})", err=True)
             sys.exit(EXIT_USAGE)
         click.echo(f"wrote {escaped(csv_out)} ({len(result.t)} rows)")
+    if figure_out is not None:
+        from slmpcgen.tools.figures import write_simulation_figure
+
+        _run(lambda: write_simulation_figure(spec, result, label, figure_out))
+        click.echo(f"wrote {escaped(figure_out)}")
     click.echo(metrics_table(spec, result, label, allow_failures))
     if result.metrics.failures and not allow_failures:
         sys.exit(EXIT_FAILED)
-
-
-#: Statuses after which the step applies the solver's iterate (a stopped solver's best point):
-#: the reference's OSQP statuses of that kind and the C's warning. Every other status other
-#: than "solved" is an error, after which the step holds the previous input.
-ITERATE_APPLIED = frozenset({"solved inaccurate", "maximum iterations reached",
-                             "warn_not_solved"})
 
 
 def _not_solved(counts: Sequence[tuple[str, int]]) -> str:

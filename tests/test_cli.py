@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import csv
+from pathlib import Path
 
+import numpy as np
 import pytest
 from click.testing import CliRunner
 from conftest import EXAMPLES
@@ -102,3 +104,39 @@ def test_progress_bars_on_a_terminal_unless_quiet(monkeypatch: pytest.MonkeyPatc
     assert "validating" in shown.stderr
     assert "validating" not in quiet.stderr
     assert shown.stdout == quiet.stdout
+
+
+def test_simulate_figure_shows_the_run(tmp_path: Path) -> None:
+    """simulate --figure (issue 17: only compare drew one): a PNG whose panels hold the run's
+    own numbers (outputs against references, inputs with bounds, constraint margins, the
+    status of each step), and a 'wrote' line."""
+    from slmpcgen.model.spec import load_spec
+    from slmpcgen.tools.figures import margins, write_simulation_figure
+    from slmpcgen.tools.simulate import initial_conditions, load_reference, simulate
+
+    figure = tmp_path / "run.png"
+    result = CliRunner().invoke(main, ["simulate", VSA, "--duration", "0.3", "--figure",
+                                       str(figure)])
+    assert result.exit_code == 0, result.output
+    assert f"wrote {figure}" in result.output.splitlines()
+    assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    spec = load_spec(VSA)
+    from slmpcgen.formulations.condensed import ReferenceController
+    from slmpcgen.model.numeric import NumericModel
+    from slmpcgen.model.symbolic import build_symbolic
+
+    numeric = NumericModel(build_symbolic(spec))
+    run = simulate(spec, numeric, ReferenceController(spec, model=numeric),
+                   load_reference(VSA_REF, spec, 0.3), *initial_conditions(spec))
+    data = write_simulation_figure(spec, run, "reference", tmp_path / "again.png")
+    titles = [p.title for p in data.panels]
+    assert titles[:2] == ["output psi", "output dpsi"] and titles[2] == "input I1"
+    psi = {line.label: line for line in data.panels[0].lines}
+    np.testing.assert_array_equal(psi["psi"].y, run.y[:, 0])
+    np.testing.assert_array_equal(psi["reference"].y, run.r[:, 0])
+    bounds = {line.label: line.y[0] for line in data.panels[2].lines if "bound" in line.label}
+    assert bounds == {"lower bound": -3.1, "upper bound": 3.1}
+    margin = {line.label: line.y for line in data.panels[spec.ny + spec.nu].lines}
+    np.testing.assert_array_equal(margin["dzeta"], margins(spec, run)[:, 0])
+    assert np.all(margins(spec, run)[:, 0] == np.minimum(run.g[:, 0] + 260, 260 - run.g[:, 0]))
+    assert list(data.panels[-1].lines[0].y) == [0] * len(run.t)  # every step solved

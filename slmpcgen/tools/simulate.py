@@ -109,6 +109,19 @@ class SimulationResult:
     metrics: Metrics
 
 
+#: Statuses after which the step applies the solver's iterate (a stopped solver's best point):
+#: the reference's OSQP statuses of that kind and the C's warning. Every other status other
+#: than "solved" is an error, after which the step holds the previous input.
+ITERATE_APPLIED = frozenset({"solved inaccurate", "maximum iterations reached",
+                             "warn_not_solved"})
+
+
+def status_class(status: str) -> int:
+    """0 for a solved step, 1 when the step applied a stopped solver's iterate, 2 when it held
+    the previous input (an error)."""
+    return 0 if status == "solved" else 1 if status in ITERATE_APPLIED else 2
+
+
 #: References of the examples that are not named ``<model>_reference.csv``.
 KNOWN_REFERENCES: dict[str, str] = {"vsa_reaction_wheel": "vsa_reference_16s.csv"}
 
