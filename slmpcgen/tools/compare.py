@@ -32,7 +32,7 @@ import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import cast
+from typing import Any, cast
 
 import numpy as np
 
@@ -387,17 +387,23 @@ def write_figure(result: CompareResult, path: str | Path) -> FigureData:
             ax.grid(True, linewidth=0.3)
             ax.legend(loc="upper right", fontsize="x-small",
                       ncol=len(result.runs) if ax is axes[-1] else 2)
-        try:
-            fig.savefig(target, format="png", metadata={"Software": None})
-        except OSError as exc:
-            raise OutputError(f"{target}: cannot write the figure ({exc.strerror})") from None
-        panels = tuple(
-            Panel(title=ax.get_title(), ylabel=ax.get_ylabel(), lines=tuple(
-                PlottedLine(label=str(line.get_label()),
-                            x=np.asarray(line.get_xdata(), dtype=float),
-                            y=np.asarray(line.get_ydata(), dtype=float))
-                for line in ax.get_lines()))
-            for ax in axes)
+        return save_figure(fig, axes, target)
+
+
+def save_figure(fig: Any, axes: Iterable[Any], target: Path) -> FigureData:
+    """Write ``fig`` as PNG (no metadata: the same data gives the same bytes) and read its
+    panels back from ``axes`` (matplotlib's Figure and Axes)."""
+    try:
+        fig.savefig(target, format="png", metadata={"Software": None})
+    except OSError as exc:
+        raise OutputError(f"{target}: cannot write the figure ({exc.strerror})") from None
+    panels = tuple(
+        Panel(title=ax.get_title(), ylabel=ax.get_ylabel(), lines=tuple(
+            PlottedLine(label=str(line.get_label()),
+                        x=np.asarray(line.get_xdata(), dtype=float),
+                        y=np.asarray(line.get_ydata(), dtype=float))
+            for line in ax.get_lines()))
+        for ax in axes)
     return FigureData(path=target, panels=panels)
 
 

@@ -15,16 +15,14 @@ from pathlib import Path
 import numpy as np
 
 from slmpcgen.arrays import Array
-from slmpcgen.codegen.output import OutputError
 from slmpcgen.model.spec import ModelSpec
 from slmpcgen.tools.compare import (
     FIGURE_DPI,
     FIGURE_WIDTH,
     PANEL_HEIGHT,
     FigureData,
-    Panel,
-    PlottedLine,
     require_matplotlib,
+    save_figure,
 )
 from slmpcgen.tools.simulate import SimulationResult, status_class
 
@@ -94,15 +92,4 @@ def write_simulation_figure(spec: ModelSpec, result: SimulationResult, label: st
         for ax in axes:
             ax.grid(True, linewidth=0.3)
             ax.legend(loc="upper right", fontsize="x-small")
-        try:
-            fig.savefig(target, format="png", metadata={"Software": None})
-        except OSError as exc:
-            raise OutputError(f"{target}: cannot write the figure ({exc.strerror})") from None
-        panels = tuple(
-            Panel(title=ax.get_title(), ylabel=ax.get_ylabel(), lines=tuple(
-                PlottedLine(label=str(line.get_label()),
-                            x=np.asarray(line.get_xdata(), dtype=float),
-                            y=np.asarray(line.get_ydata(), dtype=float))
-                for line in ax.get_lines()))
-            for ax in axes)
-    return FigureData(path=target, panels=panels)
+        return save_figure(fig, axes, target)

@@ -1,4 +1,4 @@
-# expect: dynamics.v | operator FloorDiv is not allowed
+# expect: dynamics.v | operator '//' is not allowed (use + - * / **)
 name: dint
 description: Double integrator with viscous friction (position x, velocity v, force f).
 parameters:
