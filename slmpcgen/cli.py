@@ -29,7 +29,6 @@ from slmpcgen.native.crossbuild import cross_build, tool
 from slmpcgen.native.loader import GeneratedController
 from slmpcgen.tools.conditioning import float32_warning
 from slmpcgen.tools.simulate import (
-    ITERATE_APPLIED,
     MAX_SAMPLES,
     Controller,
     SimulationResult,
@@ -37,6 +36,7 @@ from slmpcgen.tools.simulate import (
     initial_conditions,
     load_reference,
     simulate,
+    status_class,
     write_trajectory,
 )
 
@@ -350,8 +350,8 @@ def simulate_command(model: str, reference_csv: str | None, duration: float | No
 def _not_solved(counts: Sequence[tuple[str, int]]) -> str:
     """What the steps that did not solve applied: ``0 not solved``, or the split between an
     iterate applied and the previous input held."""
-    applied = sum(n for s, n in counts if s in ITERATE_APPLIED)
-    held = sum(n for s, n in counts if s != "solved" and s not in ITERATE_APPLIED)
+    applied = sum(n for s, n in counts if status_class(s) == 1)
+    held = sum(n for s, n in counts if status_class(s) == 2)
     if not applied + held:
         return "0 not solved"
     return (f"{applied + held} not solved: the solver's iterate applied at {applied}, "

@@ -21,7 +21,7 @@ from slmpcgen.backends.base import (
 )
 from slmpcgen.backends.qp_dense import QpStatus, solve_qp_dual
 from slmpcgen.codegen.creal import INFINITY, Real, literal, suffix
-from slmpcgen.codegen.templates import check_prefix_and_real, render
+from slmpcgen.codegen.templates import check_prefix_and_real, check_size, render
 from slmpcgen.codegen.workspace import Member, ints, reals
 from slmpcgen.formulations.layout import QpLayout
 from slmpcgen.formulations.stages import CondensedQP
@@ -81,9 +81,8 @@ def qp_dense_context(prefix: str, real: Real, max_n: int,
         and ``source``.
     """
     check_prefix_and_real(prefix, real)
-    for name, value, low in (("max_n", max_n, 1), ("max_m", max_m, 0)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < low:
-            raise ValueError(f"{name} must be an integer >= {low}, not {value!r}")
+    check_size("max_n", max_n, 1)
+    check_size("max_m", max_m, 0)
     return {
         "prefix": prefix,
         "PREFIX": prefix.upper(),

@@ -159,12 +159,10 @@ def workspace_members(spec: ModelSpec, layout: QpLayout, backend: SolverBackend,
     """The workspace arrays: the controller's, then the backend's and the formulation's, reals
     before ints (sizes at least 1: C has no empty arrays)."""
     p = spec.name
-    own = backend.members(p, layout)
-    plan = formulation.members(p, layout)
-    reals_first = [m for m in own if m.ctype != "int"], [m for m in plan if m.ctype != "int"]
-    ints_last = [m for m in plan if m.ctype == "int"], [m for m in own if m.ctype == "int"]
-    return (*common_members(p, layout, formulation.blocks(layout.horizon)),
-            *reals_first[0], *reals_first[1], *ints_last[0], *ints_last[1])
+    own, plan = backend.members(p, layout), formulation.members(p, layout)
+    reals = [m for m in (*own, *plan) if m.ctype != "int"]
+    ints = [m for m in (*plan, *own) if m.ctype == "int"]  # the formulation's flag first
+    return (*common_members(p, layout, formulation.blocks(layout.horizon)), *reals, *ints)
 
 
 def workspace_bytes(spec: ModelSpec, layout: QpLayout, real: Real, backend: Backend,

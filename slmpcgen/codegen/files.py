@@ -45,9 +45,10 @@ def our_sources(backend: Backend | SolverBackend) -> tuple[str, ...]:
     """Our C sources of a controller with this backend (``{p}`` for the prefix), in the order
     the build files list them: the controller's, its solver file, then the backend's others."""
     chosen = backend_of(backend) if isinstance(backend, str) else backend
-    ours = [f.name for f in controller_files(chosen)[:len(OUTPUT_FILES) + 1] if f.source]
+    head = [f.name for f in OUTPUT_FILES[:3] if f.source]  # {p}.c (the condensing follows)
+    tail = [f.name for f in OUTPUT_FILES[3:] if f.source]
     solver = [f.name for f in chosen.files if f.source]
-    return (*ours[:2], *solver[:1], *ours[2:], *solver[1:])
+    return (*head, CONDENSE_FILE, *solver[:1], *tail, *solver[1:])
 
 
 def output_file_names(prefix: str, backend: Backend) -> tuple[str, ...]:

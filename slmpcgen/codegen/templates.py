@@ -109,6 +109,12 @@ def check_prefix_and_real(prefix: str, real: str) -> None:
         raise ValueError(f"real must be 'double' or 'float', not {real!r}")
 
 
+def check_size(name: str, value: object, low: int) -> None:
+    """A template size argument must be an integer (not a bool) of at least ``low``."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise ValueError(f"{name} must be an integer >= {low}, not {value!r}")
+
+
 def linalg_context(prefix: str, real: Real, max_n: int) -> dict[str, object]:
     """The context of the linear-algebra templates.
 
@@ -128,8 +134,7 @@ def linalg_context(prefix: str, real: Real, max_n: int) -> dict[str, object]:
         and ``pade``, a tuple of :class:`PadeRow`.
     """
     check_prefix_and_real(prefix, real)
-    if isinstance(max_n, bool) or not isinstance(max_n, int) or max_n < 1:
-        raise ValueError(f"max_n must be a positive integer, not {max_n!r}")
+    check_size("max_n", max_n, 1)
     return {
         "prefix": prefix,
         "PREFIX": prefix.upper(),

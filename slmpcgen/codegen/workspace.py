@@ -25,16 +25,19 @@ class Member:
     comment: str
 
 
+def _arrays(ctype: str, rows: Sequence[tuple[str, int, str]]) -> tuple[Member, ...]:
+    return tuple(Member(ctype, name, max(1, size), comment) for name, size, comment in rows)
+
+
 def reals(prefix: str, rows: Sequence[tuple[str, int, str]]) -> tuple[Member, ...]:
     """``(name, size, comment)`` rows as arrays of ``<prefix>_real`` (sizes at least 1: C has
     no empty arrays)."""
-    return tuple(Member(f"{prefix}_real", name, max(1, size), comment)
-                 for name, size, comment in rows)
+    return _arrays(f"{prefix}_real", rows)
 
 
 def ints(rows: Sequence[tuple[str, int, str]]) -> tuple[Member, ...]:
     """``(name, size, comment)`` rows as arrays of ``int`` (sizes at least 1)."""
-    return tuple(Member("int", name, max(1, size), comment) for name, size, comment in rows)
+    return _arrays("int", rows)
 
 
 def common_members(prefix: str, layout: QpLayout, blocks: int) -> tuple[Member, ...]:

@@ -48,9 +48,9 @@ def osqp_refuses(q: Array, low: Array, up: Array, px: Array, ax: Array) -> bool:
     with ``l > u`` after clamping to +-OSQP_INFTY). OSQP's Python ``update`` then prints a C
     error, keeps the previous QP and a following ``solve`` returns that QP's solution as
     "solved"; the generated C returns ERR_SOLVER there. Checked before every setup or update."""
-    finite = all(bool(np.all(np.isfinite(v))) for v in (q, px, ax)) and not (
-        np.any(np.isnan(low)) or np.any(np.isnan(up)))
-    return not finite or bool(np.any(low > up))
+    finite = all(np.all(np.isfinite(v)) for v in (q, px, ax))
+    bounds_nan = np.any(np.isnan(low)) or np.any(np.isnan(up))
+    return bool(not finite or bounds_nan or np.any(low > up))
 
 
 @dataclass(frozen=True)

@@ -41,7 +41,7 @@ from slmpcgen.codegen.emit import OutputError, generate
 from slmpcgen.errors import SlmpcgenError
 from slmpcgen.model import expr as ex
 from slmpcgen.model.numeric import NumericModel
-from slmpcgen.model.spec import Mode, ModelSpec, load_spec
+from slmpcgen.model.spec import Bound, Mode, ModelSpec, load_spec
 from slmpcgen.model.symbolic import build_symbolic
 from slmpcgen.native.loader import GeneratedController
 from slmpcgen.tools.casadi_model import INSTALL_HINT, import_casadi
@@ -367,11 +367,7 @@ def write_figure(result: CompareResult, path: str | Path) -> FigureData:
             for i, run in enumerate(result.runs):
                 ax.plot(run.result.t, run.result.x[:, index], color=f"C{i}", linewidth=1.0,
                         label=run.label)
-            bound = next(c.bound for c in spec.constraints if c.name == name)
-            for side, value in (("lower", bound.lower), ("upper", bound.upper)):
-                if value is not None:
-                    ax.plot([t[0], t[-1]], [value, value], color="r", linestyle=":",
-                            linewidth=1.0, label=f"{side} bound")
+            plot_bounds(ax, t, next(c.bound for c in spec.constraints if c.name == name))
             ax.set_title(f"constrained state {name}")
             ax.set_ylabel(name)
         ax = axes[-1]
@@ -388,6 +384,15 @@ def write_figure(result: CompareResult, path: str | Path) -> FigureData:
             ax.legend(loc="upper right", fontsize="x-small",
                       ncol=len(result.runs) if ax is axes[-1] else 2)
         return save_figure(fig, axes, target)
+
+
+def plot_bounds(ax: Any, t: Array, bound: Bound) -> None:
+    """The finite sides of ``bound`` as dotted red lines across ``t`` (labelled for the
+    legend and for :class:`FigureData`)."""
+    for side, value in (("lower", bound.lower), ("upper", bound.upper)):
+        if value is not None:
+            ax.plot([t[0], t[-1]], [value, value], color="r", linestyle=":", linewidth=1.0,
+                    label=f"{side} bound")
 
 
 def save_figure(fig: Any, axes: Iterable[Any], target: Path) -> FigureData:

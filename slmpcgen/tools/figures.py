@@ -21,6 +21,7 @@ from slmpcgen.tools.compare import (
     FIGURE_WIDTH,
     PANEL_HEIGHT,
     FigureData,
+    plot_bounds,
     require_matplotlib,
     save_figure,
 )
@@ -66,11 +67,7 @@ def write_simulation_figure(spec: ModelSpec, result: SimulationResult, label: st
         for k, name in enumerate(spec.inputs):
             ax = axes[spec.ny + k]
             ax.step(t, result.u[:, k], where="post", color="C1", linewidth=1.0, label=name)
-            bound = spec.input_bounds[k]
-            for side, value in (("lower", bound.lower), ("upper", bound.upper)):
-                if value is not None:
-                    ax.plot([t[0], t[-1]], [value, value], color="r", linestyle=":",
-                            linewidth=1.0, label=f"{side} bound")
+            plot_bounds(ax, t, spec.input_bounds[k])
             ax.set_title(f"input {name}")
             ax.set_ylabel(name)
         if spec.constraints:

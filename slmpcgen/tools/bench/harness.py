@@ -20,6 +20,7 @@ import subprocess
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -102,11 +103,12 @@ class Machine:
 @dataclass(frozen=True)
 class FolderBuild:
     """What the generated folder ``folder`` of the controller ``prefix`` was built with, read
-    anew from its manifest at each call (:func:`slmpcgen.codegen.manifest.read_build`)."""
+    from its manifest once, on first use (:func:`slmpcgen.codegen.manifest.read_build`)."""
 
     folder: Path
     prefix: str
 
+    @cached_property
     def record(self) -> BuildRecord:
         built = read_build(self.folder)
         if built.prefix != self.prefix:
@@ -115,25 +117,25 @@ class FolderBuild:
         return built
 
     def backend(self) -> Backend:
-        return self.record().backend
+        return self.record.backend
 
     def real(self) -> Real:
-        return self.record().real
+        return self.record.real
 
     def mode(self) -> Mode:
-        return self.record().mode
+        return self.record.mode
 
     def sources(self) -> tuple[tuple[Path, str], ...]:
         """Every C source with its extra flags (a vendor's silencers ...)."""
-        return self.record().source_paths()
+        return self.record.source_paths()
 
     def include_paths(self) -> tuple[Path, ...]:
-        return self.record().include_paths()
+        return self.record.include_paths()
 
     def ram(self) -> tuple[int, int]:
         """The static RAM ``generate`` reported for this folder: bytes of the workspace struct
         and of the backend's vendor data (0 for a backend without)."""
-        built = self.record()
+        built = self.record
         return built.size("workspace_bytes"), built.size("solver_bytes")
 
 
@@ -179,7 +181,7 @@ def check_folder(folder: Path, spec: ModelSpec) -> None:
     found = mismatch(spec, folder)
     if found is not None:
         raise BenchError(found.message)
-    for name, _ in build.record().files:  # sources and headers, compiled by the harness build
+    for name, _ in build.record.files:  # sources and headers, compiled by the harness build
         path = folder / name
         size = path.stat().st_size if path.is_file() else 0
         if size > MAX_GENERATED_FILE_BYTES:
@@ -217,8 +219,9 @@ def build_harness(folder: Path, prefix: str, build_dir: Path,
     build_dir.mkdir(parents=True, exist_ok=True)
     main_c = build_dir / "bench_main.c"
     main_c.write_text(harness_source(prefix), encoding="utf-8")
-    sources = [(main_c, ""), *FolderBuild(folder, prefix).sources()]
-    includes = [f"-I{path}" for path in FolderBuild(folder, prefix).include_paths()]
+    build = FolderBuild(folder, prefix)
+    sources = [(main_c, ""), *build.sources()]
+    includes = [f"-I{path}" for path in build.include_paths()]
     objects = [build_dir / f"{i:02d}_{src.stem}.o" for i, (src, _) in enumerate(sources)]
 
     def compile_one(index: int) -> subprocess.CompletedProcess[str]:

@@ -93,9 +93,8 @@ def run_bench(model_file: str | Path, reference_file: str | Path | None = None,
         data = Path(tmp) / "recording.bin"
         write_recording(data, recording)
         replay = replay_c(exe, data, recording.steps, spec.nu, repeat)
-        build = FolderBuild(folder, spec.name)
-        used = build.backend()
-        built = (PRECISION_OF[build.real()], build.mode())
+        built = FolderBuild(folder, spec.name).record
+    used = built.backend
     result = summarize(spec, str(model_file), str(reference_path), recording, replay, machine,
                        ws_bytes, solver_bytes, used)
-    return dataclasses.replace(result, precision=built[0], mode=built[1])
+    return dataclasses.replace(result, precision=PRECISION_OF[built.real], mode=built.mode)
