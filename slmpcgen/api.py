@@ -27,9 +27,11 @@ from slmpcgen.codegen.creal import PRECISIONS
 from slmpcgen.codegen.emit import Generated, generate
 from slmpcgen.formulations.registry import formulation as formulation_of
 from slmpcgen.model.numeric import NumericModel, initial_conditions
+from slmpcgen.model.plant import PlantSpec
 from slmpcgen.model.spec import Backend, Mode, ModelSpec, Precision, load_spec
 from slmpcgen.model.symbolic import SymbolicModel, build_symbolic
 from slmpcgen.native.loader import GeneratedController
+from slmpcgen.tools.plant import make_plant
 from slmpcgen.tools.simulate import (
     Controller,
     SimulationResult,
@@ -91,15 +93,17 @@ class Model:
 
     def simulate(self, reference: str | Path | None = None,
                  controller: Controller | None = None, duration: float | None = None,
-                 hold_last: bool = False) -> SimulationResult:
+                 hold_last: bool = False, plant: PlantSpec | None = None) -> SimulationResult:
         """``slmpcgen simulate``: the closed loop against the nonlinear plant, from the
         ``simulation`` initial conditions, with ``controller`` (the numpy reference when
-        ``None``) on ``reference`` (default: the model file's sibling reference CSV)."""
+        ``None``) on ``reference`` (default: the model file's sibling reference CSV); the
+        plant's effects are ``plant``'s (default: the model file's ``plant`` section)."""
         path = find_reference(self.spec.file, self.spec, reference)
         ref = load_reference(path, self.spec, duration, hold_last)
         chosen = controller if controller is not None else self.reference_controller()
         x0, u0 = self.initial_conditions()
-        return simulate(self.spec, self.numeric, chosen, ref, x0, u0)
+        return simulate(self.spec, self.numeric, chosen, ref, x0, u0,
+                        plant=make_plant(self.spec, self.numeric, plant))
 
 
 def load(path: str | Path) -> Model:

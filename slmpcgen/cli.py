@@ -23,11 +23,13 @@ from slmpcgen.errors import SlmpcgenError, escaped, one_line
 from slmpcgen.formulations.layout import make_layout
 from slmpcgen.formulations.registry import formulation as formulation_of
 from slmpcgen.model.numeric import NumericModel
+from slmpcgen.model.plant import MAX_SEED, initial_state, with_options
 from slmpcgen.model.spec import MODES, Backend, Mode, ModelSpec, load_spec
 from slmpcgen.model.symbolic import SymbolicModel, build_symbolic, initial_state_warnings
 from slmpcgen.native.crossbuild import cross_build, tool
 from slmpcgen.native.loader import GeneratedController
 from slmpcgen.tools.conditioning import float32_warning
+from slmpcgen.tools.plant import make_plant
 from slmpcgen.tools.simulate import (
     MAX_SAMPLES,
     Controller,
@@ -142,6 +144,21 @@ def _allow_failures_option(action: Callable[..., T]) -> Callable[..., T]:
         "--allow-failures", is_flag=True, default=False,
         help="Exit 0 even when steps did not solve (for studies that expect failures); "
         "without it such a run exits 1.")(action)
+
+
+def _plant_options(action: Callable[..., T]) -> Callable[..., T]:
+    """``--mismatch``, ``--noise`` and ``--delay``: the plant's effects, over the model file's
+    ``plant`` section (slmpcgen/model/plant.py)."""
+    action = click.option("--delay", type=click.IntRange(min=0), default=None, metavar="D",
+                          help="Input delay in samples: the input computed from x_k is "
+                          "applied at k+D (default: the model file's plant.delay, else 0)."
+                          )(action)
+    action = click.option("--noise", multiple=True, metavar="STATE=STD",
+                          help="Additive measurement noise of a state, its standard deviation "
+                          "(repeatable; over plant.noise).")(action)
+    return click.option("--mismatch", multiple=True, metavar="NAME=VALUE|+10%",
+                        help="The plant's value of a parameter, absolute or relative to the "
+                        "model's (repeatable; over plant.parameters).")(action)
 
 
 def _real(precision: str | None) -> Real | None:
@@ -288,12 +305,23 @@ def build(model: str, output: str | None, backend: Backend | None,
               help="With --controller c: the generated QP solver (default: the model file's).")
 @_precision_option
 @_mode_option
+@_plant_options
+@click.option("--seed", type=click.IntRange(min=0, max=MAX_SEED), default=None,
+              help="Seed of the plant's noise and white disturbances (default: the model "
+              "file's plant.seed, else 0).")
+@click.option("--initial", multiple=True, metavar="STATE=VALUE",
+              help="Initial state of one state in place of the model file's (repeatable).")
 @_allow_failures_option
 def simulate_command(model: str, reference_csv: str | None, duration: float | None,
                      hold_last: bool, csv_out: str | None, figure_out: str | None,
                      controller: str, backend: Backend | None, precision: str | None,
-                     mode: Mode | None, allow_failures: bool) -> None:
+                     mode: Mode | None, mismatch: tuple[str, ...], noise: tuple[str, ...],
+                     delay: int | None, seed: int | None, initial: tuple[str, ...],
+                     allow_failures: bool) -> None:
     """Closed loop of MODEL.yaml against the nonlinear plant.
+
+    The plant is the model, or what the model file's plant section and the plant options make
+    of it (mismatch, noise, delay); the controller keeps the nominal model.
 
     Exit status 1 when a step did not solve (an error or not-solved status), after the metrics:
     a closed loop that ran on unsolved QPs is not a result to build on unless it is expected
@@ -311,6 +339,10 @@ def simulate_command(model: str, reference_csv: str | None, duration: float | No
                                    duration, hold_last)  # before the slow part
         numeric = NumericModel(build_symbolic(spec))
         x0, u0 = initial_conditions(spec)
+        x0 = initial_state(spec.states, x0, initial)
+        effects = with_options(spec.plant, dict(spec.parameters), spec.states, mismatch,
+                               noise, delay, seed)
+        plant = make_plant(spec, numeric, effects)
         show = len(reference.t) > 200 and _progress_wanted()
         with tempfile.TemporaryDirectory(prefix="slmpcgen-") as tmp:
             chosen: Controller
@@ -321,7 +353,7 @@ def simulate_command(model: str, reference_csv: str | None, duration: float | No
             else:  # the numpy reference of the formulation
                 chosen = formulation_of(mode or spec.mpc.mode).reference(spec, numeric)
             return spec, simulate(spec, numeric, chosen, reference, x0, u0,
-                                  progress=_bar("simulating") if show else None)
+                                  progress=_bar("simulating") if show else None, plant=plant)
 
     spec, result = _run(work)
     label = "generated C (cffi)" if controller == "c" else "reference controller (numpy + osqp)"
@@ -375,8 +407,10 @@ def metrics_table(spec: ModelSpec, result: SimulationResult,
     m = result.metrics
     duration = result.t[-1] if len(result.t) else 0.0
     lines = [f"closed loop: {spec.name}, {len(result.t)} steps ({duration:g} s), "
-             f"{label}", "",
-             f"{'output':<12}{'RMSE':>14}{'max |error|':>14}"]
+             f"{label}"]
+    if result.plant is not None:
+        lines.append("plant: " + "; ".join(result.plant.effects()))
+    lines += ["", f"{'output':<12}{'RMSE':>14}{'max |error|':>14}"]
     for name, rmse, worst in zip(m.output_names, m.rmse, m.max_abs_error):
         lines.append(f"{name:<12}{rmse:>14.6g}{worst:>14.6g}")
     lines += ["", f"{'constraint':<12}{'min':>12}{'max':>12}{'max violation':>16}"]

@@ -21,6 +21,7 @@ from slmpcgen.codegen.creal import PRECISIONS, Real
 from slmpcgen.errors import ExpressionError, ModelFileError
 from slmpcgen.limits import LIMITS, TreeSize, mib, tree_size
 from slmpcgen.model import expr as ex
+from slmpcgen.model.plant import PlantSpec, read_plant
 from slmpcgen.model.yamlio import parse_yaml, read_model_file
 
 C_KEYWORDS = frozenset([
@@ -56,7 +57,7 @@ MAX_DIMENSION = LIMITS.states
 
 TOP_KEYS = ("name", "description", "parameters", "states", "inputs", "definitions", "dynamics",
             "mass_matrix", "outputs", "constraints", "input_bounds", "mpc", "solver",
-            "codegen", "simulation")
+            "codegen", "simulation", "plant")
 REQUIRED_TOP = ("name", "states", "inputs", "dynamics", "outputs", "mpc")
 MPC_KEYS = ("sample_time", "horizon", "output_weights", "input_rate_weights")
 #: How the horizon is linearized: once at the measured state (the paper's SLMPC) or at every
@@ -177,6 +178,9 @@ class ModelSpec:
     solver: SolverSettings
     simulation: SimulationSettings
     codegen: CodegenSettings = CodegenSettings()
+    #: The ``plant`` section (slmpcgen/model/plant.py); ``None``: the model itself, measured
+    #: exactly, with no delay.
+    plant: PlantSpec | None = None
 
     @property
     def nx(self) -> int:
@@ -420,12 +424,13 @@ class _Validator:
         codegen = self.codegen(top.get("codegen"))
         simulation = self.simulation(top.get("simulation"), len(states), len(inputs),
                                      parameters)
+        plant = read_plant(top.get("plant"), self.file, dict(parameters), states, inputs)
         spec = ModelSpec(
             file=self.file, sha256=digest, name=name, description=description,
             parameters=parameters, states=states, inputs=inputs, definitions=definitions,
             dynamics=dynamics, mass_matrix=mass, outputs=outputs, constraints=constraints,
             input_bounds=input_bounds, mpc=mpc, solver=solver, simulation=simulation,
-            codegen=codegen)
+            codegen=codegen, plant=plant)
         self.model_size(spec)
         self.qp_size(spec)
         self.backend_refusal(spec)

@@ -4,6 +4,9 @@ The plant is the model's own nonlinear dynamics integrated with ``scipy.integrat
 (DOP853, rtol 1e-10, atol 1e-10: far below the controller's own errors, so the plant is exact for
 every metric printed) under zero-order hold of each input over one sample. Metrics are taken at
 the sampling instants ``t_k = k T_s``, ``k = 0..n-1``, where the controller measures the state.
+A :class:`~slmpcgen.tools.plant.Plant` makes the plant differ from the model (the model file's
+``plant`` section: mismatch, noise, delay, disturbances, saturation); metrics stay on its true
+state.
 """
 
 from __future__ import annotations
@@ -26,8 +29,10 @@ from slmpcgen.arrays import Array
 from slmpcgen.errors import ReferenceFileError, SimulationError, escaped, quoted
 from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.numeric import initial_conditions as initial_conditions  # re-exported
+from slmpcgen.model.plant import PlantSpec
 from slmpcgen.model.spec import ModelSpec
 from slmpcgen.model.yamlio import read_limited
+from slmpcgen.tools.plant import Plant
 
 PLANT_RTOL = 1.0e-10
 PLANT_ATOL = 1.0e-10
@@ -99,14 +104,21 @@ class SimulationResult:
     """Trajectories at the sampling instants and the metrics."""
 
     t: Array
-    x: Array  # (n, n_x): state measured at t_k
-    u: Array  # (n, n_u): input applied over [t_k, t_k + T_s)
+    x: Array  # (n, n_x): the plant's state at t_k (see x_measured)
+    u: Array  # (n, n_u): the controller's input for [t_k, t_k + T_s) (see u_applied)
     y: Array  # (n, n_y)
     r: Array  # (n, n_y)
     g: Array  # (n, n_g): constraint functions at t_k
     statuses: tuple[str, ...]
     step_seconds: Array
     metrics: Metrics
+    #: The plant's effects when any was on (``None``: the model itself, measured exactly).
+    plant: PlantSpec | None = None
+    #: With effects on: the state the controller measured at t_k (``x`` plus the noise) and
+    #: the input the plant received over [t_k, t_k + T_s) (delayed, saturated, disturbed);
+    #: ``None`` otherwise (they are ``x`` and ``u``).
+    x_measured: Array | None = None
+    u_applied: Array | None = None
 
 
 #: Statuses after which the step applies the solver's iterate (a stopped solver's best point):
@@ -271,9 +283,13 @@ def _columns(header: list[str]) -> str:
 
 def simulate(spec: ModelSpec, model: NumericModel, controller: Controller, reference: Reference,
              x0: Array, u0: Array, progress: Callable[[Iterable[int]], Iterator[int]] | None
-             = None, disturbance: Callable[[int, Array], Array] | None = None
-             ) -> SimulationResult:
+             = None, disturbance: Callable[[int, Array], Array] | None = None,
+             plant: Plant | None = None) -> SimulationResult:
     """Run the closed loop over the reference's grid and measure it.
+
+    ``plant``, when given, is what the loop runs against (:mod:`slmpcgen.tools.plant`: its own
+    parameter values, measurement noise, input delay, disturbances, saturation); without it,
+    ``model`` itself, measured exactly. The metrics are taken on the true plant state.
 
     ``disturbance(k, x)``, when given, returns the plant state at ``t_{k+1}`` in place of the
     integrated ``x`` (an impulse is a jump of the rates): the world disagreeing with the model.
@@ -285,24 +301,34 @@ def simulate(spec: ModelSpec, model: NumericModel, controller: Controller, refer
     seconds = np.zeros(n)
     controller.reset(u0)
     x = np.array(x0, dtype=float)
+    effects = plant is not None and not plant.spec.ideal
+    true_model = model if plant is None else plant.model
+    run = plant.start(spec, n, u0) if plant is not None and effects else None
+    measured = np.zeros((n, spec.nx)) if run is not None else None
+    applied = np.zeros((n, spec.nu)) if run is not None else None
 
     def rhs(_: float, state: Array, u: Array) -> Array:
-        return model.dynamics(state, u)
+        return true_model.dynamics(state, u)
 
     steps: Iterable[int] = range(n)
     for k in (progress(steps) if progress is not None else steps):
         if not np.all(np.isfinite(x)):
             raise SimulationError(f"plant state is not finite at t = {reference.t[k]:.4f} s")
         xs[k] = x
+        seen = x if run is None else run.measured(k, x)
+        if measured is not None:
+            measured[k] = seen
         start = time.perf_counter()
         try:
-            result = controller.step(x, reference.preview(k, horizon))
+            result = controller.step(seen, reference.preview(k, horizon))
         except SimulationError as exc:
             raise SimulationError(f"at t = {reference.t[k]:.4f} s: {exc}") from None
         seconds[k] = time.perf_counter() - start
         u = np.asarray(result.u, dtype=float)
         statuses.append(str(result.status))
         us[k] = u
+        if run is not None and applied is not None:
+            u = applied[k] = run.applied(k, u)
         if k == n - 1:
             break
         try:
@@ -321,12 +347,15 @@ def simulate(spec: ModelSpec, model: NumericModel, controller: Controller, refer
 
     # Outputs and constraint functions at t_k with the input that acted up to t_k (the
     # convention of the prediction, see slmpcgen.formulations.layout): u_{k-1}, and u0 at k = 0.
-    acting = np.vstack([np.asarray(u0, dtype=float)[None, :], us[:-1]])
-    ys = np.array([model.outputs(xs[k], acting[k]) for k in range(n)])
-    gs = np.array([model.constraints(xs[k], acting[k]) for k in range(n)]).reshape(n, -1)
+    acting = np.vstack([np.asarray(u0, dtype=float)[None, :],
+                        (us if applied is None else applied)[:-1]])
+    ys = np.array([true_model.outputs(xs[k], acting[k]) for k in range(n)])
+    gs = np.array([true_model.constraints(xs[k], acting[k]) for k in range(n)]).reshape(n, -1)
     metrics = measure(spec, ys, reference.values, gs, us, statuses, seconds)
     return SimulationResult(t=reference.t, x=xs, u=us, y=ys, r=reference.values, g=gs,
-                            statuses=tuple(statuses), step_seconds=seconds, metrics=metrics)
+                            statuses=tuple(statuses), step_seconds=seconds, metrics=metrics,
+                            plant=plant.spec if effects and plant is not None else None,
+                            x_measured=measured, u_applied=applied)
 
 
 def measure(spec: ModelSpec, y: Array, r: Array, g: Array, u: Array, statuses: list[str],
@@ -359,17 +388,25 @@ def measure(spec: ModelSpec, y: Array, r: Array, g: Array, u: Array, statuses: l
 
 def write_trajectory(path: str | Path, spec: ModelSpec, result: SimulationResult) -> None:
     """Write the run as CSV: t, states, inputs, outputs (``y_<name>``), references
-    (``<name>_ref``), constraint functions (``g_<name>``), solver status and step time."""
+    (``<name>_ref``), constraint functions (``g_<name>``), solver status and step time; with
+    plant effects on, then the measured states (``measured_<state>``) and the inputs the plant
+    received (``applied_<input>``)."""
     header = ["t", *spec.states, *spec.inputs, *(f"y_{n}" for n in spec.output_names),
               *(f"{n}_ref" for n in spec.output_names),
               *(f"g_{c.name}" for c in spec.constraints), "status", "step_us"]
+    if result.x_measured is not None and result.u_applied is not None:
+        header += [*(f"measured_{s}" for s in spec.states), *(f"applied_{u}" for u in spec.inputs)]
     with open(path, "w", newline="", encoding="utf-8") as handle:
         w = csv.writer(handle, lineterminator="\n")
         w.writerow(header)
         for k in range(len(result.t)):
-            w.writerow([repr(float(result.t[k])), *(repr(float(v)) for v in result.x[k]),
-                        *(repr(float(v)) for v in result.u[k]),
-                        *(repr(float(v)) for v in result.y[k]),
-                        *(repr(float(v)) for v in result.r[k]),
-                        *(repr(float(v)) for v in result.g[k]), result.statuses[k],
-                        f"{result.step_seconds[k] * 1e6:.1f}"])
+            row = [repr(float(result.t[k])), *(repr(float(v)) for v in result.x[k]),
+                   *(repr(float(v)) for v in result.u[k]),
+                   *(repr(float(v)) for v in result.y[k]),
+                   *(repr(float(v)) for v in result.r[k]),
+                   *(repr(float(v)) for v in result.g[k]), result.statuses[k],
+                   f"{result.step_seconds[k] * 1e6:.1f}"]
+            if result.x_measured is not None and result.u_applied is not None:
+                row += [*(repr(float(v)) for v in result.x_measured[k]),
+                        *(repr(float(v)) for v in result.u_applied[k])]
+            w.writerow(row)
