@@ -12,7 +12,7 @@ import sys
 import tempfile
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, TypeVar, cast
 
 import click
 
@@ -24,7 +24,7 @@ from slmpcgen.formulations.layout import make_layout
 from slmpcgen.formulations.registry import formulation as formulation_of
 from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.plant import MAX_SEED, initial_state, with_options
-from slmpcgen.model.spec import MODES, Backend, Mode, ModelSpec, load_spec
+from slmpcgen.model.spec import MODES, Backend, Mode, ModelSpec, Precision, load_spec
 from slmpcgen.model.symbolic import SymbolicModel, build_symbolic, initial_state_warnings
 from slmpcgen.native.crossbuild import cross_build, tool
 from slmpcgen.native.loader import GeneratedController
@@ -41,6 +41,7 @@ from slmpcgen.tools.simulate import (
     status_class,
     write_trajectory,
 )
+from slmpcgen.tools.sweep import MAX_RUNS  # Dask is imported by a sweep only
 
 T = TypeVar("T")
 EXIT_USAGE = 2
@@ -545,6 +546,78 @@ def compare_command(model: str, reference_csv: str | None, duration: float | Non
         _run(lambda: compare.write_figure(result, figure_out))
         click.echo(f"wrote {figure_out}")
     if failed and not allow_failures:
+        sys.exit(EXIT_FAILED)
+
+
+@main.command(name="sweep")
+@click.argument("model", type=click.Path(dir_okay=False))
+@_reference_options
+@click.option("--runs", type=click.IntRange(min=1, max=MAX_RUNS), required=True,
+              help="Closed loops to run.")
+@click.option("--seed", type=click.IntRange(min=0, max=MAX_SEED), default=0, show_default=True,
+              help="Seed of the draws: run i draws from SeedSequence(SEED).spawn(...)[i].")
+@click.option("--vary", multiple=True, metavar="NAME=LOW:HIGH|NAME~STD",
+              help="A parameter of the plant or x0.STATE, drawn uniformly in [LOW, HIGH] or "
+              "normally with STD; deviations from the nominal, relative with % (repeatable).")
+@_plant_options
+@click.option("--controller", type=click.Choice(["c", "reference"]), default="c",
+              show_default=True, help="The generated C (built once, sent to every worker) or "
+              "the numpy reference.")
+@click.option("--backend", type=click.Choice(list(BACKENDS)), default=None,
+              help="With --controller c: the generated QP solver (default: the model file's).")
+@_precision_option
+@_mode_option
+@click.option("--workers", type=click.IntRange(min=0), default=None,
+              help="Dask LocalCluster worker processes (default: one per core); 0 runs "
+              "every closed loop in this process, one after the other.")
+@click.option("--scheduler", default=None, metavar="tcp://HOST:PORT",
+              help="Run on this Dask cluster instead of a local one.")
+@click.option("--csv", "csv_out", type=click.Path(dir_okay=False), default=None,
+              help="Write one row per run (draws, metrics, status, message).")
+@click.option("--figure", "figure_out", type=click.Path(dir_okay=False), default=None,
+              help="Write a PNG histogram of each output's RMSE (needs matplotlib).")
+@_allow_failures_option
+def sweep_command(model: str, reference_csv: str | None, duration: float | None,
+                  hold_last: bool, runs: int, seed: int, vary: tuple[str, ...],
+                  mismatch: tuple[str, ...], noise: tuple[str, ...], delay: int | None,
+                  controller: str, backend: Backend | None, precision: str | None,
+                  mode: Mode | None, workers: int | None, scheduler: str | None,
+                  csv_out: str | None, figure_out: str | None, allow_failures: bool) -> None:
+    """Monte-Carlo closed loops of MODEL.yaml with drawn plant parameters and initial states.
+
+    Exit status 1, after the summary and the files, when a run stopped or had steps that did
+    not solve (--allow-failures: 0).
+    """
+    from slmpcgen.tools.sweep import SweepSettings, run_sweep
+    from slmpcgen.tools.sweep.report import summary, write_csv, write_histogram
+
+    settings = SweepSettings(
+        model=model, runs=runs, reference=reference_csv, duration=duration,
+        hold_last=hold_last, seed=seed, vary=vary, mismatch=mismatch, noise=noise,
+        delay=delay, controller=controller, mode=mode, backend=backend,
+        precision=cast(Precision | None, precision), workers=workers, scheduler=scheduler)
+
+    def work() -> Any:
+        if figure_out is not None:  # before the slow part
+            from slmpcgen.tools.compare import check_output, require_matplotlib
+
+            require_matplotlib()
+            check_output(figure_out)
+        if csv_out is not None:
+            from slmpcgen.tools.compare import check_output
+
+            check_output(csv_out)
+        return run_sweep(settings, progress=_bar("sweeping") if _progress_wanted() else None)
+
+    result = _run(work)
+    if csv_out is not None:
+        _run(lambda: write_csv(result, csv_out))
+        click.echo(f"wrote {escaped(csv_out)} ({len(result.rows)} rows)")
+    if figure_out is not None:
+        _run(lambda: write_histogram(result, figure_out))
+        click.echo(f"wrote {escaped(figure_out)}")
+    click.echo(summary(result, allow_failures))
+    if (result.errors or result.failed) and not allow_failures:
         sys.exit(EXIT_FAILED)
 
 

@@ -89,22 +89,24 @@ class PlantSpec:
         """The model itself, measured exactly, with no delay (the seed alone changes nothing)."""
         return not self.effects()
 
-    def effects(self) -> tuple[str, ...]:
-        """One short phrase per effect that is on, for the metrics table."""
+    def effects(self, seed: str | None = None) -> tuple[str, ...]:
+        """One short phrase per effect that is on, for the metrics table (``seed``: how the
+        random effects name their seed, default the seed itself)."""
+        seed = str(self.seed) if seed is None else seed
         out = []
         if self.parameters:
             out.append("mismatch " + ", ".join(f"{p.name} {p.text()}" for p in self.parameters))
         noisy = [(s, v) for s, v in self.noise if v > 0.0]
         if noisy:
             out.append("noise " + ", ".join(f"{s} {v:g}" for s, v in noisy)
-                       + f" (seed {self.seed})")
+                       + f" (seed {seed})")
         if self.delay:
             out.append(f"delay {self.delay} sample{'s' if self.delay != 1 else ''}")
         for d in self.disturbances:
             if d.step:
                 out.append(f"step {d.step:g} on {d.input} at {d.time:g} s")
             if d.white:
-                out.append(f"white {d.white:g} on {d.input} (seed {self.seed})")
+                out.append(f"white {d.white:g} on {d.input} (seed {seed})")
         for s in self.saturation:
             lo = "-inf" if s.lower is None else f"{s.lower:g}"
             hi = "inf" if s.upper is None else f"{s.upper:g}"

@@ -209,8 +209,18 @@ def load_c(cdef: str, sources: Sequence[Path], include_dirs: Sequence[Path], bui
             output = log.read()
         if failure:
             raise BuildError(_first_error(output, failure))
-        path = Path(built)
+        return import_extension(Path(built))
+    return LoadedC(ffi=loaded.ffi, lib=loaded.lib, module_name=name,
+                   path=Path(str(loaded.__file__)))
 
+
+def import_extension(path: Path) -> LoadedC:
+    """Import an extension :func:`load_c` built (``path``: its file, possibly copied elsewhere,
+    for example to a Dask worker), without compiling; an extension of that name already imported
+    in this process is reused."""
+    name = Path(path).name.split(".", 1)[0]
+    loaded = sys.modules.get(name)
+    if loaded is None:
         spec = importlib.util.spec_from_file_location(name, path)
         if spec is None or spec.loader is None:
             raise BuildError(f"cannot import the built extension {path}")

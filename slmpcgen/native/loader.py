@@ -26,7 +26,7 @@ from slmpcgen.formulations.stages import CondensedQP, Discretization, Linearizat
 from slmpcgen.limits import MAX_GENERATED_FILE_BYTES
 from slmpcgen.model.spec import Backend
 from slmpcgen.model.yamlio import read_limited
-from slmpcgen.native.cbuild import DEFAULT_COMPILE_ARGS, LoadedC, load_c
+from slmpcgen.native.cbuild import DEFAULT_COMPILE_ARGS, LoadedC, import_extension, load_c
 
 _API = re.compile(r"/\* slmpcgen:api-begin[^\n]*\n(.*?)/\* slmpcgen:api-end \*/", re.S)
 
@@ -51,9 +51,12 @@ class GeneratedController:
         A folder written by ``slmpcgen build`` (it holds ``<name>.h``).
     build_dir
         Where to compile (the extension's module name is unique per folder content).
+    extension
+        An extension already built from this folder (``c.path`` of a controller loaded
+        elsewhere, its file copied here): imported instead of compiling.
     """
 
-    def __init__(self, folder: Path, build_dir: Path) -> None:
+    def __init__(self, folder: Path, build_dir: Path, *, extension: Path | None = None) -> None:
         folder = Path(folder)
         built = read_build(folder)  # what the folder is: its manifest, never its C
         self.prefix = prefix = built.prefix
@@ -72,10 +75,9 @@ class GeneratedController:
         # Fields only C needs (the solver's work struct) are left to the compiler: "...;".
         cdef = re.sub(r"/\* slmpcgen:opaque-begin.*?slmpcgen:opaque-end \*/", "...;",
                       match.group(1), flags=re.S)
-        self.c: LoadedC = load_c(cdef, sources,
-                                 list(built.include_paths()), build_dir,
-                                 DEFAULT_COMPILE_ARGS, headers=[header.name],
-                                 source_flags=quiet)
+        self.c: LoadedC = import_extension(extension) if extension is not None else \
+            load_c(cdef, sources, list(built.include_paths()), build_dir,
+                   DEFAULT_COMPILE_ARGS, headers=[header.name], source_flags=quiet)
         lib = self.c.lib
         P = prefix.upper()
         self.nx, self.nu, self.ny, self.ng = (getattr(lib, f"{P}_{k}") for k in
