@@ -146,15 +146,15 @@ def _q(q: float) -> str:
 
 
 def _timing(result: SweepResult) -> str:
-    """Wall time, and where each run's time went: the controller's steps against the rest
-    (the plant's integration, the loop, building the plant's model)."""
+    """Wall time, and where a run's time went: the controller's steps, building the plant's
+    model (with drawn parameters), and the rest (the plant's integration and the loop)."""
     runs = max(1, len(result.rows))
-    total = sum(r.seconds[0] for r in result.rows) / runs
-    control = sum(r.seconds[1] for r in result.rows) / runs
-    share = f" ({100 * control / total:.0f} %)" if total > 0 else ""
+    total, control, building = (sum(r.seconds[i] for r in result.rows) / runs
+                                for i in range(3))
+    rest = total - control - building
     return (f"time: {result.seconds:.1f} s wall, {result.where}; a run {total:.2f} s: "
-            f"controller steps {control:.2f} s{share}, plant integration and the rest "
-            f"{total - control:.2f} s")
+            f"controller steps {control:.2f} s, plant model {building:.2f} s, plant "
+            f"integration and loop {rest:.2f} s")
 
 
 def _last_line(result: SweepResult, allow_failures: bool) -> str:

@@ -60,8 +60,8 @@ class RunRow:
     rmse: tuple[float, ...]
     max_error: tuple[float, ...]
     violation: tuple[float, ...]  # per constraint, on the plant
-    #: Wall time of the run, of its controller steps, and of the rest (the plant integration,
-    #: the loop, building the plant's model): measurements, not results (never compared).
+    #: Wall time of the run, of its controller steps and of building the plant's model (the
+    #: rest is the plant's integration and the loop): measurements, never compared.
     seconds: tuple[float, float, float] = field(default=(0.0, 0.0, 0.0), compare=False)
 
 
@@ -97,17 +97,19 @@ def run_one(job: SweepJob, draw: RunDraw) -> RunRow:
         nominal = nominal_model(job)
         chosen: Controller = controller(job.payload) if job.payload is not None else \
             formulation_of(job.mode).reference(spec, nominal)
+        built = time.perf_counter()
         plant = make_plant(spec, nominal, run_plant(job, draw))
+        building = time.perf_counter() - built
         result = simulate(spec, nominal, chosen, job.reference, x0, job.u0, plant=plant)
     except (SlmpcgenError, ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
         seconds = time.perf_counter() - start
         return RunRow(draw.index, draw.seed, draw.values, "error",
                       str(exc) or type(exc).__name__, len(job.reference.t), 0,
                       nan * spec.ny, nan * spec.ny, nan * len(spec.constraints),
-                      (seconds, 0.0, seconds))
+                      (seconds, 0.0, 0.0))
     m = result.metrics
     seconds = time.perf_counter() - start
     control = float(result.step_seconds.sum())
     return RunRow(draw.index, draw.seed, draw.values, "failed" if m.failures else "ok", "",
                   len(result.t), m.failures, m.rmse, m.max_abs_error, m.max_violation,
-                  (seconds, control, seconds - control))
+                  (seconds, control, building))
