@@ -588,13 +588,13 @@ def sweep_command(model: str, reference_csv: str | None, duration: float | None,
     Exit status 1, after the summary and the files, when a run stopped or had steps that did
     not solve (--allow-failures: 0).
     """
-    from slmpcgen.tools.sweep import SweepSettings, run_sweep
+    from slmpcgen.tools.sweep import ControllerKind, SweepSettings, run_sweep
     from slmpcgen.tools.sweep.report import summary, write_csv, write_histogram
 
     settings = SweepSettings(
         model=model, runs=runs, reference=reference_csv, duration=duration,
         hold_last=hold_last, seed=seed, vary=vary, mismatch=mismatch, noise=noise,
-        delay=delay, controller=controller, mode=mode, backend=backend,
+        delay=delay, controller=cast(ControllerKind, controller), mode=mode, backend=backend,
         precision=cast(Precision | None, precision), workers=workers, scheduler=scheduler)
 
     def work() -> Any:

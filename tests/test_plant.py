@@ -165,6 +165,9 @@ def test_the_model_file_plant_section_is_read(tmp_path: Path) -> None:
         disturbances=(InputDisturbance("F", step=0.5, time=1.0),),
         saturation=(Saturation("F", None, 4.0),), seed=7)
     assert load_spec(EXAMPLES / "cartpole.yaml").plant is None
+    path.write_text(text + "plant:\n  noise:\n  delay:\n", encoding="utf-8")  # written empty
+    assert load_spec(path).plant == PlantSpec()
+    path.write_text(text + "plant:\n  parameters: {m_p: '+10%', l: 0.3}\n", encoding="utf-8")
     # the options override and extend it
     spec = load_spec(path)
     merged = with_options(plant, dict(spec.parameters), spec.states, mismatch=["m_p=0.25"],

@@ -153,10 +153,12 @@ def read_plant(value: Any, file: str, parameters: Mapping[str, float],
     def fail(key: str, reason: str) -> ModelFileError:
         return ModelFileError(file, key, reason)
 
-    section = _mapping(value, "plant", fail)
-    for key in section:
+    given = _mapping(value, "plant", fail)
+    for key in given:
         if key not in PLANT_KEYS:
             raise fail(f"plant.{key}", f"unknown key (allowed: {', '.join(PLANT_KEYS)})")
+    # an entry written empty (``noise:``) is the same as leaving it out
+    section = {k: v for k, v in given.items() if v is not None}
     changed = []
     for name, raw in _mapping(section.get("parameters", {}), "plant.parameters", fail).items():
         key = f"plant.parameters.{name}"

@@ -14,11 +14,12 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 from slmpcgen.codegen.creal import PRECISIONS
 from slmpcgen.codegen.emit import generate
 from slmpcgen.model.numeric import initial_conditions
-from slmpcgen.model.plant import PlantSpec, initial_state, with_options
+from slmpcgen.model.plant import PlantSpec, with_options
 from slmpcgen.model.spec import Backend, Mode, ModelSpec, Precision, load_spec
 from slmpcgen.native.loader import GeneratedController
 from slmpcgen.tools.simulate import find_reference, load_reference
@@ -33,6 +34,8 @@ from slmpcgen.tools.sweep.execute import (
 from slmpcgen.tools.sweep.payload import ControllerPayload, make_payload
 from slmpcgen.tools.sweep.runs import RunRow, SweepJob
 
+#: The generated C (built once, carried to every worker) or the numpy reference controller.
+ControllerKind = Literal["c", "reference"]
 #: Runs of one sweep (each row is a few hundred bytes; each run seconds of work).
 MAX_RUNS = 1_000_000
 
@@ -54,7 +57,7 @@ class SweepSettings:
     mismatch: tuple[str, ...] = ()
     noise: tuple[str, ...] = ()
     delay: int | None = None
-    controller: str = "c"  # "c" or "reference"
+    controller: ControllerKind = "c"
     mode: Mode | None = None
     backend: Backend | None = None
     precision: Precision | None = None
@@ -112,7 +115,6 @@ def run_sweep(settings: SweepSettings, progress: Progress | None = None) -> Swee
     plant = with_options(spec.plant, dict(spec.parameters), spec.states, settings.mismatch,
                          settings.noise, settings.delay)
     x0, u0 = initial_conditions(spec)
-    x0 = initial_state(spec.states, x0, ())
     draws = draw_runs(settings.runs, settings.seed, varies, spec, plant, x0)
     mode = settings.mode or spec.mpc.mode
     payload: ControllerPayload | None = None

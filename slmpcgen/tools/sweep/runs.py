@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
+from typing import Literal
 
 import numpy as np
 
@@ -25,7 +26,8 @@ from slmpcgen.tools.simulate import Controller, Reference, simulate
 from slmpcgen.tools.sweep.draws import RunDraw
 from slmpcgen.tools.sweep.payload import ControllerPayload, controller
 
-Status = str  # "ok", "failed" (steps not solved) or "error" (the run stopped)
+#: ``ok``; ``failed``: some steps did not solve; ``error``: the run stopped (its message).
+Status = Literal["ok", "failed", "error"]
 
 
 @dataclass(frozen=True)
@@ -104,7 +106,7 @@ def run_one(job: SweepJob, draw: RunDraw) -> RunRow:
     except (SlmpcgenError, ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
         seconds = time.perf_counter() - start
         return RunRow(draw.index, draw.seed, draw.values, "error",
-                      str(exc) or type(exc).__name__, len(job.reference.t), 0,
+                      (str(exc) or type(exc).__name__).rstrip("."), len(job.reference.t), 0,
                       nan * spec.ny, nan * spec.ny, nan * len(spec.constraints),
                       (seconds, 0.0, 0.0))
     m = result.metrics
