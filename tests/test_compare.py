@@ -29,7 +29,6 @@ from slmpcgen.native.loader import GeneratedController
 from slmpcgen.tools.compare import (
     CompareResult,
     FigureData,
-    constrained_states,
     format_table,
     run_compare,
     to_markdown,
@@ -42,10 +41,12 @@ VSA_YAML = EXAMPLES / f"{VSA}.yaml"
 VSA_REF = EXAMPLES / "vsa_reference_16s.csv"
 LTV_LABEL = "LTV (generated C)"
 LABELS = ("SLMPC (generated C)", LTV_LABEL, "NMPC (CasADi + IPOPT)")
-#: The panels of the VSA figure: the outputs, the constrained states that are not outputs
-#: (the wheel speed and the two actuator speeds), the inputs.
-PANELS = ("output psi", "output dpsi", "constrained state dzeta", "constrained state dth1",
-          "constrained state dth2", "inputs I1, I2, Iw")
+#: The panels of the VSA figure (simulate's, one line per controller): the outputs, the inputs,
+#: every constraint's margin, the solver status.
+CONSTRAINTS = ("dzeta", "dth1", "dth2", "delta1", "delta2")
+PANELS = ("output psi", "output dpsi", "input I1", "input I2", "input Iw",
+          *(f"constraint {c}: margin to the nearer bound (< 0 violated)" for c in CONSTRAINTS),
+          "solver status of each step")
 
 def _has(module: str) -> bool:
     try:
@@ -175,13 +176,14 @@ def expected_row(full: CompareResult, key: str) -> dict[str, float]:
     spec, _ = example(VSA)
     m = full.run(key).result.metrics
     row: dict[str, float] = {}
-    for j, name in enumerate(spec.output_names):
-        row[f"{name} RMSE"] = m.rmse[j]
-        row[f"{name} max \\|error\\|"] = m.max_abs_error[j]
+    for j, name in enumerate(spec.output_names):  # the model file displays them in degrees
+        unit = {"psi": "deg", "dpsi": "deg/s"}[name]
+        row[f"{name} RMSE [{unit}]"] = np.degrees(m.rmse[j])
+        row[f"{name} max \\|error\\| [{unit}]"] = np.degrees(m.max_abs_error[j])
     for c, v in zip(spec.constraints, m.max_violation):
-        row[f"{c.name} max violation"] = v
+        row[f"{c.name} max violation [{spec.units.unit(c.name)}]"] = v
     for name, v in zip(spec.inputs, m.max_input_violation):
-        row[f"{name} (input) max violation"] = v
+        row[f"{name} (input) max violation [A]"] = v
     row["not solved"] = float(m.failures)
     row["step median [us]"] = m.step_seconds_median * 1e6
     row["step p90 [us]"] = m.step_seconds_p90 * 1e6
@@ -262,43 +264,50 @@ def test_figure_has_the_panels_and_plots_the_tables_run(full: CompareResult,
     assert (width, height) == (800, round((2.0 * len(PANELS) + 0.6) * 100))
     # no text, time or version chunks: the bytes depend on the plotted data only
     assert {kind for kind, _ in chunks} <= {b"IHDR", b"IDAT", b"IEND", b"pHYs"}
-    assert constrained_states(spec) == ("dzeta", "dth1", "dth2")
     assert tuple(p.title for p in figure.panels) == PANELS
-    assert tuple(p.ylabel for p in figure.panels) == ("psi", "dpsi", "dzeta", "dth1", "dth2",
-                                                      "input")
+    assert tuple(p.ylabel for p in figure.panels) == (
+        "psi [deg]", "dpsi [deg/s]", "I1 [A]", "I2 [A]", "Iw [A]",
+        *(f"{c} margin [{'m' if c.startswith('delta') else 'rad/s'}]" for c in CONSTRAINTS),
+        "status")
     t = full.runs[0].result.t
-    for j, panel in enumerate(figure.panels[:2]):
+    for j, panel in enumerate(figure.panels[:2]):  # shown in degrees (the model's display)
         reference, *lines = panel.lines
         assert reference.label == "reference"
-        assert np.array_equal(reference.x, t) and np.array_equal(reference.y,
-                                                                  full.runs[0].result.r[:, j])
+        assert np.array_equal(reference.x, t)
+        np.testing.assert_allclose(reference.y, np.degrees(full.runs[0].result.r[:, j]),
+                                   rtol=1e-15)
         assert [line.label for line in lines] == list(LABELS)
         for line, run in zip(lines, full.runs):
             assert np.array_equal(line.x, run.result.t)
-            assert np.array_equal(line.y, run.result.y[:, j])
-    bounds = {"dzeta": 260.0, "dth1": 5.0, "dth2": 5.0}
-    for panel, name in zip(figure.panels[2:5], bounds):
+            np.testing.assert_allclose(line.y, np.degrees(run.result.y[:, j]), rtol=1e-15)
+    limits = {"I1": 3.1, "I2": 3.1, "Iw": 1.2}
+    for k, (panel, name) in enumerate(zip(figure.panels[2:5], limits)):
         *lines, low, high = panel.lines
         assert [line.label for line in lines] == list(LABELS)
         for line, run in zip(lines, full.runs):
-            assert np.array_equal(line.y, run.result.x[:, spec.states.index(name)])
-        assert (low.label, high.label) == ("lower bound", "upper bound")
-        assert np.array_equal(low.y, [-bounds[name]] * 2)
-        assert np.array_equal(high.y, [bounds[name]] * 2)
-        assert np.array_equal(low.x, [0.0, 16.0])
-    inputs = figure.panels[5].lines
-    assert [line.label for line in inputs] == [f"{u} {label}" for label in LABELS
-                                               for u in ("I1", "I2", "Iw")]
-    for i, run in enumerate(full.runs):
-        for k in range(3):
-            line = inputs[3 * i + k]
             assert np.array_equal(line.x, run.result.t)
             assert np.array_equal(line.y, run.result.u[:, k])
-    # the psi panel is what the table measures: its RMSE from the plotted lines
+        assert (low.label, high.label) == ("lower bound", "upper bound")
+        assert np.array_equal(low.y, [-limits[name]] * 2)
+        assert np.array_equal(high.y, [limits[name]] * 2)
+        assert np.array_equal(low.x, [0.0, 16.0])
+    bounds = {"dzeta": 260.0, "dth1": 5.0, "dth2": 5.0}
+    for panel, name in zip(figure.panels[5:8], bounds):
+        *lines, zero = panel.lines
+        assert [line.label for line in lines] == list(LABELS) and zero.label == "bound"
+        for line, run in zip(lines, full.runs):
+            state = run.result.x[:, spec.states.index(name)]
+            np.testing.assert_allclose(line.y, bounds[name] - np.abs(state), rtol=0,
+                                       atol=1e-12)
+    status = figure.panels[-1].lines
+    assert [line.label for line in status] == list(LABELS)
+    for line, run in zip(status, full.runs):
+        assert list(line.y) == [0] * len(run.result.t)  # every step of every run solved
+    # the psi panel is what the table measures: its RMSE from the plotted lines (in degrees)
     psi_ref, *psi_lines = figure.panels[0].lines
     for line, run in zip(psi_lines, full.runs):
         assert np.sqrt(np.mean((line.y - psi_ref.y) ** 2)) == pytest.approx(
-            run.result.metrics.rmse[0], rel=1e-12)
+            np.degrees(run.result.metrics.rmse[0]), rel=1e-12)
     # the same run gives the same bytes (rendered twice in one process from the same arrays,
     # so the same on any CPU; the PNG carries no timestamp)
     assert write_figure(full, tmp_path / "again.png").path.read_bytes() == data

@@ -17,34 +17,32 @@ the cffi call (argument conversion included, so it is an upper bound of the C st
 ``slmpcgen bench`` times without Python); for the NMPC the IPOPT call plus CasADi's
 evaluations and the warm-start shift. :data:`TIMED` says which.
 
-The figure (:func:`write_figure`, matplotlib with the Agg backend) has the panels of the paper's
-Fig. 3, generically: one per output with its reference, one per constrained state that is not an
-output with its bounds, and one with the inputs. :func:`write_figure` returns the line data read
-back from the figure's axes after saving, so a test can check that what was plotted is the run
-in the table.
+The figure (:func:`write_figure`) is ``simulate``'s (slmpcgen/tools/figures.py) with one line
+per controller: each output with its reference, each input with its bounds, each constraint's
+margin, the solver status of every step. It returns the line data read back from the figure's
+axes after saving, so a test can check that what was plotted is the run in the table.
 """
 
 from __future__ import annotations
 
-import importlib
 import tempfile
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, cast
+from typing import cast
 
-import numpy as np
-
-from slmpcgen.arrays import Array
 from slmpcgen.codegen.emit import OutputError, generate
-from slmpcgen.errors import SlmpcgenError
-from slmpcgen.model import expr as ex
 from slmpcgen.model.numeric import NumericModel
-from slmpcgen.model.spec import Bound, Mode, ModelSpec, load_spec
+from slmpcgen.model.spec import Mode, ModelSpec, load_spec
 from slmpcgen.model.symbolic import build_symbolic
 from slmpcgen.native.loader import GeneratedController
-from slmpcgen.tools.casadi_model import INSTALL_HINT, import_casadi
+from slmpcgen.tools.casadi_model import import_casadi
+from slmpcgen.tools.figures import FigureData as FigureData  # re-exported, as are the next
+from slmpcgen.tools.figures import FigureUnavailableError as FigureUnavailableError
+from slmpcgen.tools.figures import check_output as check_output
+from slmpcgen.tools.figures import require_matplotlib as require_matplotlib
+from slmpcgen.tools.figures import write_closed_loops_figure
 from slmpcgen.tools.simulate import (
     Controller,
     Metrics,
@@ -66,14 +64,7 @@ TIMED: dict[str, str] = {
     "ltv": "cffi call of <name>_step (argument conversion included)",
     "nmpc": "Python step (IPOPT via CasADi, warm-start shift included)",
 }
-#: Figure size: width, and height per panel [in]; resolution [dpi].
-FIGURE_WIDTH, PANEL_HEIGHT, FIGURE_DPI = 8.0, 2.0, 100
-
 Progress = Callable[[str, Iterable[int]], Iterator[int]]
-
-
-class FigureUnavailableError(SlmpcgenError):
-    """matplotlib (the figure's optional dependency) is not installed."""
 
 
 @dataclass(frozen=True)
@@ -118,16 +109,6 @@ class CompareResult:
             if run.key == key:
                 return run
         raise KeyError(key)
-
-
-def require_matplotlib() -> None:
-    """Raise :class:`FigureUnavailableError` (one line, with the install command) when
-    matplotlib is missing; called before the closed loops so a figure request fails fast."""
-    try:
-        importlib.import_module("matplotlib")
-    except ImportError:
-        raise FigureUnavailableError(
-            f"the figure needs matplotlib, which is not installed: {INSTALL_HINT}") from None
 
 
 def run_compare(spec_path: str | Path, reference_csv: str | Path | None,
@@ -206,23 +187,28 @@ class Column:
 
 
 def columns(spec: ModelSpec) -> tuple[Column, ...]:
-    """The table's numbers, in order: per output RMSE and max |error| (the model's units), per
+    """The table's numbers, in order: per output RMSE and max |error| (display units), per
     constraint and bounded input the largest violation on the plant, the steps not solved, and
     the step time median, p90 and max [us]."""
     def m(run: ControllerRun) -> Metrics:
         return run.result.metrics
 
+    units = spec.units
     cols: list[Column] = []
     for j, name in enumerate(spec.output_names):
-        cols.append(Column(f"{name} RMSE", _entry(lambda r: m(r).rmse, j), ".6g"))
-        cols.append(Column(f"{name} max |error|", _entry(lambda r: m(r).max_abs_error, j),
-                           ".6g"))
+        shown = units.shown(name)
+        cols.append(Column(f"{name} RMSE{shown.suffix}",
+                           _entry(lambda r: m(r).rmse, j, shown.factor), ".6g"))
+        cols.append(Column(f"{name} max |error|{shown.suffix}",
+                           _entry(lambda r: m(r).max_abs_error, j, shown.factor), ".6g"))
     for j, c in enumerate(spec.constraints):
-        cols.append(Column(f"{c.name} max violation", _entry(lambda r: m(r).max_violation, j),
-                           ".3g"))
+        shown = units.shown(c.name)
+        cols.append(Column(f"{c.name} max violation{shown.suffix}",
+                           _entry(lambda r: m(r).max_violation, j, shown.factor), ".3g"))
     for j in spec.bounded_inputs:
-        cols.append(Column(f"{spec.inputs[j]} (input) max violation",
-                           _entry(lambda r: m(r).max_input_violation, j), ".3g"))
+        shown = units.shown(spec.inputs[j])
+        cols.append(Column(f"{spec.inputs[j]} (input) max violation{shown.suffix}",
+                           _entry(lambda r: m(r).max_input_violation, j, shown.factor), ".3g"))
     cols += [
         Column("not solved", lambda r: float(r.result.metrics.failures), ".0f"),
         Column("step median [us]", lambda r: r.result.metrics.step_seconds_median * 1e6, ".1f"),
@@ -232,18 +218,19 @@ def columns(spec: ModelSpec) -> tuple[Column, ...]:
     return tuple(cols)
 
 
-def _entry(values: Callable[[ControllerRun], tuple[float, ...]], index: int
-           ) -> Callable[[ControllerRun], float]:
-    """Entry ``index`` of a per-output/per-constraint metric."""
-    return lambda run: values(run)[index]
+def _entry(values: Callable[[ControllerRun], tuple[float, ...]], index: int,
+           factor: float = 1.0) -> Callable[[ControllerRun], float]:
+    """Entry ``index`` of a per-output/per-constraint metric, times the display ``factor``."""
+    return lambda run: values(run)[index] * factor
 
 
 def _header(result: CompareResult) -> str:
     run = result.runs[0].result
-    duration = run.t[-1] if len(run.t) else 0.0
-    return (f"compare: {result.spec.name}, {len(run.t)} steps ({duration:g} s) of "
-            f"{result.reference_file}; errors and violations in the model's units, measured "
-            f"on the plant")
+    clock = result.spec.units.time_shown()
+    duration = (run.t[-1] if len(run.t) else 0.0) * clock.factor
+    return (f"compare: {result.spec.name}, {len(run.t)} steps ({duration:g} {clock.unit}) of "
+            f"{result.reference_file}; errors and violations measured on the plant, in the "
+            f"model's units or its display units where a header names one")
 
 
 def _speedups(result: CompareResult) -> list[str]:
@@ -295,129 +282,12 @@ def to_markdown(result: CompareResult) -> str:
 # --- the figure ------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class PlottedLine:
-    """One line of a panel as the figure holds it."""
-
-    label: str
-    x: Array
-    y: Array
-
-
-@dataclass(frozen=True)
-class Panel:
-    """One panel (axes) of the figure."""
-
-    title: str
-    ylabel: str
-    lines: tuple[PlottedLine, ...]
-
-
-@dataclass(frozen=True)
-class FigureData:
-    """What :func:`write_figure` wrote: the file and the panels read back from its axes."""
-
-    path: Path
-    panels: tuple[Panel, ...]
-
-
-def constrained_states(spec: ModelSpec) -> tuple[str, ...]:
-    """States with a constraint that are not an output (an output named like the state or
-    defined as the bare state): the panels with bounds."""
-    shown = set(spec.output_names) | {e.id for _, e in spec.outputs if isinstance(e, ex.Name)}
-    return tuple(c.name for c in spec.constraints if c.kind == "state" and c.name not in shown)
-
-
 def write_figure(result: CompareResult, path: str | Path) -> FigureData:
-    """Write the comparison figure as PNG (Agg, matplotlib's default style, no metadata: the
-    same run gives the same bytes) and return the plotted data.
-
-    Panels: each output with its reference (the first run's, which every run shares), each
-    constrained state that is not an output with its finite bounds, and all inputs (zero-order
-    hold steps). Colours are per controller; in the input panel the line style is per input.
-    """
-    require_matplotlib()
-    import matplotlib.style
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    spec = result.spec
-    states = constrained_states(spec)
-    n_panels = spec.ny + len(states) + 1
-    target = Path(path)
-    styles = ("-", "--", ":", "-.")
-    with matplotlib.style.context("default"):
-        fig = Figure(figsize=(FIGURE_WIDTH, PANEL_HEIGHT * n_panels + 0.6), dpi=FIGURE_DPI,
-                     layout="constrained")
-        FigureCanvasAgg(fig)
-        axes = fig.subplots(n_panels, 1, sharex=True, squeeze=False)[:, 0]
-        first = result.runs[0].result
-        t = first.t
-        for j, name in enumerate(spec.output_names):
-            ax = axes[j]
-            ax.plot(t, first.r[:, j], "k--", linewidth=1.0, label="reference")
-            for i, run in enumerate(result.runs):
-                ax.plot(run.result.t, run.result.y[:, j], color=f"C{i}", linewidth=1.0,
-                        label=run.label)
-            ax.set_title(f"output {name}")
-            ax.set_ylabel(name)
-        for j, name in enumerate(states):
-            ax = axes[spec.ny + j]
-            index = spec.states.index(name)
-            for i, run in enumerate(result.runs):
-                ax.plot(run.result.t, run.result.x[:, index], color=f"C{i}", linewidth=1.0,
-                        label=run.label)
-            plot_bounds(ax, t, next(c.bound for c in spec.constraints if c.name == name))
-            ax.set_title(f"constrained state {name}")
-            ax.set_ylabel(name)
-        ax = axes[-1]
-        for i, run in enumerate(result.runs):
-            for k, name in enumerate(spec.inputs):
-                ax.step(run.result.t, run.result.u[:, k], where="post", color=f"C{i}",
-                        linestyle=styles[k % len(styles)], linewidth=1.0,
-                        label=f"{name} {run.label}")
-        ax.set_title("inputs " + ", ".join(spec.inputs))
-        ax.set_ylabel("input")
-        ax.set_xlabel("t [s]")
-        for ax in axes:
-            ax.grid(True, linewidth=0.3)
-            ax.legend(loc="upper right", fontsize="x-small",
-                      ncol=len(result.runs) if ax is axes[-1] else 2)
-        return save_figure(fig, axes, target)
-
-
-def plot_bounds(ax: Any, t: Array, bound: Bound) -> None:
-    """The finite sides of ``bound`` as dotted red lines across ``t`` (labelled for the
-    legend and for :class:`FigureData`)."""
-    for side, value in (("lower", bound.lower), ("upper", bound.upper)):
-        if value is not None:
-            ax.plot([t[0], t[-1]], [value, value], color="r", linestyle=":", linewidth=1.0,
-                    label=f"{side} bound")
-
-
-def save_figure(fig: Any, axes: Iterable[Any], target: Path) -> FigureData:
-    """Write ``fig`` as PNG (no metadata: the same data gives the same bytes) and read its
-    panels back from ``axes`` (matplotlib's Figure and Axes)."""
-    try:
-        fig.savefig(target, format="png", metadata={"Software": None})
-    except OSError as exc:
-        raise OutputError(f"{target}: cannot write the figure ({exc.strerror})") from None
-    panels = tuple(
-        Panel(title=ax.get_title(), ylabel=ax.get_ylabel(), lines=tuple(
-            PlottedLine(label=str(line.get_label()),
-                        x=np.asarray(line.get_xdata(), dtype=float),
-                        y=np.asarray(line.get_ydata(), dtype=float))
-            for line in ax.get_lines()))
-        for ax in axes)
-    return FigureData(path=target, panels=panels)
-
-
-def check_output(path: str | Path) -> None:
-    """:class:`OutputError` unless ``path``'s folder exists (checked before the closed loops,
-    so that a typo does not cost the minutes of an NMPC run)."""
-    folder = Path(path).parent
-    if not folder.is_dir():
-        raise OutputError(f"{path}: the folder {folder} does not exist")
+    """Write the comparison figure as PNG (:func:`figures.write_closed_loops_figure`: one line
+    per controller in the order of the table) and return the plotted data."""
+    return write_closed_loops_figure(
+        result.spec, [(run.label, run.result) for run in result.runs],
+        f"compare on {Path(result.reference_file).name}", path)
 
 
 def write_markdown(result: CompareResult, path: str | Path) -> None:
