@@ -63,3 +63,15 @@ simulation:
   # At rest upright at the track centre: an equilibrium with F = 0 (tests check F(x0, u0) = 0).
   initial_state: [0, 0, 0, 0]
   initial_input: [0]
+
+# Labels for the header comments, tables and figures (they change no number the C computes);
+# the tables and figures show the pole angle in degrees.
+units:
+  p: m
+  theta: rad
+  dp: m/s
+  dtheta: rad/s
+  F: N
+display:
+  theta: deg
+  dtheta: deg/s

@@ -107,3 +107,22 @@ simulation:
   # require 1e-9. The reference starts here (make_references.py, SEA_ARM_START).
   initial_state: [-0.6, 1.2, -0.554119593167171, 1.216193084764528, 0, 0, 0, 0]
   initial_input: [5.505648819939483, 0.9715850858716734]
+
+# Labels for the header comments, tables and figures (they change no number the C computes);
+# the tables and figures show the link angles in degrees.
+units:
+  q1: rad
+  q2: rad
+  th1: rad
+  th2: rad
+  dq1: rad/s
+  dq2: rad/s
+  dth1: rad/s
+  dth2: rad/s
+  tau_m1: N*m
+  tau_m2: N*m
+  phi1: rad
+  phi2: rad
+display:
+  q1: deg
+  q2: deg

@@ -90,3 +90,27 @@ simulation:
   # co-contraction that keeps delta1 + delta2 = 2 delta0); tests check F(x0, u0) = 0.
   initial_state: [-1.8325957145940459, 0, 0, -0.45894268956799794, -0.45894268956799794, 0, 0]
   initial_input: [0.275060067247136, -0.8077122650060985, 0]
+
+# Labels for the header comments, tables and figures; they change no number the C computes.
+units:
+  time: s
+  psi: rad
+  dpsi: rad/s
+  dzeta: rad/s
+  th1: rad
+  th2: rad
+  dth1: rad/s
+  dth2: rad/s
+  I1: A
+  I2: A
+  Iw: A
+  delta1: m
+  delta2: m
+  T1: N
+  T2: N
+
+# Tables and figures show the link in degrees (the paper's and the README's unit); the C, the
+# trajectory CSV and the reference CSV stay in the model's units (rad).
+display:
+  psi: deg
+  dpsi: deg/s

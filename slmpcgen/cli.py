@@ -59,10 +59,10 @@ def _run(action: Callable[[], T]) -> T:
 
 
 class _Seconds(click.ParamType):  # type: ignore[type-arg]  # generic from click 8.2
-    """A duration: a finite number of seconds >= 0 (``nan``, ``inf`` and ``-1`` are refused
-    here, the bound on the number of samples where the sample time is known)."""
+    """A duration: a finite number >= 0 in the model's time unit (``nan``, ``inf`` and ``-1``
+    are refused here, the bound on the number of samples where the sample time is known)."""
 
-    name = "seconds"
+    name = "time"
 
     def convert(self, value: Any, param: click.Parameter | None,
                 ctx: click.Context | None) -> float:
@@ -73,7 +73,7 @@ class _Seconds(click.ParamType):  # type: ignore[type-arg]  # generic from click
         except ValueError:
             self.fail(f"{value!r} is not a number", param, ctx)
         if not (math.isfinite(seconds) and seconds >= 0.0):
-            self.fail(f"{value!r} is not a finite number of seconds >= 0", param, ctx)
+            self.fail(f"{value!r} is not a finite number >= 0", param, ctx)
         return seconds
 
 
@@ -120,8 +120,9 @@ def _reference_options(action: Callable[..., T]) -> Callable[..., T]:
     action = click.option("--hold-last", is_flag=True, default=False,
                           help="With a --duration beyond the reference's last time: hold its "
                           "last row (without it, such a duration is an error).")(action)
-    action = click.option("--duration", type=_Seconds(), default=None, help="Seconds to "
-                          "simulate, a finite number >= 0 (default: the whole reference); at "
+    action = click.option("--duration", type=_Seconds(), default=None, help="Time to "
+                          "simulate in the model's time unit (units.time, default s), a finite "
+                          "number >= 0 (default: the whole reference); at "
                           f"most {MAX_SAMPLES:,} samples (fewer for a large model, see "
                           "docs/model-file.md).")(action)
     return click.option("--reference", "reference_csv", default=None,
@@ -204,15 +205,23 @@ def summary(spec: ModelSpec, symbolic: SymbolicModel | None = None) -> str:
         build_symbolic(spec)  # symbolic checks (constant arithmetic, finiteness)
     layout = make_layout(spec)
     mass = spec.mass_matrix
+    units = spec.units
+
+    def named(names: Sequence[str]) -> str:
+        return ", ".join(f"{n} [{units.unit(n)}]" if units.unit(n) else n for n in names)
+
+    untracked = [n for n, _ in spec.untracked]
     lines = [
         f"model {spec.name}: {spec.file} (ok)",
-        f"  states      {spec.nx:4d}  {', '.join(spec.states)}",
-        f"  inputs      {spec.nu:4d}  {', '.join(spec.inputs)}",
-        f"  outputs     {spec.ny:4d}  {', '.join(spec.output_names)}",
+        f"  states      {spec.nx:4d}  {named(spec.states)}",
+        f"  inputs      {spec.nu:4d}  {named(spec.inputs)}",
+        f"  outputs     {spec.ny:4d}  {named(spec.output_names)}"
+        + (f" (not tracked: {named(untracked)})" if untracked else ""),
         f"  constraints {len(spec.constraints):4d}  "
-        f"{', '.join(c.name for c in spec.constraints) or '-'}",
+        f"{named([c.name for c in spec.constraints]) or '-'}",
         f"  mass matrix {'-' if mass is None else f'{len(mass.states)}x{len(mass.states)}'}",
-        f"  horizon     {spec.mpc.horizon:4d}  steps of {spec.mpc.sample_time:g} s",
+        f"  horizon     {spec.mpc.horizon:4d}  steps of {spec.mpc.sample_time:g} {units.time} "
+        f"({spec.mpc.horizon * spec.mpc.sample_time:g} {units.time})",
         f"  QP          {layout.n_var} variables, {layout.n_con} constraint rows "
         f"({layout.n_g_rows} state/output, {layout.n_u_rows} input)",
     ]
@@ -373,21 +382,26 @@ def metrics_table(spec: ModelSpec, result: SimulationResult,
                   allow_failures: bool = False) -> str:
     """The table ``simulate`` prints; its last line counts the steps that did not solve."""
     m = result.metrics
-    duration = result.t[-1] if len(result.t) else 0.0
-    lines = [f"closed loop: {spec.name}, {len(result.t)} steps ({duration:g} s), "
-             f"{label}", "",
-             f"{'output':<12}{'RMSE':>14}{'max |error|':>14}"]
-    for name, rmse, worst in zip(m.output_names, m.rmse, m.max_abs_error):
-        lines.append(f"{name:<12}{rmse:>14.6g}{worst:>14.6g}")
-    lines += ["", f"{'constraint':<12}{'min':>12}{'max':>12}{'max violation':>16}"]
-    for c, v in zip(spec.constraints, m.max_violation):
-        lo = "-inf" if c.bound.lower is None else f"{c.bound.lower:g}"
-        hi = "inf" if c.bound.upper is None else f"{c.bound.upper:g}"
-        lines.append(f"{c.name:<12}{lo:>12}{hi:>12}{v:>16.3g}")
-    for name, b, v in zip(m.input_names, spec.input_bounds, m.max_input_violation):
-        lo = "-inf" if b.lower is None else f"{b.lower:g}"
-        hi = "inf" if b.upper is None else f"{b.upper:g}"
-        lines.append(f"{name + ' (in)':<12}{lo:>12}{hi:>12}{v:>16.3g}")
+    units = spec.units
+    duration = (result.t[-1] if len(result.t) else 0.0) * units.time_shown().factor
+    outputs = [units.shown(n) for n in m.output_names]
+    bounded = [(units.shown(c.name), c.name, c.bound, v)
+               for c, v in zip(spec.constraints, m.max_violation)]
+    bounded += [(units.shown(n), n + " (in)", b, v)
+                for n, b, v in zip(m.input_names, spec.input_bounds, m.max_input_violation)]
+    width = max(12, *(len(sh.label(n)) + 2 for sh, n in zip(outputs, m.output_names)),
+                *(len(sh.label(n)) + 2 for sh, n, _, _ in bounded))
+    lines = [f"closed loop: {spec.name}, {len(result.t)} steps ({duration:g} "
+             f"{units.time_shown().unit}), {label}", "",
+             f"{'output':<{width}}{'RMSE':>14}{'max |error|':>14}"]
+    for sh, name, rmse, worst in zip(outputs, m.output_names, m.rmse, m.max_abs_error):
+        lines.append(f"{sh.label(name):<{width}}{rmse * sh.factor:>14.6g}"
+                     f"{worst * sh.factor:>14.6g}")
+    lines += ["", f"{'constraint':<{width}}{'min':>12}{'max':>12}{'max violation':>16}"]
+    for sh, name, b, v in bounded:
+        lo = "-inf" if b.lower is None else f"{b.lower * sh.factor:g}"
+        hi = "inf" if b.upper is None else f"{b.upper * sh.factor:g}"
+        lines.append(f"{sh.label(name):<{width}}{lo:>12}{hi:>12}{v * sh.factor:>16.3g}")
     lines += ["", "solver status: " + ", ".join(f"{s} {n}" for s, n in m.status_counts)
               + f" ({_not_solved(m.status_counts)})",
               f"step time [us]: median {m.step_seconds_median * 1e6:.0f}, "

@@ -19,7 +19,9 @@ VSA_REF = str(EXAMPLES / "vsa_reference_16s.csv")
 def test_check_prints_dimensions_and_qp_size() -> None:
     result = CliRunner().invoke(main, ["check", VSA])
     assert result.exit_code == 0, result.output
-    assert "states         7  psi, dpsi, dzeta, th1, th2, dth1, dth2" in result.output
+    assert ("states         7  psi [rad], dpsi [rad/s], dzeta [rad/s], th1 [rad], th2 [rad], "
+            "dth1 [rad/s], dth2 [rad/s]") in result.output
+    assert "horizon       20  steps of 0.01 s (0.2 s)" in result.output
     assert "mass matrix 2x2" in result.output
     # 20 steps x 3 inputs; 20 x 5 constraint rows + 20 x 3 input-bound rows
     assert "60 variables, 160 constraint rows (100 state/output, 60 input)" in result.output
@@ -128,15 +130,21 @@ def test_simulate_figure_shows_the_run(tmp_path: Path) -> None:
     numeric = NumericModel(build_symbolic(spec))
     run = simulate(spec, numeric, ReferenceController(spec, model=numeric),
                    load_reference(VSA_REF, spec, 0.3), *initial_conditions(spec))
-    data = write_simulation_figure(spec, run, "reference", tmp_path / "again.png")
+    data = write_simulation_figure(spec, run, "numpy", tmp_path / "again.png")
     titles = [p.title for p in data.panels]
     assert titles[:2] == ["output psi", "output dpsi"] and titles[2] == "input I1"
+    assert len(titles) == spec.ny + spec.nu + len(spec.constraints) + 1
+    # the model file's display: psi in degrees, dpsi in deg/s; inputs in their unit A
+    assert [p.ylabel for p in data.panels[:3]] == ["psi [deg]", "dpsi [deg/s]", "I1 [A]"]
     psi = {line.label: line for line in data.panels[0].lines}
-    np.testing.assert_array_equal(psi["psi"].y, run.y[:, 0])
-    np.testing.assert_array_equal(psi["reference"].y, run.r[:, 0])
+    np.testing.assert_allclose(psi["reference"].y, np.degrees(run.r[:, 0]), rtol=1e-15)
+    np.testing.assert_allclose(psi["numpy"].y, np.degrees(run.y[:, 0]), rtol=1e-15)
+    np.testing.assert_allclose(psi["reference"].x, run.t, rtol=0)
     bounds = {line.label: line.y[0] for line in data.panels[2].lines if "bound" in line.label}
     assert bounds == {"lower bound": -3.1, "upper bound": 3.1}
-    margin = {line.label: line.y for line in data.panels[spec.ny + spec.nu].lines}
-    np.testing.assert_array_equal(margin["dzeta"], margins(spec, run)[:, 0])
+    np.testing.assert_array_equal(data.panels[2].lines[0].y, run.u[:, 0])
+    dzeta = data.panels[spec.ny + spec.nu]
+    assert dzeta.title.startswith("constraint dzeta") and dzeta.ylabel == "dzeta margin [rad/s]"
+    np.testing.assert_array_equal(dzeta.lines[0].y, margins(spec, run)[:, 0])
     assert np.all(margins(spec, run)[:, 0] == np.minimum(run.g[:, 0] + 260, 260 - run.g[:, 0]))
     assert list(data.panels[-1].lines[0].y) == [0] * len(run.t)  # every step solved

@@ -298,7 +298,7 @@ def test_csv_output_path_with_a_newline(work: Path) -> None:
     (["bench", "M", "--reference", "R", "--repeat", "1000000"],
      "'--repeat': 1000000 is not in the range 1<=x<=100"),
     (["simulate", "M", "--reference", "R", "--duration", "-1"],
-     "'--duration': '-1' is not a finite number of seconds >= 0"),
+     "'--duration': '-1' is not a finite number >= 0"),
     (["simulate", "M", "--reference", "R", "--duration", "nan"], "'nan' is not a finite"),
     (["simulate", "M", "--reference", "R", "--duration", "inf"], "'inf' is not a finite"),
     (["simulate", "M", "--reference", "R", "--duration", "-inf"], "'-inf' is not a finite"),

@@ -59,7 +59,14 @@ def model_functions(model: SymbolicModel, real: Real = "double") -> tuple[CFunct
 def legend(model: SymbolicModel) -> tuple[str, ...]:
     """Comment lines naming each argument entry (user names appear in comments only)."""
     spec = model.spec
-    lines = [f"x[{i}] = {name}" for i, name in enumerate(spec.states)]
-    lines += [f"u[{i}] = {name}" for i, name in enumerate(spec.inputs)]
-    lines += [f"v[{i}] = d/dt {spec.states[k]}" for i, k in enumerate(model.mass_index)]
+    unit = spec.units.unit
+
+    def of(name: str) -> str:
+        return f" [{unit(name)}]" if unit(name) else ""
+
+    lines = [f"x[{i}] = {name}{of(name)}" for i, name in enumerate(spec.states)]
+    lines += [f"u[{i}] = {name}{of(name)}" for i, name in enumerate(spec.inputs)]
+    lines += [f"v[{i}] = d/dt {spec.states[k]}"
+              + (f" [{unit(spec.states[k])}/{spec.units.time}]" if unit(spec.states[k]) else "")
+              for i, k in enumerate(model.mass_index)]
     return tuple(lines)

@@ -82,7 +82,9 @@ class EmissionContext:
     # -- the model's functions and the header's legend
     functions: tuple[CFunction, ...]
     legend: tuple[str, ...]
-    output_names: tuple[str, ...]  # the columns of a reference row, in order
+    reference_columns: tuple[str, ...]  # the columns of a reference row, in order, with units
+    untracked_outputs: tuple[str, ...]  # outputs with track: false (no reference column)
+    time_unit: str
     # -- the workspace
     members: tuple[Member, ...]
     scratch: tuple[tuple[str, tuple[Member, ...]], ...]

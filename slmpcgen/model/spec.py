@@ -13,14 +13,22 @@ import keyword
 import math
 import re
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, cast
 
 from slmpcgen.codegen.creal import PRECISIONS, Real
-from slmpcgen.errors import ExpressionError, ModelFileError
+from slmpcgen.errors import ExpressionError, ModelFileError, quoted
 from slmpcgen.limits import LIMITS, TreeSize, mib, tree_size
 from slmpcgen.model import expr as ex
+from slmpcgen.model.units import (
+    DEFAULT_TIME_UNIT,
+    TIME_KEY,
+    UnitError,
+    Units,
+    check_unit,
+    conversion,
+)
 from slmpcgen.model.yamlio import parse_yaml, read_model_file
 
 C_KEYWORDS = frozenset([
@@ -56,7 +64,7 @@ MAX_DIMENSION = LIMITS.states
 
 TOP_KEYS = ("name", "description", "parameters", "states", "inputs", "definitions", "dynamics",
             "mass_matrix", "outputs", "constraints", "input_bounds", "mpc", "solver",
-            "codegen", "simulation")
+            "codegen", "simulation", "units", "display")
 REQUIRED_TOP = ("name", "states", "inputs", "dynamics", "outputs", "mpc")
 MPC_KEYS = ("sample_time", "horizon", "output_weights", "input_rate_weights")
 #: How the horizon is linearized: once at the measured state (the paper's SLMPC) or at every
@@ -70,6 +78,8 @@ Precision = Literal["double", "float32"]
 SOLVER_KEYS = ("backend", "max_iter", "eps_abs", "eps_rel")
 CODEGEN_KEYS = ("precision",)
 SOFT_CONSTRAINT_KEYS = ("bounds", "soft")
+#: An output written as a mapping: its expression and whether the controller tracks it.
+OUTPUT_KEYS = ("expression", "track")
 SOFT_KEYS = ("linear", "quadratic")
 #: A QP solver backend's name (``solver.backend``): one registered in
 #: :data:`slmpcgen.backends.registry.BACKENDS`, checked when the model file is read.
@@ -170,13 +180,22 @@ class ModelSpec:
     definitions: tuple[tuple[str, ex.Expr], ...]
     dynamics: tuple[ex.Expr, ...]  # in the order of ``states``
     mass_matrix: MassMatrix | None
-    outputs: tuple[tuple[str, ex.Expr], ...]
+    outputs: tuple[tuple[str, ex.Expr], ...]  # the tracked ones: weights, r columns, C's y
     constraints: tuple[Constraint, ...]
     input_bounds: tuple[Bound, ...]  # one per input, in the order of ``inputs``
     mpc: MpcSettings
     solver: SolverSettings
     simulation: SimulationSettings
     codegen: CodegenSettings = CodegenSettings()
+    #: Outputs written with ``track: false``: no weight, no reference column, not in the C's
+    #: outputs; they exist to be constrained.
+    untracked: tuple[tuple[str, ex.Expr], ...] = ()
+    #: ``units`` and ``display``: labels and the tables' and figures' conversions.
+    units: Units = field(default_factory=Units)
+
+    def output_expression(self, name: str) -> ex.Expr:
+        """The expression of an output, tracked or not."""
+        return dict((*self.outputs, *self.untracked))[name]
 
     @property
     def nx(self) -> int:
@@ -411,11 +430,11 @@ class _Validator:
         what = "parameters, states, inputs and definitions"
         dynamics = self.dynamics(top["dynamics"], states, symbols, what)
         mass = self.mass_matrix(top.get("mass_matrix"), states, symbols, what)
-        outputs = self.outputs(top["outputs"], symbols, taken, what)
+        outputs, untracked = self.outputs(top["outputs"], symbols, taken, what)
         constraints = self.constraints(top.get("constraints"), states,
-                                       {n for n, _ in definitions}, outputs)
+                                       {n for n, _ in definitions}, (*outputs, *untracked))
         input_bounds = self.input_bounds(top.get("input_bounds"), inputs)
-        mpc = self.mpc(top["mpc"], len(outputs), len(inputs))
+        mpc = self.mpc(top["mpc"], len(outputs), len(inputs), bool(untracked))
         solver = self.solver(top.get("solver"))
         codegen = self.codegen(top.get("codegen"))
         simulation = self.simulation(top.get("simulation"), len(states), len(inputs),
@@ -425,7 +444,9 @@ class _Validator:
             parameters=parameters, states=states, inputs=inputs, definitions=definitions,
             dynamics=dynamics, mass_matrix=mass, outputs=outputs, constraints=constraints,
             input_bounds=input_bounds, mpc=mpc, solver=solver, simulation=simulation,
-            codegen=codegen)
+            codegen=codegen, untracked=untracked,
+            units=self.units(top.get("units"), top.get("display"),
+                             {**taken, **{n: "output" for n, _ in (*outputs, *untracked)}}))
         self.model_size(spec)
         self.qp_size(spec)
         self.backend_refusal(spec)
@@ -439,7 +460,7 @@ class _Validator:
         entries: list[tuple[str, ex.Expr]] = [
             (f"dynamics.{s}", t) for s, t in zip(spec.states, spec.dynamics)]
         entries += [(f"outputs.{n}", t) for n, t in spec.outputs]
-        definitions, outputs = dict(spec.definitions), dict(spec.outputs)
+        definitions, outputs = dict(spec.definitions), dict((*spec.outputs, *spec.untracked))
         for c in spec.constraints:
             tree = definitions.get(c.name) if c.kind == "definition" else \
                 outputs.get(c.name) if c.kind == "output" else None
@@ -576,15 +597,27 @@ class _Validator:
                                 for j, e in enumerate(entries)))
         return MassMatrix(tuple(chosen), tuple(matrix))
 
-    def outputs(self, value: Any, symbols: frozenset[str], taken: dict[str, str],
-                what: str) -> tuple[tuple[str, ex.Expr], ...]:
+    def outputs(self, value: Any, symbols: frozenset[str], taken: dict[str, str], what: str
+                ) -> tuple[tuple[tuple[str, ex.Expr], ...], tuple[tuple[str, ex.Expr], ...]]:
+        """The tracked outputs and those written ``{expression: ..., track: false}``."""
         section = self.mapping(value, "outputs")
         if not section:
             raise self.fail("outputs", "at least one output is required")
-        out = []
+        tracked: list[tuple[str, ex.Expr]] = []
+        untracked: list[tuple[str, ex.Expr]] = []
         for key, raw in section.items():
             where = f"outputs.{key}"
             name = self.identifier(key, where)
+            track = True
+            if isinstance(raw, Mapping):
+                self.keys(raw, where, OUTPUT_KEYS, ("expression",))
+                if "track" in raw:
+                    track = raw["track"]
+                    if not isinstance(track, bool):
+                        raise self.fail(f"{where}.track", f"expected true or false, got "
+                                        f"{_kind(track)}")
+                raw = raw["expression"]
+                where = f"{where}.expression"
             tree = self.expression(raw, where, symbols, what)
             if name in taken:
                 if taken[name] not in ("state", "definition"):
@@ -592,8 +625,11 @@ class _Validator:
                 if tree != ex.Name(name):
                     raise self.fail(where, f"output {name!r} has the name of a "
                                     f"{taken[name]} but a different expression")
-            out.append((name, tree))
-        return tuple(out)
+            (tracked if track else untracked).append((name, tree))
+        if not tracked:
+            raise self.fail("outputs", "every output has track: false: the controller needs "
+                            "at least one output to track")
+        return tuple(tracked), tuple(untracked)
 
     def constraints(self, value: Any, states: tuple[str, ...], definitions: set[str],
                     outputs: tuple[tuple[str, ex.Expr], ...]) -> tuple[Constraint, ...]:
@@ -643,6 +679,51 @@ class _Validator:
             weights[name] = weight
         return SoftPenalty(weights["linear"], weights["quadratic"])
 
+    def units(self, value: Any, display: Any, taken: dict[str, str]) -> Units:
+        """``units``: a unit per declared name (and ``time``); ``display``: the unit tables and
+        figures show a name in, converted from its unit (slmpcgen/model/units.py)."""
+        of: dict[str, str] = {}
+        time = DEFAULT_TIME_UNIT
+        for key, raw in (self.mapping(value, "units") if value is not None else {}).items():
+            where = f"units.{key}"
+            text = self.unit_text(raw, where)
+            if key == TIME_KEY:
+                if key in taken:
+                    raise self.fail(where, f"'time' is the key of the time unit and the name "
+                                    f"of {_a(taken[key])}: rename the {taken[key]}")
+                time = text
+            elif key in taken:
+                of[key] = text
+            else:
+                raise self.fail(where, f"{quoted(key)} is not a declared name (a parameter, "
+                                "state, input, definition or output, or 'time')")
+        shown = []
+        for key, raw in (self.mapping(display, "display") if display is not None else {}
+                         ).items():
+            where = f"display.{key}"
+            target = self.unit_text(raw, where)
+            source = time if key == TIME_KEY else of.get(key)
+            if source is None:
+                if key not in taken:
+                    raise self.fail(where, f"{quoted(key)} is not a declared name")
+                raise self.fail(where, f"{key} has no unit to convert from: give it one in "
+                                f"units (units: {{{key}: ...}})")
+            try:
+                factor = conversion(source, target)
+            except UnitError as exc:
+                raise self.fail(where, f"cannot show {key} in {target} ({source} in units): "
+                                f"{exc}") from None
+            shown.append((str(key), target, factor))
+        return Units(time, tuple(of.items()), tuple(shown))
+
+    def unit_text(self, value: Any, key: str) -> str:
+        if not isinstance(value, str):
+            raise self.fail(key, f"expected a unit as text (rad, m/s, N*m), got {_kind(value)}")
+        try:
+            return check_unit(value)
+        except UnitError as exc:
+            raise self.fail(key, str(exc)) from None
+
     def input_bounds(self, value: Any, inputs: tuple[str, ...]) -> tuple[Bound, ...]:
         bounds = {name: Bound(None, None) for name in inputs}
         if value is None:
@@ -669,12 +750,13 @@ class _Validator:
             out.append(number)
         return tuple(out)
 
-    def mpc(self, value: Any, ny: int, nu: int) -> MpcSettings:
+    def mpc(self, value: Any, ny: int, nu: int, untracked: bool = False) -> MpcSettings:
         section = self.mapping(value, "mpc")
         self.keys(section, "mpc", (*MPC_KEYS, "mode"), MPC_KEYS)
         ts = self.positive(section["sample_time"], "mpc.sample_time")
         horizon = self.integer(section["horizon"], "mpc.horizon", 1, MAX_HORIZON)
-        q = self.weights(section["output_weights"], "mpc.output_weights", ny, "output", False)
+        q = self.weights(section["output_weights"], "mpc.output_weights", ny,
+                         "tracked output" if untracked else "output", False)
         # R > 0 keeps the condensed Hessian positive definite whatever the outputs see.
         r = self.weights(section["input_rate_weights"], "mpc.input_rate_weights", nu, "input",
                          True)

@@ -208,8 +208,7 @@ def build_symbolic(spec: ModelSpec) -> SymbolicModel:
     for c in spec.constraints:
         key = f"constraints.{c.name}"
         if c.kind == "output":
-            tree = dict(spec.outputs)[c.name]
-            g_list.append(b.build(tree, key))
+            g_list.append(b.build(spec.output_expression(c.name), key))
         else:
             g_list.append(b.scope[c.name])
     g = sp.ImmutableMatrix(len(g_list), 1, g_list)

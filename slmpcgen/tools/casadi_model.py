@@ -175,8 +175,8 @@ def build_casadi(spec: ModelSpec, substeps: int = RK4_SUBSTEPS) -> CasadiModel:
             rows[i] = solved[k]
     xdot = column(rows)
     y = column([b.build(tree, f"outputs.{name}") for name, tree in spec.outputs])
-    outputs = dict(spec.outputs)
-    g = column([b.build(outputs[c.name], f"constraints.{c.name}") if c.kind == "output"
+    g = column([b.build(spec.output_expression(c.name), f"constraints.{c.name}")
+                if c.kind == "output"
                 else b.scope[c.name] for c in spec.constraints])
 
     dynamics = ca.Function("dynamics", [x, u], [xdot], ["x", "u"], ["xdot"])

@@ -163,9 +163,10 @@ def load_reference(path: str | Path, spec: ModelSpec, duration: float | None,
     before anything of its size is allocated.
     """
     display = escaped(str(path))
+    unit = spec.units.time
     if duration is not None and not (math.isfinite(duration) and duration >= 0.0):
-        raise ReferenceFileError(f"--duration {duration}: must be a finite number of seconds "
-                                 ">= 0")
+        raise ReferenceFileError(f"--duration {duration}: must be a finite time >= 0 (in "
+                                 f"{spec.units.time}, the model's time unit)")
 
     def fail(reason: str) -> ReferenceFileError:
         return ReferenceFileError(f"{display}: {reason}")
@@ -219,11 +220,11 @@ def load_reference(path: str | Path, spec: ModelSpec, duration: float | None,
     if t_ref[0] != 0.0 or np.any(np.diff(t_ref) <= 0):
         raise fail("'t' must start at 0 and increase strictly")
     if duration is not None and duration > t_ref[-1] and not hold_last:
-        raise fail(f"--duration {duration:g} s is beyond the reference's last time "
-                   f"{t_ref[-1]:g} s: shorten it, or hold the last row with --hold-last")
+        raise fail(f"--duration {duration:g} {unit} is beyond the reference's last time "
+                   f"{t_ref[-1]:g} {unit}: shorten it, or hold the last row with --hold-last")
     end = float(t_ref[-1]) if duration is None else duration
-    what = f"--duration {duration:g} s" if duration is not None else \
-        f"{display}: the last time {end:g} s"
+    what = f"--duration {duration:g} {unit}" if duration is not None else \
+        f"{display}: the last time {end:g} {unit}"
     n = samples(spec, end, what)
     t = np.arange(n, dtype=np.float64) * spec.mpc.sample_time
     resampled = np.column_stack([np.interp(t, t_ref, data[:, j + 1])
@@ -246,8 +247,8 @@ def samples(spec: ModelSpec, end: float, what: str) -> int:
     count = end / ts + 1e-9
     if not math.isfinite(count) or count >= limit:
         raise ReferenceFileError(
-            f"{what} at the sample time {ts:g} s is {count + 1:.4g} samples, more than the "
-            f"{limit} a closed loop of this model may have: shorten it (--duration)")
+            f"{what} at the sample time {ts:g} {spec.units.time} is {count + 1:.4g} samples, "
+            f"more than the {limit} a closed loop of this model may have: shorten it (--duration)")
     return math.floor(count) + 1
 
 
@@ -279,6 +280,7 @@ def simulate(spec: ModelSpec, model: NumericModel, controller: Controller, refer
     integrated ``x`` (an impulse is a jump of the rates): the world disagreeing with the model.
     """
     n, ts, horizon = len(reference.t), spec.mpc.sample_time, spec.mpc.horizon
+    unit = spec.units.time
     xs = np.zeros((n, spec.nx))
     us = np.zeros((n, spec.nu))
     statuses: list[str] = []
@@ -292,13 +294,13 @@ def simulate(spec: ModelSpec, model: NumericModel, controller: Controller, refer
     steps: Iterable[int] = range(n)
     for k in (progress(steps) if progress is not None else steps):
         if not np.all(np.isfinite(x)):
-            raise SimulationError(f"plant state is not finite at t = {reference.t[k]:.4f} s")
+            raise SimulationError(f"plant state is not finite at t = {reference.t[k]:.4f} {unit}")
         xs[k] = x
         start = time.perf_counter()
         try:
             result = controller.step(x, reference.preview(k, horizon))
         except SimulationError as exc:
-            raise SimulationError(f"at t = {reference.t[k]:.4f} s: {exc}") from None
+            raise SimulationError(f"at t = {reference.t[k]:.4f} {unit}: {exc}") from None
         seconds[k] = time.perf_counter() - start
         u = np.asarray(result.u, dtype=float)
         statuses.append(str(result.status))
@@ -310,10 +312,10 @@ def simulate(spec: ModelSpec, model: NumericModel, controller: Controller, refer
                             atol=PLANT_ATOL, args=(u,))
         except np.linalg.LinAlgError:
             raise SimulationError(f"the mass matrix of the plant is singular during "
-                                  f"t = {reference.t[k]:.4f} .. {reference.t[k] + ts:.4f} s") \
+                                  f"t = {reference.t[k]:.4f} .. {reference.t[k] + ts:.4f} {unit}") \
                 from None
         if not sol.success:
-            raise SimulationError(f"plant integration failed at t = {reference.t[k]:.4f} s: "
+            raise SimulationError(f"plant integration failed at t = {reference.t[k]:.4f} {unit}: "
                                   f"{sol.message}")
         x = sol.y[:, -1]
         if disturbance is not None:
