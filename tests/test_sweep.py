@@ -141,9 +141,10 @@ def test_the_cli_writes_the_csv_and_replays_a_run(tmp_path: Path) -> None:
     assert replay.exit_code == 0, replay.output
     table = replay.stdout.splitlines()
     first = table.index(next(line for line in table if line.startswith("output"))) + 1
-    rmse = {line.split()[0]: line.split()[1] for line in table[first:first + 2]}
-    assert rmse == {"p": f"{float(rows[index]['rmse_p']):.6g}",
-                    "theta": f"{float(rows[index]['rmse_theta']):.6g}"}
+    rmse = {line.split()[0]: line.split()[-2] for line in table[first:first + 2]}
+    units = example("cartpole")[0].units  # the table shows the display units, the CSV the model's
+    assert rmse == {y: f"{float(rows[index][f'rmse_{y}']) * units.shown(y).factor:.6g}"
+                    for y in ("p", "theta")}
     again = CliRunner().invoke(main, [*args[:-4], "--csv", str(tmp_path / "again.csv")])
     assert again.exit_code == 0
     assert (tmp_path / "again.csv").read_bytes() == out.read_bytes()

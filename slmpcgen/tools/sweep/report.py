@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from slmpcgen.codegen.emit import OutputError
+from slmpcgen.codegen.output import OutputError
 from slmpcgen.errors import escaped
 from slmpcgen.tools.sweep import SweepResult
 from slmpcgen.tools.sweep.runs import RunRow
@@ -102,8 +102,9 @@ def summary(result: SweepResult, allow_failures: bool = False) -> str:
     says whether the sweep passed."""
     spec, s = result.spec, result.settings
     runs = len(result.rows)
-    lines = [f"sweep: {spec.name}, {runs} runs of {result.steps} steps ({result.duration:g} s), "
-             f"{result.label}, seed {s.seed}",
+    time = spec.units.time_shown()
+    lines = [f"sweep: {spec.name}, {runs} runs of {result.steps} steps "
+             f"({result.duration * time.factor:g} {time.unit}), {result.label}, seed {s.seed}",
              f"plant: {'; '.join(result.plant.effects('of each run')) or 'the model'}",
              "varied: " + ("; ".join(_described(v.text) for v in result.varies) or "nothing")]
     done = [r for r in result.rows if r.status != "error"]
@@ -112,20 +113,29 @@ def summary(result: SweepResult, allow_failures: bool = False) -> str:
               f"{len(result.errors)}", "",
               f"{'over ' + str(len(done)) + ' runs':<22}"
               + "".join(f"{_q(q):>12}" for q in QUANTILES)]
+    units = spec.units  # the tables' units (display), as simulate's; the CSV keeps the model's
     for j, y in enumerate(spec.output_names):
-        lines.append(_quantile_line(f"RMSE {y}", [r.rmse[j] for r in done]))
+        shown = units.shown(y)
+        lines.append(_quantile_line(f"RMSE {shown.label(y)}",
+                                    [r.rmse[j] * shown.factor for r in done]))
     for j, y in enumerate(spec.output_names):
-        lines.append(_quantile_line(f"max |error| {y}", [r.max_error[j] for r in done]))
-    if spec.constraints:
-        lines.append(_quantile_line("max violation", [max(r.violation) for r in done]))
+        shown = units.shown(y)
+        lines.append(_quantile_line(f"max |error| {shown.label(y)}",
+                                    [r.max_error[j] * shown.factor for r in done]))
+    for j, c in enumerate(spec.constraints):
+        shown = units.shown(c.name)
+        lines.append(_quantile_line(f"violation {shown.label(c.name)}",
+                                    [r.violation[j] * shown.factor for r in done]))
     lines.append(_quantile_line("failed steps", [float(r.failed_steps) for r in done]))
     first = spec.output_names[0]
+    shown = units.shown(first)
     worst = sorted(done, key=lambda r: (-r.rmse[0], r.index))[:SHOWN]
     if worst:
         lines += ["", f"worst runs by RMSE {first} (replay one alone with the command):"]
         for r in worst:
             lines += [f"  run {r.index} (seed {r.seed}, {r.status}): RMSE {first} "
-                      f"{r.rmse[0]:.6g}; {_values(r)}", f"    {replay_command(result, r)}"]
+                      f"{r.rmse[0] * shown.factor:.6g}{shown.suffix}; {_values(r)}",
+                      f"    {replay_command(result, r)}"]
     if result.errors:
         lines += ["", f"runs that stopped ({len(result.errors)}):"]
         for r in result.errors[:SHOWN]:
@@ -168,12 +178,13 @@ def _last_line(result: SweepResult, allow_failures: bool) -> str:
 
 
 def write_histogram(result: SweepResult, path: str | Path) -> Any:
-    """A PNG with one panel per output: the histogram of its RMSE over the runs that ran to
-    the end (Agg, default style, no metadata); returns the panels read back."""
+    """A PNG with one panel per output: the histogram of its RMSE (in its display unit) over
+    the runs that ran to the end (Agg, default style, no metadata); returns the panels read
+    back."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from slmpcgen.tools.compare import save_figure
+    from slmpcgen.tools.figures import save_figure
 
     spec = result.spec
     done = [r for r in result.rows if r.status != "error"]
@@ -181,10 +192,11 @@ def write_histogram(result: SweepResult, path: str | Path) -> Any:
     FigureCanvasAgg(fig)
     axes = fig.subplots(spec.ny, 1, squeeze=False)[:, 0]
     for j, (ax, y) in enumerate(zip(axes, spec.output_names)):
-        values = np.array([r.rmse[j] for r in done])
+        shown = spec.units.shown(y)
+        values = np.array([r.rmse[j] * shown.factor for r in done])
         if len(values):
             ax.hist(values, bins=min(30, max(5, len(values) // 5)))
         ax.set_title(f"RMSE {y} over {len(done)} runs ({len(result.errors)} stopped)")
+        ax.set_xlabel(f"RMSE{shown.suffix}")
         ax.set_ylabel("runs")
-    axes[-1].set_xlabel("RMSE")
     return save_figure(fig, axes, Path(path))
