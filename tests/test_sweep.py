@@ -53,7 +53,7 @@ def cluster() -> Iterator[Any]:
     import logging
 
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  dashboard_address=None, silence_logs=logging.ERROR) as c:
+                                  dashboard_address=":0", silence_logs=logging.ERROR) as c:
         yield c
 
 
@@ -149,6 +149,18 @@ def test_the_cli_writes_the_csv_and_replays_a_run(tmp_path: Path) -> None:
     assert again.exit_code == 0
     assert (tmp_path / "again.csv").read_bytes() == out.read_bytes()
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_default_local_cluster_writes_the_serial_csv(tmp_path: Path) -> None:
+    """``--workers 2`` starts its own LocalCluster: the same CSV as ``--workers 0``."""
+    args = ["sweep", CARTPOLE, "--duration", "0.2", "--runs", "3", "--controller", "reference",
+            "--vary", "x0.theta~0.05"]
+    for workers in ("0", "2"):
+        result = CliRunner().invoke(main, [*args, "--workers", workers, "--csv",
+                                           str(tmp_path / f"{workers}.csv")])
+        assert result.exit_code == 0, result.output
+    assert "on a Dask LocalCluster of 2 processes" in result.stdout
+    assert (tmp_path / "2.csv").read_bytes() == (tmp_path / "0.csv").read_bytes()
 
 
 def test_a_stopped_run_makes_the_exit_status_1(blowup: Path, tmp_path: Path) -> None:

@@ -68,7 +68,7 @@ def run_dask(job: SweepJob, draws: Sequence[RunDraw], progress: Progress | None 
             return _submit(distributed, client, job, draws, progress)
     cluster = distributed.LocalCluster(
         n_workers=workers or default_workers(), threads_per_worker=1, processes=True,
-        dashboard_address=None, silence_logs=logging.ERROR)
+        dashboard_address=":0", silence_logs=logging.ERROR)
     with cluster, distributed.Client(cluster) as client:
         return _submit(distributed, client, job, draws, progress)
 
