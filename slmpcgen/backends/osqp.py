@@ -46,6 +46,7 @@ from slmpcgen.formulations.condensed import (
     csc_pattern,
     csc_values,
     osqp_refuses,
+    steady_preview,
 )
 from slmpcgen.formulations.layout import QpLayout
 from slmpcgen.formulations.stages import CondensedQP
@@ -164,8 +165,7 @@ def seed_qp(spec: ModelSpec, model: SymbolicModel) -> CondensedQP:
              "state and input")
     try:
         with np.errstate(all="ignore"):
-            *_, qp = controller.build_qp(x0, np.tile(numeric.outputs(x0, u0),
-                                                     (spec.mpc.horizon, 1)))
+            *_, qp = controller.build_qp(x0, steady_preview(controller.layout, numeric, x0, u0))
     except (np.linalg.LinAlgError, ArithmeticError, ValueError):
         raise SolverGenerationError(f"{where}, and the model is not defined there") from None
     try:

@@ -66,6 +66,9 @@ class EmissionContext:
     sample_time: str
     q_weights: str
     r_weights: str
+    terminal_weights: str | None  # mpc.terminal_weights as C literals, None when not written
+    input_weights: str | None  # mpc.input_weights, None when not written
+    r_columns: str  # the macro of the columns of a row of r: <NAME>_NY, or <NAME>_NR
     u_lower: str
     u_upper: str
     bounded_index: str

@@ -154,6 +154,15 @@ def _model_constant_error(spec: ModelSpec, model: SymbolicModel, real: Real,
     return ModelFileError(spec.file, key, _range_reason(str(error), real))
 
 
+def _reference_columns(spec: ModelSpec, layout: QpLayout) -> tuple[str, ...]:
+    """The header's names of the columns of a row of ``r``, with their units."""
+    named = [(n, n) for n in spec.output_names]
+    if layout.input_weights is not None:
+        named += [(f"{n} (input reference)", n) for n in spec.inputs]
+    return tuple(f"{label} [{spec.units.unit(n)}]" if spec.units.unit(n) else label
+                 for label, n in named)
+
+
 def workspace_members(spec: ModelSpec, layout: QpLayout, backend: SolverBackend,
                       formulation: Formulation) -> tuple[Member, ...]:
     """The workspace arrays: the controller's, then the backend's and the formulation's, reals
@@ -222,6 +231,11 @@ def emission_context(spec: ModelSpec, model: SymbolicModel, layout: QpLayout,
         sample_time=_constants(spec, "mpc", [layout.sample_time], real, ["sample_time"]),
         q_weights=_constants(spec, "mpc.output_weights", layout.output_weights, real),
         r_weights=_constants(spec, "mpc.input_rate_weights", layout.input_rate_weights, real),
+        terminal_weights=None if layout.terminal_weights is None else _constants(
+            spec, "mpc.terminal_weights", layout.terminal_weights, real),
+        input_weights=None if layout.input_weights is None else _constants(
+            spec, "mpc.input_weights", layout.input_weights, real),
+        r_columns=f"{p.upper()}_NR" if layout.input_weights is not None else f"{p.upper()}_NY",
         # rounded inward: an input clipped to them never leaves the model file's bounds
         u_lower=", ".join(literal(v, real) for v in bounds["u_lower"]),
         u_upper=", ".join(literal(v, real) for v in bounds["u_upper"]),
@@ -235,10 +249,11 @@ def emission_context(spec: ModelSpec, model: SymbolicModel, layout: QpLayout,
         max_iter=spec.solver.max_iter,
         example_x0=_constants(spec, "simulation.initial_state", x0, real),
         example_u0=_constants(spec, "simulation.initial_input", u0, real),
-        example_r=_constants(spec, "outputs", y0, real, spec.output_names),
+        example_r=_constants(spec, "outputs", y0, real, spec.output_names) + (
+            "" if layout.input_weights is None else
+            ", " + _constants(spec, "simulation.initial_input", u0, real)),
         functions=functions, legend=legend(model),
-        reference_columns=tuple(f"{n} [{spec.units.unit(n)}]" if spec.units.unit(n) else n
-                                for n in spec.output_names),
+        reference_columns=_reference_columns(spec, layout),
         untracked_outputs=tuple(n for n, _ in spec.untracked), time_unit=spec.units.time,
         members=workspace_members(spec, layout, chosen, formulation),
         scratch=scratch_groups(p, layout) + formulation.scratch(p, layout),

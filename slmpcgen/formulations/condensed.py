@@ -128,11 +128,13 @@ def condense(layout: QpLayout, pred: Prediction, preview: Array, u_prev: Array) 
     """The QP in increments: cost ``1/2 (e'Qe + du'R du)``, ``e = y - r``, and the rows of
     :mod:`slmpcgen.formulations.layout` (input bounds as rows on ``u_prev + sum du``, errata 5)."""
     n, nu = layout.horizon, layout.nu
-    q_diag = np.tile(layout.output_weights, n)
+    q_diag = output_weight_diagonal(layout)
     r_diag = np.tile(layout.input_rate_weights, n)
-    error_free = pred.y_free - preview.reshape(-1)
+    preview = np.asarray(preview, dtype=float).reshape(n, layout.nr)
+    error_free = pred.y_free - preview[:, :layout.ny].reshape(-1)
     P = pred.Sy.T @ (q_diag[:, None] * pred.Sy) + np.diag(r_diag)
     q = pred.Sy.T @ (q_diag * error_free)
+    P, q = add_input_cost(layout, P, q, preview, u_prev)
 
     g_low = np.tile(layout.g_lower, n) - pred.g_free
     g_up = np.tile(layout.g_upper, n) - pred.g_free
@@ -145,6 +147,39 @@ def condense(layout: QpLayout, pred: Prediction, preview: Array, u_prev: Array) 
     qp = CondensedQP(P=0.5 * (P + P.T), q=q, A=A, l=np.concatenate([g_low, u_low]),
                      u=np.concatenate([g_up, u_up]))
     return soften(layout, qp) if layout.n_soft else qp
+
+
+def steady_preview(layout: QpLayout, model: NumericModel, x: Array, u: Array) -> Array:
+    """References that ask to stay: the outputs at ``(x, u)`` at every step, and ``u`` as the
+    input reference when the inputs are weighted (``N x nr``)."""
+    row = np.asarray(model.outputs(x, u), dtype=float)
+    if layout.input_weights is not None:
+        row = np.concatenate([row, np.asarray(u, dtype=float)])
+    return np.tile(row, (layout.horizon, 1))
+
+
+def output_weight_diagonal(layout: QpLayout) -> Array:
+    """``Q`` of the stacked outputs at ``k+1..k+N``: the stage weights, plus the terminal
+    weights on the last step."""
+    q_diag = np.tile(np.asarray(layout.output_weights, dtype=float), layout.horizon)
+    if layout.terminal_weights is not None:
+        q_diag[-layout.ny:] += layout.terminal_weights
+    return q_diag
+
+
+def add_input_cost(layout: QpLayout, P: Array, q: Array, preview: Array, u_prev: Array
+                   ) -> tuple[Array, Array]:
+    """``1/2 sum_i (u_i - u_ref_i)' W (u_i - u_ref_i)``, ``i = 0..N-1``, with
+    ``u_i = u_prev + du_0 + ... + du_i`` (the input references are the columns of ``preview``
+    after the outputs): ``P += C'WC``, ``q += C'W (u_prev - u_ref)``, ``C`` the cumulative sum."""
+    if layout.input_weights is None:
+        return P, q
+    n, nu = layout.horizon, layout.nu
+    cumulative = np.kron(np.tril(np.ones((n, n))), np.eye(nu))
+    w = np.tile(np.asarray(layout.input_weights, dtype=float), n)
+    offset = np.tile(np.asarray(u_prev, dtype=float), n) - preview[:, layout.ny:].reshape(-1)
+    return (P + cumulative.T @ (w[:, None] * cumulative),
+            q + cumulative.T @ (w * offset))
 
 
 def soften(layout: QpLayout, hard: CondensedQP) -> CondensedQP:
@@ -191,8 +226,8 @@ def csc_pattern(mask: Mask, values: Array) -> sparse.csc_matrix:
 
 def check_step_inputs(layout: QpLayout, x: Array, preview: Array) -> None:
     """A reference step's inputs: ``preview`` is ``N x n_y`` and both are finite."""
-    if preview.shape != (layout.horizon, layout.ny):
-        raise ValueError(f"preview must be {layout.horizon} x {layout.ny}")
+    if preview.shape != (layout.horizon, layout.nr):
+        raise ValueError(f"preview must be {layout.horizon} x {layout.nr}")
     if not np.all(np.isfinite(x)) or not np.all(np.isfinite(preview)):
         raise SimulationError("the measured state or the reference is not finite")
 

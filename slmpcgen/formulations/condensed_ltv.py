@@ -153,10 +153,12 @@ from slmpcgen.errors import SimulationError
 from slmpcgen.formulations.condensed import (
     USABLE,
     ReferenceController,
+    add_input_cost,
     check_qp_finite,
     check_step_inputs,
     discretize,
     linearize,
+    output_weight_diagonal,
     soften,
 )
 from slmpcgen.formulations.layout import QpLayout, make_layout
@@ -298,22 +300,24 @@ def condense_ltv(layout: QpLayout, pred: LtvPrediction, preview: Array,
     summing over
     the non-zero blocks only (module docstring, 4)."""
     n, nu, ng = layout.horizon, layout.nu, layout.ng
-    qw = np.asarray(layout.output_weights, dtype=float)
+    qw = output_weight_diagonal(layout).reshape(n, layout.ny)  # per step: terminal on the last
     rw = np.diag(np.asarray(layout.input_rate_weights, dtype=float))
-    err = pred.y_free - np.asarray(preview, dtype=float).reshape(n, layout.ny)
+    preview = np.asarray(preview, dtype=float).reshape(n, layout.nr)
+    err = pred.y_free - preview[:, :layout.ny]
     Y = pred.y_blocks
     P = np.zeros((n * nu, n * nu))
     q = np.zeros(n * nu)
     for m in range(n):
         cm = slice(m * nu, (m + 1) * nu)
         # P_(l,m), l <= m: steps i = m+1..N (index m..N-1), where Y_{i,m} and Y_{i,l} are set
-        blocks = np.einsum("ilop,o,ioc->lpc", Y[m:, : m + 1], qw, Y[m:, m])
+        blocks = np.einsum("ilop,io,ioc->lpc", Y[m:, : m + 1], qw[m:], Y[m:, m])
         for l in range(m):
             cl = slice(l * nu, (l + 1) * nu)
             P[cl, cm] = blocks[l]
             P[cm, cl] = blocks[l].T
         P[cm, cm] = 0.5 * (blocks[m] + blocks[m].T) + rw
-        q[cm] = np.einsum("iop,o,io->p", Y[m:, m], qw, err[m:])
+        q[cm] = np.einsum("iop,io,io->p", Y[m:, m], qw[m:], err[m:])
+    P, q = add_input_cost(layout, P, q, preview, u_prev)
 
     a_g = pred.g_blocks.transpose(0, 2, 1, 3).reshape(n * ng, n * nu)
     g_low = np.tile(layout.g_lower, n) - pred.g_free.reshape(-1)

@@ -58,6 +58,15 @@ class QpLayout:
     soft: tuple[int, ...] = ()  # indices of the soft constraints, ascending
     soft_linear: tuple[float, ...] = ()  # their penalty weights
     soft_quadratic: tuple[float, ...] = ()
+    #: Extra weights on the outputs at ``k+N`` (None: no terminal term).
+    terminal_weights: tuple[float, ...] | None = None
+    #: Weights on ``u_{k+i} - u_ref_i`` (None: no input cost, no input references in ``r``).
+    input_weights: tuple[float, ...] | None = None
+
+    @property
+    def nr(self) -> int:
+        """Columns of a reference row: the outputs, then the inputs when they have weights."""
+        return self.ny + (self.nu if self.input_weights is not None else 0)
 
     @property
     def n_soft(self) -> int:
@@ -140,4 +149,5 @@ def make_layout(spec: ModelSpec) -> QpLayout:
         soft=tuple(i for i, c in enumerate(spec.constraints) if c.soft is not None),
         soft_linear=tuple(c.soft.linear for c in spec.constraints if c.soft is not None),
         soft_quadratic=tuple(c.soft.quadratic for c in spec.constraints if c.soft is not None),
+        terminal_weights=spec.mpc.terminal_weights, input_weights=spec.mpc.input_weights,
     )

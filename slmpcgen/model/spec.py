@@ -67,6 +67,7 @@ TOP_KEYS = ("name", "description", "parameters", "states", "inputs", "definition
             "codegen", "simulation", "units", "display")
 REQUIRED_TOP = ("name", "states", "inputs", "dynamics", "outputs", "mpc")
 MPC_KEYS = ("sample_time", "horizon", "output_weights", "input_rate_weights")
+MPC_OPTIONAL_KEYS = ("mode", "terminal_weights", "input_weights")
 #: How the horizon is linearized: once at the measured state (the paper's SLMPC) or at every
 #: interval along the shifted previous plan (slmpcgen/formulations/condensed_ltv.py).
 Mode = Literal["slmpc", "ltv"]
@@ -134,6 +135,10 @@ class MpcSettings:
     output_weights: tuple[float, ...]
     input_rate_weights: tuple[float, ...]
     mode: Mode = "slmpc"
+    #: Added to ``output_weights`` on the outputs at ``k+N`` (None: not written, no term).
+    terminal_weights: tuple[float, ...] | None = None
+    #: On ``u_{k+i} - u_ref`` at ``i = 0..N-1`` (None: not written, and ``r`` holds outputs only).
+    input_weights: tuple[float, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -752,7 +757,7 @@ class _Validator:
 
     def mpc(self, value: Any, ny: int, nu: int, untracked: bool = False) -> MpcSettings:
         section = self.mapping(value, "mpc")
-        self.keys(section, "mpc", (*MPC_KEYS, "mode"), MPC_KEYS)
+        self.keys(section, "mpc", (*MPC_KEYS, *MPC_OPTIONAL_KEYS), MPC_KEYS)
         ts = self.positive(section["sample_time"], "mpc.sample_time")
         horizon = self.integer(section["horizon"], "mpc.horizon", 1, MAX_HORIZON)
         q = self.weights(section["output_weights"], "mpc.output_weights", ny,
@@ -763,7 +768,12 @@ class _Validator:
         mode = section.get("mode", "slmpc")
         if not isinstance(mode, str) or mode not in MODES:
             raise self.fail("mpc.mode", f"unknown mode {mode!r} (allowed: {', '.join(MODES)})")
-        return MpcSettings(ts, horizon, q, r, mode)
+        terminal = None if section.get("terminal_weights") is None else self.weights(
+            section["terminal_weights"], "mpc.terminal_weights", ny,
+            "tracked output" if untracked else "output", False)
+        inputs = None if section.get("input_weights") is None else self.weights(
+            section["input_weights"], "mpc.input_weights", nu, "input", False)
+        return MpcSettings(ts, horizon, q, r, mode, terminal, inputs)
 
     def solver(self, value: Any) -> SolverSettings:
         if value is None:

@@ -80,6 +80,8 @@ class GeneratedController:
         P = prefix.upper()
         self.nx, self.nu, self.ny, self.ng = (getattr(lib, f"{P}_{k}") for k in
                                               ("NX", "NU", "NY", "NG"))
+        #: Columns of a row of r: the outputs, then the inputs when they are weighted.
+        self.nr: int = getattr(lib, f"{P}_NR", self.ny)
         self.horizon = getattr(lib, f"{P}_N")
         self.n_var, self.n_con = getattr(lib, f"{P}_NVAR"), getattr(lib, f"{P}_NCON")
         self.codes = {getattr(lib, f"{P}_{k}"): k.lower() for k in
@@ -134,7 +136,7 @@ class GeneratedController:
     def step(self, x: Array, preview: Array) -> StepOutput:
         """``<name>_step`` with the references at ``k+1..k+N`` (``N x n_y``)."""
         xb, _ = self._in(x, self.nx)
-        rb, _ = self._in(preview, self.horizon * self.ny)
+        rb, _ = self._in(preview, self.horizon * self.nr)
         ub, u = self._out(self.nu)
         code = self._fn("step")(self.ws, xb, rb, ub)
         status = "solved" if code == 0 else self.codes.get(code, str(code))
@@ -181,7 +183,7 @@ class GeneratedController:
         own (:meth:`constraint_matrix`: for the ``osqp`` backend that runs ``<name>_solve``
         once, which moves the C's OSQP on by one solve)."""
         xb, _ = self._in(x, self.nx)
-        rb, _ = self._in(preview, self.horizon * self.ny)
+        rb, _ = self._in(preview, self.horizon * self.nr)
         self._check(int(self._fn("condense")(self.ws, xb, rb)), "condense")
         P = np.zeros(p_mask.shape)
         P.T[p_mask.T] = self._ws("P_x", int(p_mask.sum()))

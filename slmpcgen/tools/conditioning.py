@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from slmpcgen.formulations.condensed import ReferenceController
+from slmpcgen.formulations.condensed import ReferenceController, steady_preview
 from slmpcgen.model.numeric import NumericModel, initial_conditions
 from slmpcgen.model.spec import ModelSpec
 
@@ -29,7 +29,7 @@ def initial_condition_number(spec: ModelSpec, model: NumericModel) -> float:
     controller = ReferenceController(spec, model=model)
     controller.reset(u0)
     try:
-        preview = np.tile(model.outputs(x0, u0), (spec.mpc.horizon, 1))
+        preview = steady_preview(controller.layout, model, x0, u0)
         *_, qp = controller.build_qp(x0, preview)
         p = np.asarray(qp.P, dtype=float)
         if not np.all(np.isfinite(p)):

@@ -196,9 +196,11 @@ class NmpcController:
         xs = ca.SX.sym("x", nx, n)
         x0 = ca.SX.sym("x0", nx)
         u_prev = ca.SX.sym("u_prev", nu)
-        ref = ca.SX.sym("r", ny, n)
+        ref = ca.SX.sym("r", lay.nr, n)  # the outputs' references, then the inputs' (if weighted)
         q = ca.DM(lay.output_weights)
         r = ca.DM(lay.input_rate_weights)
+        qt = None if lay.terminal_weights is None else ca.DM(lay.terminal_weights)
+        w = None if lay.input_weights is None else ca.DM(lay.input_weights)
         cost = ca.SX(0)
         continuity, lifting, g_rows = [], [], []
         u, state = u_prev, x0
@@ -206,8 +208,13 @@ class NmpcController:
             lifting.append(us[:, i] - u - du[:, i])
             u = us[:, i]
             continuity.append(xs[:, i] - model.step(state, u))
-            e = model.outputs(xs[:, i], u) - ref[:, i]
+            e = model.outputs(xs[:, i], u) - ref[:ny, i]
             cost += 0.5 * (ca.dot(q * e, e) + ca.dot(r * du[:, i], du[:, i]))
+            if qt is not None and i == n - 1:
+                cost += 0.5 * ca.dot(qt * e, e)
+            if w is not None:
+                eu = u - ref[ny:, i]
+                cost += 0.5 * ca.dot(w * eu, eu)
             g_rows.append(model.constraints(xs[:, i], u))
             state = xs[:, i]
         nlp = {"x": ca.vertcat(ca.vec(du), ca.vec(us), ca.vec(xs)),
@@ -246,8 +253,8 @@ class NmpcController:
         x = np.asarray(x, dtype=float)
         preview = np.asarray(preview, dtype=float)
         up = self.u_prev if u_prev is None else np.asarray(u_prev, dtype=float)
-        if preview.shape != (n, lay.ny):
-            raise ValueError(f"preview must be {n} x {lay.ny}")
+        if preview.shape != (n, lay.nr):
+            raise ValueError(f"preview must be {n} x {lay.nr}")
         if not np.all(np.isfinite(x)) or not np.all(np.isfinite(preview)):
             raise SimulationError("the measured state or the reference is not finite")
         if guess is None:

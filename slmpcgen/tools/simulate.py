@@ -65,12 +65,19 @@ class Reference:
     """A reference trajectory resampled on the controller's grid ``t_k = k T_s``."""
 
     t: Array  # (n,)
-    values: Array  # (n, n_y), in the order of the model's outputs
+    values: Array  # (n, n_y), in the order of the model's (tracked) outputs
+    #: (n, n_u): the input references, when the model has ``mpc.input_weights``
+    inputs: Array | None = None
 
     def preview(self, k: int, horizon: int) -> Array:
-        """References at ``k+1..k+horizon``, the index clipped at the last sample (errata 10)."""
+        """References at ``k+1..k+horizon``, the index clipped at the last sample (errata 10):
+        the outputs' columns, then the inputs' when the model weights its inputs (row ``j``'s
+        input references are for ``u_{k+j}``, the input acting over the interval that ends at
+        ``k+1+j``, as for the outputs)."""
         idx = np.minimum(np.arange(k + 1, k + horizon + 1), len(self.t) - 1)
-        return self.values[idx]
+        if self.inputs is None:
+            return self.values[idx]
+        return np.hstack([self.values[idx], self.inputs[idx]])
 
 
 @dataclass(frozen=True)
@@ -194,6 +201,13 @@ def load_reference(path: str | Path, spec: ModelSpec, duration: float | None,
             else:
                 raise fail(f"no column '{name}' or '{name}_ref' for output '{name}' "
                            f"(columns: {_columns(header)})")
+        if spec.mpc.input_weights is not None:
+            for name in spec.inputs:
+                if f"{name}_ref" not in header:
+                    raise fail(f"no column '{name}_ref' for the reference of input '{name}' "
+                               "(mpc.input_weights is set: write each input's reference, 0 for "
+                               f"a pure effort cost; columns: {_columns(header)})")
+                columns.append(header.index(f"{name}_ref"))
         used = [header.index("t"), *columns]
         values = array("d")
         for row in reader:
@@ -229,7 +243,9 @@ def load_reference(path: str | Path, spec: ModelSpec, duration: float | None,
     t = np.arange(n, dtype=np.float64) * spec.mpc.sample_time
     resampled = np.column_stack([np.interp(t, t_ref, data[:, j + 1])
                                  for j in range(len(columns))])
-    return Reference(t=t, values=resampled)
+    if spec.mpc.input_weights is None:
+        return Reference(t=t, values=resampled)
+    return Reference(t=t, values=resampled[:, :spec.ny], inputs=resampled[:, spec.ny:])
 
 
 def max_samples(spec: ModelSpec) -> int:

@@ -78,9 +78,10 @@ class _Prefix(Reference):
     """The first steps of a reference whose previews still look into the whole reference, so a
     short run is exactly the beginning of the full one."""
 
-    full: Reference
+    full: Reference | None = None
 
     def preview(self, k: int, horizon: int) -> Array:
+        assert self.full is not None
         return self.full.preview(k, horizon)
 
 
@@ -97,7 +98,9 @@ def truncate(reference: Reference, steps: int | None) -> Reference:
         return reference
     if not 1 <= steps <= n:
         raise BenchError(f"--steps {steps}: the reference has {n} steps")
-    return _Prefix(t=reference.t[:steps], values=reference.values[:steps], full=reference)
+    inputs = None if reference.inputs is None else reference.inputs[:steps]
+    return _Prefix(t=reference.t[:steps], values=reference.values[:steps], inputs=inputs,
+                   full=reference)
 
 
 class _Recorder:

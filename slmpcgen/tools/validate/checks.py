@@ -16,7 +16,12 @@ import numpy as np
 from slmpcgen.arrays import Array
 from slmpcgen.backends.base import ConstraintAccess
 from slmpcgen.backends.registry import backend as backend_of
-from slmpcgen.formulations.condensed import OSQP_INFTY, discretize, linearize
+from slmpcgen.formulations.condensed import (
+    OSQP_INFTY,
+    discretize,
+    linearize,
+    output_weight_diagonal,
+)
 from slmpcgen.formulations.layout import QpLayout
 from slmpcgen.formulations.stages import CondensedQP, Discretization
 from slmpcgen.model.numeric import initial_conditions
@@ -365,16 +370,25 @@ def _qp_terms(subject: Subject, p: Point) -> tuple[CondensedQP, dict[str, tuple[
     layout = subject.layout
     subject.reference.reset(p.u)
     _, _, pred, qp = subject.reference.build_qp(p.x, p.preview)
-    weights = np.tile(layout.output_weights, layout.horizon)
+    weights = output_weight_diagonal(layout)
+    references = p.preview[:, :layout.ny].reshape(-1)
     bounded = list(layout.bounded_inputs)
     soft_free = [pred.g_free[i * layout.ng + c] for i in range(layout.horizon)
                  for c in layout.soft]
     taken = np.concatenate([pred.g_free, np.tile(p.u[bounded], layout.horizon), soft_free,
                             np.zeros(layout.n_soft)])
     slack_zeros = np.zeros(layout.n_soft)
+    tracking = pred.Sy.T @ (weights * pred.y_free)
+    wanted = pred.Sy.T @ (weights * references)
+    if layout.input_weights is not None:  # + C'W u_prev - C'W u_ref
+        n, nu = layout.horizon, layout.nu
+        cumulative = np.kron(np.tril(np.ones((n, n))), np.eye(nu))
+        w = np.tile(np.asarray(layout.input_weights, dtype=float), n)
+        tracking = tracking + cumulative.T @ (w * np.tile(p.u, n))
+        wanted = wanted + cumulative.T @ (w * p.preview[:, layout.ny:].reshape(-1))
     return qp, {
-        "q": (np.concatenate([pred.Sy.T @ (weights * pred.y_free), layout.soft_linear]),
-              np.concatenate([pred.Sy.T @ (weights * p.preview.reshape(-1)), slack_zeros])),
+        "q": (np.concatenate([tracking, layout.soft_linear]),
+              np.concatenate([wanted, slack_zeros])),
         "l": (qp.l + taken, taken), "u": (qp.u + taken, taken),
     }
 

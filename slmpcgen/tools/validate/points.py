@@ -110,6 +110,10 @@ def sample_points(spec: ModelSpec, model: NumericModel, count: int, seed: int,
             preview = np.tile(y0, (n, 1)) + 0.05 * noise
         else:
             preview = np.tile(model.outputs(x, u), (n, 1)) + 0.1 * noise
+        if spec.mpc.input_weights is not None:  # input references around the point's input
+            spread = 0.05 if point_class == "near" else 0.1
+            preview = np.hstack([preview, np.tile(u, (n, 1))
+                                 + spread * rng.normal(size=(n, spec.nu))])
         points.append(Point(i, x, u, preview))
     return tuple(points)
 
@@ -121,6 +125,8 @@ def pulled_point(model: NumericModel, p: Point, x0: Array, u0: Array, scale: flo
         return p
     x, u = x0 + scale * (p.x - x0), u0 + scale * (p.u - u0)
     shift = model.outputs(x, u) - model.outputs(p.x, p.u)
+    if p.preview.shape[1] > len(shift):  # the input references move with the input
+        shift = np.concatenate([shift, u - p.u])
     return Point(p.index, x, u, p.preview + shift, scale)
 
 
