@@ -186,3 +186,14 @@ def test_nmpc_baseline_has_the_same_cost(tmp_path: Path) -> None:
     nmpc.reset(u_prev)
     step = nmpc.solve(x, preview)
     np.testing.assert_allclose(step.du[0], du[:spec.nu], rtol=0, atol=1e-5)
+
+
+def test_bench_replays_references_with_input_columns(tmp_path: Path) -> None:
+    """bench records and replays rows of r with the input references (NR columns): the C
+    agrees with the reference it replays."""
+    path, _, _ = _model(tmp_path)
+    result = CliRunner().invoke(main, ["bench", str(path), "--steps", "20", "--repeat", "1"])
+    assert result.exit_code == 0, result.output
+    assert "C status: solved 20" in result.output
+    assert re.search(r"max \|u_C - u_ref\| / max\(1, \|u_ref\|\) = \S+ \(tolerance 1: pass\)",
+                     result.output)

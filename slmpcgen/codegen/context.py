@@ -69,6 +69,10 @@ class EmissionContext:
     terminal_weights: str | None  # mpc.terminal_weights as C literals, None when not written
     input_weights: str | None  # mpc.input_weights, None when not written
     r_columns: str  # the macro of the columns of a row of r: <NAME>_NY, or <NAME>_NR
+    runtime_weights: bool  # codegen.runtime has weights: in the workspace, with setters
+    runtime_bounds: bool  # codegen.runtime has bounds
+    weights_at: str  # where the condensing reads the weights: "<name>_" (static) or "ws->"
+    bounds_at: str  # where it reads the bounds
     u_lower: str
     u_upper: str
     bounded_index: str

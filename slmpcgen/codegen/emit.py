@@ -49,6 +49,7 @@ from slmpcgen.codegen.workspace import (
     Member,
     common_members,
     group_bytes,
+    runtime_members,
     scratch_groups,
     struct_bytes,
 )
@@ -171,7 +172,8 @@ def workspace_members(spec: ModelSpec, layout: QpLayout, backend: SolverBackend,
     own, plan = backend.members(p, layout), formulation.members(p, layout)
     reals = [m for m in (*own, *plan) if m.ctype != "int"]
     ints = [m for m in (*plan, *own) if m.ctype == "int"]  # the formulation's flag first
-    return (*common_members(p, layout, formulation.blocks(layout.horizon)), *reals, *ints)
+    return (*common_members(p, layout, formulation.blocks(layout.horizon)),
+            *runtime_members(p, layout, spec.codegen.runtime), *reals, *ints)
 
 
 def workspace_bytes(spec: ModelSpec, layout: QpLayout, real: Real, backend: Backend,
@@ -236,6 +238,10 @@ def emission_context(spec: ModelSpec, model: SymbolicModel, layout: QpLayout,
         input_weights=None if layout.input_weights is None else _constants(
             spec, "mpc.input_weights", layout.input_weights, real),
         r_columns=f"{p.upper()}_NR" if layout.input_weights is not None else f"{p.upper()}_NY",
+        runtime_weights="weights" in spec.codegen.runtime,
+        runtime_bounds="bounds" in spec.codegen.runtime,
+        weights_at="ws->" if "weights" in spec.codegen.runtime else f"{p}_",
+        bounds_at="ws->" if "bounds" in spec.codegen.runtime else f"{p}_",
         # rounded inward: an input clipped to them never leaves the model file's bounds
         u_lower=", ".join(literal(v, real) for v in bounds["u_lower"]),
         u_upper=", ".join(literal(v, real) for v in bounds["u_upper"]),

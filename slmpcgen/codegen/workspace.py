@@ -40,6 +40,25 @@ def ints(rows: Sequence[tuple[str, int, str]]) -> tuple[Member, ...]:
     return _arrays("int", rows)
 
 
+def runtime_members(prefix: str, layout: QpLayout, runtime: Sequence[str]
+                    ) -> tuple[Member, ...]:
+    """The weights and bounds ``codegen.runtime`` keeps in the workspace (set to the model
+    file's values by ``<name>_init``, changed by the setters)."""
+    nu, ny, ng = layout.nu, layout.ny, layout.ng
+    rows: list[tuple[str, int, str]] = []
+    if "weights" in runtime:
+        rows += [("q_weight", ny, "output weights Q"), ("r_weight", nu, "input-rate weights R")]
+        if layout.terminal_weights is not None:
+            rows.append(("qt_weight", ny, "terminal weights Q_T"))
+        if layout.input_weights is not None:
+            rows.append(("w_weight", nu, "input weights W"))
+    if "bounds" in runtime:
+        rows += [("u_lower", nu, "input lower bounds"), ("u_upper", nu, "input upper bounds"),
+                 ("g_lower", ng, "constraint lower bounds"),
+                 ("g_upper", ng, "constraint upper bounds")]
+    return reals(prefix, rows)
+
+
 def common_members(prefix: str, layout: QpLayout, blocks: int) -> tuple[Member, ...]:
     """The arrays every controller has; ``blocks`` output and constraint blocks (one per lag,
     or one per step and increment: the formulation's)."""

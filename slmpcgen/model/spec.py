@@ -77,7 +77,9 @@ ConstraintKind = Literal["state", "definition", "output"]
 #: The model file's ``codegen.precision`` (the C type of each: :data:`PRECISIONS`).
 Precision = Literal["double", "float32"]
 SOLVER_KEYS = ("backend", "max_iter", "eps_abs", "eps_rel")
-CODEGEN_KEYS = ("precision",)
+CODEGEN_KEYS = ("precision", "runtime")
+#: What ``codegen.runtime`` may make changeable after ``<name>_init`` (setters in the C).
+RUNTIME_DATA = ("weights", "bounds")
 SOFT_CONSTRAINT_KEYS = ("bounds", "soft")
 #: An output written as a mapping: its expression and whether the controller tracks it.
 OUTPUT_KEYS = ("expression", "track")
@@ -156,6 +158,8 @@ class CodegenSettings:
     """What the generated C looks like: its floating type (``double`` or ``float32``)."""
 
     precision: Precision = "double"
+    #: Data the C keeps in the workspace with setters: ``weights``, ``bounds`` (RUNTIME_DATA).
+    runtime: tuple[str, ...] = ()
 
     @property
     def real(self) -> Real:
@@ -804,7 +808,18 @@ class _Validator:
         if not isinstance(precision, str) or precision not in PRECISIONS:
             raise self.fail("codegen.precision", f"unknown precision {precision!r} (allowed: "
                             f"{', '.join(PRECISIONS)})")
-        return CodegenSettings(precision=cast(Precision, precision))
+        runtime = section.get("runtime", [])
+        if runtime is None:
+            runtime = []
+        items = self.sequence(runtime, "codegen.runtime")
+        for i, item in enumerate(items):
+            if not isinstance(item, str) or item not in RUNTIME_DATA:
+                raise self.fail(f"codegen.runtime[{i}]", f"unknown runtime data {item!r} "
+                                f"(allowed: {', '.join(RUNTIME_DATA)})")
+        if len(set(items)) != len(items):
+            raise self.fail("codegen.runtime", "an entry is listed twice")
+        chosen = tuple(d for d in RUNTIME_DATA if d in items)  # a canonical order
+        return CodegenSettings(precision=cast(Precision, precision), runtime=chosen)
 
     def simulation(self, value: Any, nx: int, nu: int,
                    parameters: tuple[tuple[str, float], ...]) -> SimulationSettings:

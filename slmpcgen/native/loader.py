@@ -86,7 +86,7 @@ class GeneratedController:
         self.n_var, self.n_con = getattr(lib, f"{P}_NVAR"), getattr(lib, f"{P}_NCON")
         self.codes = {getattr(lib, f"{P}_{k}"): k.lower() for k in
                       ("OK", "ERR_NONFINITE", "ERR_SINGULAR_MASS", "ERR_DISCRETIZE",
-                       "ERR_SOLVER", "WARN_NOT_SOLVED")}
+                       "ERR_SOLVER", "WARN_NOT_SOLVED", "ERR_ARGUMENT") if hasattr(lib, f"{P}_{k}")}
         self.ws = self.c.ffi.new(f"{prefix}_workspace *")
         #: The generated floating type; every array crosses the boundary in it.
         self.real: Real = "float" if self.c.ffi.sizeof(f"{prefix}_real") == 4 else "double"
@@ -127,6 +127,39 @@ class GeneratedController:
             raise RuntimeError(f"{self.prefix}_{stage} returned {self.codes.get(code, code)}")
 
     # -- the API ------------------------------------------------------------------------------
+
+    # -- runtime data (codegen.runtime): each returns the C's status name, "ok" or
+    # "err_argument" (the workspace unchanged); AttributeError when the build has no such setter
+
+    def _set(self, name: str, *arrays: tuple[Any, int]) -> str:
+        fn = getattr(self.c.lib, f"{self.prefix}_set_{name}", None)
+        if fn is None:
+            raise AttributeError(f"{self.prefix}_set_{name}: not in this build (codegen.runtime "
+                                 "of the model file)")
+        bufs = [self._in(values, n)[0] for values, n in arrays]
+        return self.codes.get(fn(self.ws, *bufs), "unknown")
+
+    def set_output_weights(self, q: Array) -> str:
+        return self._set("output_weights", (q, self.ny))
+
+    def set_input_rate_weights(self, r: Array) -> str:
+        return self._set("input_rate_weights", (r, self.nu))
+
+    def set_terminal_weights(self, qt: Array) -> str:
+        return self._set("terminal_weights", (qt, self.ny))
+
+    def set_input_weights(self, w: Array) -> str:
+        return self._set("input_weights", (w, self.nu))
+
+    def set_input_bounds(self, lo: Array, hi: Array) -> str:
+        return self._set("input_bounds", (lo, self.nu), (hi, self.nu))
+
+    def set_constraint_bounds(self, lo: Array, hi: Array) -> str:
+        return self._set("constraint_bounds", (lo, self.ng), (hi, self.ng))
+
+    def workspace_bytes(self) -> bytes:
+        """The workspace struct's bytes (a setter that refuses must leave them unchanged)."""
+        return bytes(self.c.ffi.buffer(self.ws))
 
     def reset(self, u_prev: Array) -> None:
         """``<name>_init``: set the previous input, cold-start the solver."""
