@@ -225,6 +225,14 @@ def summary(spec: ModelSpec, symbolic: SymbolicModel | None = None) -> str:
         f"  QP          {layout.n_var} variables, {layout.n_con} constraint rows "
         f"({layout.n_g_rows} state/output, {layout.n_u_rows} input)",
     ]
+    extra = [what for what, on in (("terminal weights at k+N", spec.mpc.terminal_weights),
+                                   ("input weights", spec.mpc.input_weights)) if on is not None]
+    if extra:
+        lines.append(f"  cost        Q, R, {', '.join(extra)}; a row of r has {layout.nr} "
+                     f"columns")
+    if spec.codegen.runtime:
+        lines.append(f"  runtime     {', '.join(spec.codegen.runtime)} (setters in "
+                     f"{spec.name}.h)")
     return "\n".join(lines)
 
 

@@ -205,3 +205,16 @@ def test_setters_exist_only_when_asked(tmp_path: Path) -> None:
         c.set_input_bounds([-1, -INF], [1, INF])
     header = (tmp_path / "plain" / "gen" / "rt" / "rt.h").read_text()
     assert "rt_set_output_weights" in header and "rt_set_input_bounds" not in header
+
+
+def test_check_prints_the_cost_terms_and_runtime_data(tmp_path: Path) -> None:
+    from click.testing import CliRunner
+
+    from slmpcgen.cli import main
+
+    spec = _spec(tmp_path, "checked", DEFAULT, "[bounds, weights]")
+    result = CliRunner().invoke(main, ["check", spec.file])
+    assert result.exit_code == 0, result.output
+    assert ("  cost        Q, R, terminal weights at k+N, input weights; a row of r has 4 "
+            "columns") in result.output
+    assert "  runtime     weights, bounds (setters in rt.h)" in result.output
