@@ -68,6 +68,7 @@ TOP_KEYS = ("name", "description", "parameters", "states", "inputs", "definition
             "codegen", "simulation", "units", "display", "plant")
 REQUIRED_TOP = ("name", "states", "inputs", "dynamics", "outputs", "mpc")
 MPC_KEYS = ("sample_time", "horizon", "output_weights", "input_rate_weights")
+MPC_OPTIONAL_KEYS = ("mode", "terminal_weights", "input_weights")
 #: How the horizon is linearized: once at the measured state (the paper's SLMPC) or at every
 #: interval along the shifted previous plan (slmpcgen/formulations/condensed_ltv.py).
 Mode = Literal["slmpc", "ltv"]
@@ -77,7 +78,9 @@ ConstraintKind = Literal["state", "definition", "output"]
 #: The model file's ``codegen.precision`` (the C type of each: :data:`PRECISIONS`).
 Precision = Literal["double", "float32"]
 SOLVER_KEYS = ("backend", "max_iter", "eps_abs", "eps_rel")
-CODEGEN_KEYS = ("precision",)
+CODEGEN_KEYS = ("precision", "runtime")
+#: What ``codegen.runtime`` may make changeable after ``<name>_init`` (setters in the C).
+RUNTIME_DATA = ("weights", "bounds")
 SOFT_CONSTRAINT_KEYS = ("bounds", "soft")
 #: An output written as a mapping: its expression and whether the controller tracks it.
 OUTPUT_KEYS = ("expression", "track")
@@ -135,6 +138,10 @@ class MpcSettings:
     output_weights: tuple[float, ...]
     input_rate_weights: tuple[float, ...]
     mode: Mode = "slmpc"
+    #: Added to ``output_weights`` on the outputs at ``k+N`` (None: not written, no term).
+    terminal_weights: tuple[float, ...] | None = None
+    #: On ``u_{k+i} - u_ref`` at ``i = 0..N-1`` (None: not written, and ``r`` holds outputs only).
+    input_weights: tuple[float, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -152,6 +159,8 @@ class CodegenSettings:
     """What the generated C looks like: its floating type (``double`` or ``float32``)."""
 
     precision: Precision = "double"
+    #: Data the C keeps in the workspace with setters: ``weights``, ``bounds`` (RUNTIME_DATA).
+    runtime: tuple[str, ...] = ()
 
     @property
     def real(self) -> Real:
@@ -758,7 +767,7 @@ class _Validator:
 
     def mpc(self, value: Any, ny: int, nu: int, untracked: bool = False) -> MpcSettings:
         section = self.mapping(value, "mpc")
-        self.keys(section, "mpc", (*MPC_KEYS, "mode"), MPC_KEYS)
+        self.keys(section, "mpc", (*MPC_KEYS, *MPC_OPTIONAL_KEYS), MPC_KEYS)
         ts = self.positive(section["sample_time"], "mpc.sample_time")
         horizon = self.integer(section["horizon"], "mpc.horizon", 1, MAX_HORIZON)
         q = self.weights(section["output_weights"], "mpc.output_weights", ny,
@@ -769,7 +778,12 @@ class _Validator:
         mode = section.get("mode", "slmpc")
         if not isinstance(mode, str) or mode not in MODES:
             raise self.fail("mpc.mode", f"unknown mode {mode!r} (allowed: {', '.join(MODES)})")
-        return MpcSettings(ts, horizon, q, r, mode)
+        terminal = None if section.get("terminal_weights") is None else self.weights(
+            section["terminal_weights"], "mpc.terminal_weights", ny,
+            "tracked output" if untracked else "output", False)
+        inputs = None if section.get("input_weights") is None else self.weights(
+            section["input_weights"], "mpc.input_weights", nu, "input", False)
+        return MpcSettings(ts, horizon, q, r, mode, terminal, inputs)
 
     def solver(self, value: Any) -> SolverSettings:
         if value is None:
@@ -800,7 +814,18 @@ class _Validator:
         if not isinstance(precision, str) or precision not in PRECISIONS:
             raise self.fail("codegen.precision", f"unknown precision {precision!r} (allowed: "
                             f"{', '.join(PRECISIONS)})")
-        return CodegenSettings(precision=cast(Precision, precision))
+        runtime = section.get("runtime", [])
+        if runtime is None:
+            runtime = []
+        items = self.sequence(runtime, "codegen.runtime")
+        for i, item in enumerate(items):
+            if not isinstance(item, str) or item not in RUNTIME_DATA:
+                raise self.fail(f"codegen.runtime[{i}]", f"unknown runtime data {item!r} "
+                                f"(allowed: {', '.join(RUNTIME_DATA)})")
+        if len(set(items)) != len(items):
+            raise self.fail("codegen.runtime", "an entry is listed twice")
+        chosen = tuple(d for d in RUNTIME_DATA if d in items)  # a canonical order
+        return CodegenSettings(precision=cast(Precision, precision), runtime=chosen)
 
     def simulation(self, value: Any, nx: int, nu: int,
                    parameters: tuple[tuple[str, float], ...]) -> SimulationSettings:

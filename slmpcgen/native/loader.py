@@ -82,11 +82,13 @@ class GeneratedController:
         P = prefix.upper()
         self.nx, self.nu, self.ny, self.ng = (getattr(lib, f"{P}_{k}") for k in
                                               ("NX", "NU", "NY", "NG"))
+        #: Columns of a row of r: the outputs, then the inputs when they are weighted.
+        self.nr: int = getattr(lib, f"{P}_NR", self.ny)
         self.horizon = getattr(lib, f"{P}_N")
         self.n_var, self.n_con = getattr(lib, f"{P}_NVAR"), getattr(lib, f"{P}_NCON")
         self.codes = {getattr(lib, f"{P}_{k}"): k.lower() for k in
                       ("OK", "ERR_NONFINITE", "ERR_SINGULAR_MASS", "ERR_DISCRETIZE",
-                       "ERR_SOLVER", "WARN_NOT_SOLVED")}
+                       "ERR_SOLVER", "WARN_NOT_SOLVED", "ERR_ARGUMENT") if hasattr(lib, f"{P}_{k}")}
         self.ws = self.c.ffi.new(f"{prefix}_workspace *")
         #: The generated floating type; every array crosses the boundary in it.
         self.real: Real = "float" if self.c.ffi.sizeof(f"{prefix}_real") == 4 else "double"
@@ -128,6 +130,39 @@ class GeneratedController:
 
     # -- the API ------------------------------------------------------------------------------
 
+    # -- runtime data (codegen.runtime): each returns the C's status name, "ok" or
+    # "err_argument" (the workspace unchanged); AttributeError when the build has no such setter
+
+    def _set(self, name: str, *arrays: tuple[Any, int]) -> str:
+        fn = getattr(self.c.lib, f"{self.prefix}_set_{name}", None)
+        if fn is None:
+            raise AttributeError(f"{self.prefix}_set_{name}: not in this build (codegen.runtime "
+                                 "of the model file)")
+        bufs = [self._in(values, n)[0] for values, n in arrays]
+        return self.codes.get(fn(self.ws, *bufs), "unknown")
+
+    def set_output_weights(self, q: Array) -> str:
+        return self._set("output_weights", (q, self.ny))
+
+    def set_input_rate_weights(self, r: Array) -> str:
+        return self._set("input_rate_weights", (r, self.nu))
+
+    def set_terminal_weights(self, qt: Array) -> str:
+        return self._set("terminal_weights", (qt, self.ny))
+
+    def set_input_weights(self, w: Array) -> str:
+        return self._set("input_weights", (w, self.nu))
+
+    def set_input_bounds(self, lo: Array, hi: Array) -> str:
+        return self._set("input_bounds", (lo, self.nu), (hi, self.nu))
+
+    def set_constraint_bounds(self, lo: Array, hi: Array) -> str:
+        return self._set("constraint_bounds", (lo, self.ng), (hi, self.ng))
+
+    def workspace_bytes(self) -> bytes:
+        """The workspace struct's bytes (a setter that refuses must leave them unchanged)."""
+        return bytes(self.c.ffi.buffer(self.ws))
+
     def reset(self, u_prev: Array) -> None:
         """``<name>_init``: set the previous input, cold-start the solver."""
         buf, _ = self._in(u_prev, self.nu)
@@ -136,7 +171,7 @@ class GeneratedController:
     def step(self, x: Array, preview: Array) -> StepOutput:
         """``<name>_step`` with the references at ``k+1..k+N`` (``N x n_y``)."""
         xb, _ = self._in(x, self.nx)
-        rb, _ = self._in(preview, self.horizon * self.ny)
+        rb, _ = self._in(preview, self.horizon * self.nr)
         ub, u = self._out(self.nu)
         code = self._fn("step")(self.ws, xb, rb, ub)
         status = "solved" if code == 0 else self.codes.get(code, str(code))
@@ -183,7 +218,7 @@ class GeneratedController:
         own (:meth:`constraint_matrix`: for the ``osqp`` backend that runs ``<name>_solve``
         once, which moves the C's OSQP on by one solve)."""
         xb, _ = self._in(x, self.nx)
-        rb, _ = self._in(preview, self.horizon * self.ny)
+        rb, _ = self._in(preview, self.horizon * self.nr)
         self._check(int(self._fn("condense")(self.ws, xb, rb)), "condense")
         P = np.zeros(p_mask.shape)
         P.T[p_mask.T] = self._ws("P_x", int(p_mask.sum()))
