@@ -123,6 +123,16 @@ class ActiveSetBackend(SolverBackend):
                          layout: QpLayout) -> TwinSolver:
         return TwinSolver(spec.solver.max_iter)
 
+    def refuse(self, spec: ModelSpec, layout: QpLayout) -> tuple[str, str] | None:
+        for c in spec.constraints:
+            if c.soft is not None and c.soft.quadratic == 0.0:
+                return (f"constraints.{c.name}.soft.quadratic",
+                        "0 (a pure L1 penalty) needs the osqp backend: the active-set solver "
+                        "needs a positive definite Hessian, and a slack without a quadratic "
+                        "weight has none; write a small weight (1e-6 keeps the penalty exact "
+                        "where the hard QP is feasible) or solver.backend: osqp")
+        return None
+
     def includes(self, prefix: str) -> tuple[str, ...]:
         return (f"{prefix}_qp_dense.h",)
 

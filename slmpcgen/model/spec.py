@@ -679,13 +679,13 @@ class _Validator:
             if name not in section:
                 raise self.fail(f"{key}.{name}", "missing (both weights are needed)")
             weight = self.number(section[name], f"{key}.{name}")
-            if not math.isfinite(weight) or weight < 0.0 or (name == "quadratic"
-                                                              and weight == 0.0):
-                sign = "positive (the QP must stay strictly convex)" if name == "quadratic" \
-                    else "non-negative"
-                raise self.fail(f"{key}.{name}", f"weight must be finite and {sign}, "
+            if not math.isfinite(weight) or weight < 0.0:
+                raise self.fail(f"{key}.{name}", f"weight must be finite and non-negative, "
                                 f"got {section[name]!r}")
             weights[name] = weight
+        if weights["linear"] == 0.0 and weights["quadratic"] == 0.0:
+            raise self.fail(key, "linear and quadratic are both 0: the slack would cost "
+                            "nothing and the constraint would be ignored")
         return SoftPenalty(weights["linear"], weights["quadratic"])
 
     def units(self, value: Any, display: Any, taken: dict[str, str]) -> Units:

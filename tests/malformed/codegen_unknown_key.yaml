@@ -1,4 +1,4 @@
-# expect: codegen.prefix | unknown key (allowed: precision)
+# expect: codegen.prefix | unknown key (allowed: precision, runtime)
 name: dint
 description: Double integrator with viscous friction (position x, velocity v, force f).
 parameters:

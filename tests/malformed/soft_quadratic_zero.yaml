@@ -1,4 +1,4 @@
-# expect: constraints.v.soft.quadratic | weight must be finite and positive (the QP must stay strictly convex), got 0
+# expect: constraints.v.soft.quadratic | 0 (a pure L1 penalty) needs the osqp backend
 name: dint
 description: Double integrator with viscous friction (position x, velocity v, force f).
 parameters:
