@@ -230,9 +230,13 @@ def summary(spec: ModelSpec, symbolic: SymbolicModel | None = None) -> str:
     if extra:
         lines.append(f"  cost        Q, R, {', '.join(extra)}; a row of r has {layout.nr} "
                      f"columns")
+    runtime = []
+    if spec.runtime_parameters:
+        runtime.append(f"parameters {', '.join(r.name for r in spec.runtime_parameters)}")
     if spec.codegen.runtime:
-        lines.append(f"  runtime     {', '.join(spec.codegen.runtime)} (setters in "
-                     f"{spec.name}.h)")
+        runtime.append(", ".join(spec.codegen.runtime))
+    if runtime:
+        lines.append(f"  runtime     {'; '.join(runtime)} (setters in {spec.name}.h)")
     return "\n".join(lines)
 
 

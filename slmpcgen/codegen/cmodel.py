@@ -28,10 +28,11 @@ from slmpcgen.model.symbolic import SymbolicModel
 def model_functions(model: SymbolicModel, real: Real = "double") -> tuple[CFunction, ...]:
     """Every model function the controller calls, in a fixed order."""
     rename = {**argument_symbols(model.x, "x"), **argument_symbols(model.u, "u"),
-              **argument_symbols(model.v, "v")}
+              **argument_symbols(model.v, "v"), **argument_symbols(model.p, "p")}
+    xu = ("x", "u", "p") if model.p else ("x", "u")
 
     def fn(name: str, comment: str, matrix: sp.ImmutableMatrix,
-           args: tuple[str, ...] = ("x", "u")) -> CFunction:
+           args: tuple[str, ...] = xu) -> CFunction:
         return straight_line(name, comment, args, list(matrix), rename, real)
 
     def joined(jx: sp.ImmutableMatrix, ju: sp.ImmutableMatrix) -> sp.ImmutableMatrix:
@@ -45,7 +46,7 @@ def model_functions(model: SymbolicModel, real: Real = "double") -> tuple[CFunct
         ns = len(model.mass_index)
         out.append(fn("mass", f"mass matrix M(x, u), {ns} x {ns}", model.mass))
         out.append(fn("mv_jac", f"[d(M v)/dx, d(M v)/du], {ns} x {nz}",
-                      joined(model.mv_x, model.mv_u), ("x", "u", "v")))
+                      joined(model.mv_x, model.mv_u), (*xu, "v")))
     out.append(fn("y", f"outputs y(x, u), {model.y.rows}", model.y))
     out.append(fn("y_jac", f"[dy/dx, dy/du], {model.y.rows} x {nz}",
                   joined(model.y_x, model.y_u)))

@@ -69,6 +69,10 @@ class EmissionContext:
     terminal_weights: str | None  # mpc.terminal_weights as C literals, None when not written
     input_weights: str | None  # mpc.input_weights, None when not written
     r_columns: str  # the macro of the columns of a row of r: <NAME>_NY, or <NAME>_NR
+    np: int  # runtime parameters (arguments of the model functions, ws->p)
+    runtime_parameters: tuple[str, ...]  # their names, in order
+    p_defaults: str  # their model-file values as C literals
+    p_arg: str  # ", p" in a model function call when there are runtime parameters, else ""
     runtime_weights: bool  # codegen.runtime has weights: in the workspace, with setters
     runtime_bounds: bool  # codegen.runtime has bounds
     weights_at: str  # where the condensing reads the weights: "<name>_" (static) or "ws->"

@@ -131,7 +131,7 @@ def _model_constant_error(spec: ModelSpec, model: SymbolicModel, real: Real,
     """The model file's entry whose C (value or Jacobian, after sympy's folding) prints a
     constant beyond the range of ``real``: each entry is printed alone until one fails."""
     rename = {**argument_symbols(model.x, "x"), **argument_symbols(model.u, "u"),
-              **argument_symbols(model.v, "v")}
+              **argument_symbols(model.v, "v"), **argument_symbols(model.p, "p")}
     groups: list[tuple[str, list[sp.Expr]]] = [
         (f"dynamics.{s}", [model.f[i], *model.f_x.row(i), *model.f_u.row(i)])
         for i, s in enumerate(spec.states)]
@@ -148,7 +148,7 @@ def _model_constant_error(spec: ModelSpec, model: SymbolicModel, real: Real,
     note = f", from {', '.join(huge)}" if huge else ""
     for key, exprs in groups:
         try:
-            straight_line("check", "", ("x", "u", "v"), exprs, rename, real)
+            straight_line("check", "", ("x", "u", "v", "p"), exprs, rename, real)
         except CodegenError as exc:
             return ModelFileError(spec.file, key, _range_reason(str(exc), real, note))
     key = huge[0].split(" = ")[0] if huge else "codegen.precision"
@@ -173,7 +173,8 @@ def workspace_members(spec: ModelSpec, layout: QpLayout, backend: SolverBackend,
     reals = [m for m in (*own, *plan) if m.ctype != "int"]
     ints = [m for m in (*plan, *own) if m.ctype == "int"]  # the formulation's flag first
     return (*common_members(p, layout, formulation.blocks(layout.horizon)),
-            *runtime_members(p, layout, spec.codegen.runtime), *reals, *ints)
+            *runtime_members(p, layout, spec.codegen.runtime, len(spec.runtime_parameters)),
+            *reals, *ints)
 
 
 def workspace_bytes(spec: ModelSpec, layout: QpLayout, real: Real, backend: Backend,
@@ -238,6 +239,11 @@ def emission_context(spec: ModelSpec, model: SymbolicModel, layout: QpLayout,
         input_weights=None if layout.input_weights is None else _constants(
             spec, "mpc.input_weights", layout.input_weights, real),
         r_columns=f"{p.upper()}_NR" if layout.input_weights is not None else f"{p.upper()}_NY",
+        np=len(spec.runtime_parameters),
+        runtime_parameters=tuple(r.name for r in spec.runtime_parameters),
+        p_defaults=", ".join(_constants(spec, f"parameters.{r.name}", [r.value], real)
+                             for r in spec.runtime_parameters),
+        p_arg=", p" if spec.runtime_parameters else "",
         runtime_weights="weights" in spec.codegen.runtime,
         runtime_bounds="bounds" in spec.codegen.runtime,
         weights_at="ws->" if "weights" in spec.codegen.runtime else f"{p}_",

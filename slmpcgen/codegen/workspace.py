@@ -40,12 +40,14 @@ def ints(rows: Sequence[tuple[str, int, str]]) -> tuple[Member, ...]:
     return _arrays("int", rows)
 
 
-def runtime_members(prefix: str, layout: QpLayout, runtime: Sequence[str]
+def runtime_members(prefix: str, layout: QpLayout, runtime: Sequence[str], n_params: int = 0
                     ) -> tuple[Member, ...]:
-    """The weights and bounds ``codegen.runtime`` keeps in the workspace (set to the model
-    file's values by ``<name>_init``, changed by the setters)."""
+    """The runtime parameters, and the weights and bounds ``codegen.runtime`` keeps in the
+    workspace (set to the model file's values by ``<name>_init``, changed by the setters)."""
     nu, ny, ng = layout.nu, layout.ny, layout.ng
     rows: list[tuple[str, int, str]] = []
+    if n_params:
+        rows.append(("p", n_params, "runtime parameters"))
     if "weights" in runtime:
         rows += [("q_weight", ny, "output weights Q"), ("r_weight", nu, "input-rate weights R")]
         if layout.terminal_weights is not None:

@@ -8,6 +8,7 @@ numerically with LAPACK's LU (``numpy.linalg.solve``), as the C code will do wit
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -43,7 +44,9 @@ class NumericModel:
         self.model = model
         self.nx, self.nu = model.nx, model.nu
         self.ny, self.ng = model.y.rows, model.g.rows
-        args = [*model.x, *model.u]
+        args = [*model.x, *model.u, *model.p]
+        #: The runtime parameters' values (the model file's until :meth:`with_parameters`).
+        self.p = np.array([r.value for r in model.spec.runtime_parameters], dtype=float)
         self._f = _lambdify(args, model.f)
         self._fj = _lambdify(args, sp.ImmutableMatrix.hstack(model.f_x, model.f_u))
         self._y = _lambdify(args, model.y)
@@ -62,9 +65,22 @@ class NumericModel:
     def _eval(self, fn: _Fn, rows: int, cols: int, *values: float) -> Array:
         return np.asarray(fn(*values), dtype=float).reshape(rows, cols)
 
+    def _z(self, x: Array, u: Array) -> tuple[float, ...]:
+        return (*x, *u, *self.p)
+
+    def with_parameters(self, values: Array) -> NumericModel:
+        """This model with the runtime parameters set to ``values`` (declared order); the
+        compiled functions are shared."""
+        values = np.asarray(values, dtype=float).reshape(-1)
+        if values.shape != self.p.shape:
+            raise ValueError(f"expected {self.p.size} runtime parameters, got {values.size}")
+        other = copy.copy(self)
+        other.p = values.copy()
+        return other
+
     def dynamics(self, x: Array, u: Array) -> Array:
         """``d/dt x = F(x, u)`` with the mass-matrix rows solved."""
-        z = (*x, *u)
+        z = self._z(x, u)
         xdot = self._eval(self._f, self.nx, 1, *z)[:, 0]
         if self._mass is not None:
             m = self._eval(self._mass, len(self._index), len(self._index), *z)
@@ -73,7 +89,7 @@ class NumericModel:
 
     def linearize_dynamics(self, x: Array, u: Array) -> Linear:
         """``F(x, u)``, ``A_c = dF/dx`` and ``B_c = dF/du`` at one point."""
-        z = (*x, *u)
+        z = self._z(x, u)
         nx = self.nx
         f = self._eval(self._f, nx, 1, *z)[:, 0]
         jac = self._eval(self._fj, nx, nx + self.nu, *z)
@@ -87,22 +103,22 @@ class NumericModel:
         return Linear(f, jac[:, :nx], jac[:, nx:])
 
     def outputs(self, x: Array, u: Array) -> Array:
-        return self._eval(self._y, self.ny, 1, *x, *u)[:, 0]
+        return self._eval(self._y, self.ny, 1, *self._z(x, u))[:, 0]
 
     def linearize_outputs(self, x: Array, u: Array) -> Linear:
-        z = (*x, *u)
+        z = self._z(x, u)
         jac = self._eval(self._yj, self.ny, self.nx + self.nu, *z)
         return Linear(self.outputs(x, u), jac[:, :self.nx], jac[:, self.nx:])
 
     def constraints(self, x: Array, u: Array) -> Array:
         if self.ng == 0:
             return np.zeros(0)
-        return self._eval(self._g, self.ng, 1, *x, *u)[:, 0]
+        return self._eval(self._g, self.ng, 1, *self._z(x, u))[:, 0]
 
     def linearize_constraints(self, x: Array, u: Array) -> Linear:
         if self.ng == 0:
             return Linear(np.zeros(0), np.zeros((0, self.nx)), np.zeros((0, self.nu)))
-        jac = self._eval(self._gj, self.ng, self.nx + self.nu, *(*x, *u))
+        jac = self._eval(self._gj, self.ng, self.nx + self.nu, *self._z(x, u))
         return Linear(self.constraints(x, u), jac[:, :self.nx], jac[:, self.nx:])
 
 

@@ -81,6 +81,8 @@ CODEGEN_KEYS = ("precision", "runtime")
 #: What ``codegen.runtime`` may make changeable after ``<name>_init`` (setters in the C).
 RUNTIME_DATA = ("weights", "bounds")
 SOFT_CONSTRAINT_KEYS = ("bounds", "soft")
+#: A parameter written as a mapping.
+PARAMETER_KEYS = ("value", "runtime", "range")
 #: An output written as a mapping: its expression and whether the controller tracks it.
 OUTPUT_KEYS = ("expression", "track")
 SOFT_KEYS = ("linear", "quadratic")
@@ -168,6 +170,16 @@ class CodegenSettings:
 
 
 @dataclass(frozen=True)
+class RuntimeParameter:
+    """A parameter the C takes at run time: its default and the range validate samples."""
+
+    name: str
+    value: float
+    lower: float
+    upper: float
+
+
+@dataclass(frozen=True)
 class SimulationSettings:
     """Defaults for ``slmpcgen simulate``; expressions may use parameters only."""
 
@@ -199,6 +211,9 @@ class ModelSpec:
     #: Outputs written with ``track: false``: no weight, no reference column, not in the C's
     #: outputs; they exist to be constrained.
     untracked: tuple[tuple[str, ex.Expr], ...] = ()
+    #: Parameters written ``{value: .., runtime: true}``: workspace entries of the C, set by
+    #: ``<name>_set_parameters``; their values in ``parameters`` are the defaults.
+    runtime_parameters: tuple[RuntimeParameter, ...] = ()
     #: ``units`` and ``display``: labels and the tables' and figures' conversions.
     units: Units = field(default_factory=Units)
 
@@ -430,7 +445,7 @@ class _Validator:
             raise self.fail("description", "longer than 10000 characters")
 
         taken: dict[str, str] = {}
-        parameters = self.parameters(top.get("parameters"), taken)
+        parameters, runtime_parameters = self.parameters(top.get("parameters"), taken)
         states = self.names_list(top["states"], "states", taken, "state")
         inputs = self.names_list(top["inputs"], "inputs", taken, "input")
         self.variables = frozenset(states) | frozenset(inputs)
@@ -453,7 +468,7 @@ class _Validator:
             parameters=parameters, states=states, inputs=inputs, definitions=definitions,
             dynamics=dynamics, mass_matrix=mass, outputs=outputs, constraints=constraints,
             input_bounds=input_bounds, mpc=mpc, solver=solver, simulation=simulation,
-            codegen=codegen, untracked=untracked,
+            codegen=codegen, untracked=untracked, runtime_parameters=runtime_parameters,
             units=self.units(top.get("units"), top.get("display"),
                              {**taken, **{n: "output" for n, _ in (*outputs, *untracked)}}))
         self.model_size(spec)
@@ -530,16 +545,44 @@ class _Validator:
                             f"{mib(LIMITS.workspace_bytes)}: shorten the horizon or use fewer "
                             "states, inputs, outputs or constraints")
 
-    def parameters(self, value: Any, taken: dict[str, str]) -> tuple[tuple[str, float], ...]:
+    def parameters(self, value: Any, taken: dict[str, str]
+                   ) -> tuple[tuple[tuple[str, float], ...], tuple[RuntimeParameter, ...]]:
+        """Every parameter's (name, value), and those written ``{value: .., runtime: true}``
+        with the range validate samples them in (``range``, default the value +-20 %)."""
         if value is None:
-            return ()
+            return (), ()
         section = self.mapping(value, "parameters")
-        out = []
+        out, runtime = [], []
         for key, raw in section.items():
-            name = self.identifier(key, f"parameters.{key}")
-            self.claim(name, f"parameters.{key}", taken, "parameter")
-            out.append((name, self.number(raw, f"parameters.{key}")))
-        return tuple(out)
+            where = f"parameters.{key}"
+            name = self.identifier(key, where)
+            self.claim(name, where, taken, "parameter")
+            if not isinstance(raw, Mapping):
+                out.append((name, self.number(raw, where)))
+                continue
+            self.keys(raw, where, PARAMETER_KEYS, ("value",))
+            number = self.number(raw["value"], f"{where}.value")
+            out.append((name, number))
+            flag = raw.get("runtime", False)
+            if not isinstance(flag, bool):
+                raise self.fail(f"{where}.runtime", f"expected true or false, got {_kind(flag)}")
+            if "range" in raw and not flag:
+                raise self.fail(f"{where}.range", "only a runtime parameter has a range (add "
+                                "runtime: true)")
+            if not flag:
+                continue
+            if "range" in raw:
+                bound = self.bound(raw["range"], f"{where}.range")
+                if bound.lower is None or bound.upper is None:
+                    raise self.fail(f"{where}.range", "both ends are needed")
+                low, high = bound.lower, bound.upper
+                if not low <= number <= high:
+                    raise self.fail(f"{where}.range", f"the value {number!r} is outside "
+                                    f"[{low!r}, {high!r}]")
+            else:
+                low, high = sorted((0.8 * number, 1.2 * number))
+            runtime.append(RuntimeParameter(name, number, low, high))
+        return tuple(out), tuple(runtime)
 
     def definitions(self, value: Any, taken: dict[str, str]) -> tuple[tuple[str, ex.Expr], ...]:
         if value is None:

@@ -61,6 +61,8 @@ class SymbolicModel:
         Jacobians of ``f``, ``y`` and ``g`` with respect to ``x`` and ``u``.
     mv_x, mv_u
         Jacobians of ``M(x, u) v`` with respect to ``x`` and ``u`` (functions of ``x, u, v``).
+    p
+        The runtime parameters' symbols.
     """
 
     spec: ModelSpec
@@ -80,6 +82,9 @@ class SymbolicModel:
     g_u: sp.ImmutableMatrix
     mv_x: sp.ImmutableMatrix | None
     mv_u: sp.ImmutableMatrix | None
+    #: The runtime parameters' symbols (``spec.runtime_parameters``' order): arguments of every
+    #: function, never constants; empty without runtime parameters.
+    p: tuple[sp.Symbol, ...] = ()
 
     @property
     def nx(self) -> int:
@@ -96,8 +101,12 @@ class _Builder:
     def __init__(self, spec: ModelSpec) -> None:
         self.spec = spec
         self.scope: dict[str, sp.Expr] = {"pi": sp.pi}
+        runtime = {r.name for r in spec.runtime_parameters}
         for name, value in spec.parameters:
-            self.scope[name] = sp.Float(value)  # 53-bit: exactly the double the user wrote
+            if name not in runtime:
+                self.scope[name] = sp.Float(value)  # 53-bit: exactly the double the user wrote
+        self.p = tuple(sp.Symbol(r.name, real=True) for r in spec.runtime_parameters)
+        self.scope.update(zip((r.name for r in spec.runtime_parameters), self.p))
         self.x = tuple(sp.Symbol(s, real=True) for s in spec.states)
         self.u = tuple(sp.Symbol(s, real=True) for s in spec.inputs)
         self.scope.update(zip(spec.states, self.x))
@@ -230,7 +239,7 @@ def build_symbolic(spec: ModelSpec) -> SymbolicModel:
     if mass is not None:
         entries += [(f"mass_matrix.matrix[{i}][{j}]", mass[i, j])
                     for i in range(mass.rows) for j in range(mass.cols)]
-    refuse_never_finite(spec, entries, mass, (*x, *u))
+    refuse_never_finite(spec, entries, mass, (*x, *u, *b.p))
     if spec.mass_matrix is not None and mass is not None:
         mass_index = tuple(spec.states.index(s) for s in mm.states)
         v = tuple(sp.Symbol(f"slmpc_v{i}", real=True) for i in range(len(mass_index)))
@@ -246,7 +255,7 @@ def build_symbolic(spec: ModelSpec) -> SymbolicModel:
     return SymbolicModel(
         spec=spec, x=x, u=u, v=v, f=f, mass=mass, mass_index=mass_index, y=y, g=g,
         f_x=jac(f, xs), f_u=jac(f, us), y_x=jac(y, xs), y_u=jac(y, us),
-        g_x=jac(g, xs), g_u=jac(g, us), mv_x=mv_x, mv_u=mv_u)
+        g_x=jac(g, xs), g_u=jac(g, us), mv_x=mv_x, mv_u=mv_u, p=b.p)
 
 
 # -- double evaluation of sympy trees ---------------------------------------------------------

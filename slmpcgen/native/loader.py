@@ -83,11 +83,18 @@ class GeneratedController:
         #: Columns of a row of r: the outputs, then the inputs when they are weighted.
         self.nr: int = getattr(lib, f"{P}_NR", self.ny)
         self.horizon = getattr(lib, f"{P}_N")
+        #: Runtime parameters (<NAME>_NP, 0 without), and the values set_parameters was given
+        #: (re-applied after every reset: <name>_init restores the model file's).
+        self.np: int = getattr(lib, f"{P}_NP", 0)
+        self._parameters: Any = None
         self.n_var, self.n_con = getattr(lib, f"{P}_NVAR"), getattr(lib, f"{P}_NCON")
         self.codes = {getattr(lib, f"{P}_{k}"): k.lower() for k in
                       ("OK", "ERR_NONFINITE", "ERR_SINGULAR_MASS", "ERR_DISCRETIZE",
                        "ERR_SOLVER", "WARN_NOT_SOLVED", "ERR_ARGUMENT") if hasattr(lib, f"{P}_{k}")}
         self.ws = self.c.ffi.new(f"{prefix}_workspace *")
+        if getattr(lib, f"{P}_NP", 0):  # ws->p holds the model file's values from the start
+            zeros = self.c.ffi.new(f"{prefix}_real[]", getattr(lib, f"{P}_NU"))
+            getattr(lib, f"{prefix}_init")(self.ws, zeros)
         #: The generated floating type; every array crosses the boundary in it.
         self.real: Real = "float" if self.c.ffi.sizeof(f"{prefix}_real") == 4 else "double"
         self.dtype: type[np.floating[Any]] = np.float32 if self.real == "float" else np.float64
@@ -139,6 +146,15 @@ class GeneratedController:
         bufs = [self._in(values, n)[0] for values, n in arrays]
         return self.codes.get(fn(self.ws, *bufs), "unknown")
 
+    def set_parameters(self, p: Array) -> str:
+        """``<name>_set_parameters``; the values are kept and set again after each
+        :meth:`reset` (``<name>_init`` restores the model file's), so a closed loop runs with
+        them."""
+        status = self._set("parameters", (p, self.np))
+        if status == "ok":
+            self._parameters = np.array(p, dtype=float)
+        return status
+
     def set_output_weights(self, q: Array) -> str:
         return self._set("output_weights", (q, self.ny))
 
@@ -165,6 +181,8 @@ class GeneratedController:
         """``<name>_init``: set the previous input, cold-start the solver."""
         buf, _ = self._in(u_prev, self.nu)
         self._check(self._fn("init")(self.ws, buf), "init")
+        if self._parameters is not None:
+            self._set("parameters", (self._parameters, self.np))
 
     def step(self, x: Array, preview: Array) -> StepOutput:
         """``<name>_step`` with the references at ``k+1..k+N`` (``N x n_y``)."""
@@ -182,10 +200,12 @@ class GeneratedController:
         return self._ws("u_prev", self.nu)
 
     def dynamics(self, x: Array, u: Array) -> Array:
+        """``<name>_dynamics`` (with the workspace's runtime parameters when it has some)."""
         xb, _ = self._in(x, self.nx)
         ub, _ = self._in(u, self.nu)
         ob, out = self._out(self.nx)
-        self._check(self._fn("dynamics")(xb, ub, ob), "dynamics")
+        params = (self.ws.p,) if self.np else ()
+        self._check(self._fn("dynamics")(xb, ub, *params, ob), "dynamics")
         return np.asarray(out, dtype=np.float64)
 
     def linearize(self, x: Array, u_op: Array) -> Linearization:

@@ -1,8 +1,8 @@
-# expect: parameters.m | expected a number, got a mapping
+# expect: parameters.m.val | unknown key (allowed: value, runtime, range)
 name: dint
 description: Double integrator with viscous friction (position x, velocity v, force f).
 parameters:
-  m: {value: 2.0}
+  m: {val: 2.0}
   c: 0.1
   x0: 0.5
 states: [x, v]

@@ -95,6 +95,9 @@ class StageCheck:
     skipped: str = ""
     drawn: int = 0
     pulled: int = 0
+    #: Which set of runtime parameters the C and the reference had (0: the model file's;
+    #: see :func:`~slmpcgen.tools.validate.report.parameter_sets`).
+    parameters: int = 0
 
     def __post_init__(self) -> None:
         if self.skipped and self.passed:

@@ -7,8 +7,10 @@ from __future__ import annotations
 
 import tempfile
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
+
+import numpy as np
 
 from slmpcgen.codegen.creal import Real
 from slmpcgen.codegen.emit import generate
@@ -40,6 +42,8 @@ class Report:
     checks: tuple[StageCheck, ...]
     mismatch: Mismatch | None  # why the folder is not the model's build (nothing checked)
     real: Real = "double"  # the generated floating type (its default tolerances)
+    #: The runtime parameters of each round of checks (StageCheck.parameters indexes it).
+    parameter_sets: tuple[tuple[float, ...], ...] = ()
 
     @property
     def passed(self) -> bool:
@@ -75,11 +79,37 @@ def validate_model(model: str | Path, count: int = DEFAULT_POINTS, seed: int = D
                 chosen = real or spec.codegen.real
                 return Report(spec, str(folder), count, seed, tolerances(overrides, chosen), (),
                               mismatch, chosen)
-        subject = Subject(spec, GeneratedController(folder, Path(tmp) / "build"), numeric)
-        values = tolerances(overrides, subject.real)
-        checks = run_all(subject, count, seed, values, progress)
+        controller = GeneratedController(folder, Path(tmp) / "build")
+        sets = parameter_sets(spec, seed)
+        values = tolerances(overrides, controller.real)
+        found: list[StageCheck] = []
+        for index, params in enumerate(sets):
+            reference = numeric
+            if params:  # the C keeps them through its resets (GeneratedController)
+                assert controller.set_parameters(np.array(params)) == "ok"
+                reference = numeric.with_parameters(np.array(params))
+            subject = Subject(spec, controller, reference)
+            found += [replace(c, parameters=index)
+                      for c in run_all(subject, count, seed, values, progress)]
     return Report(spec, "" if generated is None else str(generated), count, seed, values,
-                  checks, None, subject.real)
+                  tuple(found), None, controller.real, sets)
+
+
+#: Seeded draws of the runtime parameters validate checks besides the model file's values.
+PARAMETER_DRAWS = 2
+
+
+def parameter_sets(spec: ModelSpec, seed: int) -> tuple[tuple[float, ...], ...]:
+    """The runtime parameters of each round of checks: the model file's values, then
+    :data:`PARAMETER_DRAWS` seeded uniform draws in each parameter's ``range``; one empty set
+    for a model without runtime parameters."""
+    runtime = spec.runtime_parameters
+    if not runtime:
+        return ((),)
+    rng = np.random.default_rng([seed, 7919])
+    draws = [tuple(float(rng.uniform(r.lower, r.upper)) for r in runtime)
+             for _ in range(PARAMETER_DRAWS)]
+    return (tuple(r.value for r in runtime), *draws)
 
 
 def _number(value: float) -> str:
@@ -107,7 +137,15 @@ def format_report(report: Report) -> str:
               "or its terms') is at most rel tol", "",
               f"{'stage':<16}{'class':<7}{'points':>6}{'worst abs':>11}{'worst rel':>11}"
               f"{'rel tol':>11}  result"]
+    shown_set = -1
     for c in report.checks:
+        if report.parameter_sets and report.parameter_sets[c.parameters] \
+                and c.parameters != shown_set:
+            shown_set = c.parameters
+            named = ", ".join(f"{r.name} = {v:.6g}" for r, v in zip(
+                spec.runtime_parameters, report.parameter_sets[c.parameters]))
+            origin = "the model file's" if c.parameters == 0 else "seeded draw in the ranges"
+            lines.append(f"runtime parameters ({origin}): {named}")
         notes = [] if c.passed else [c.where]
         if c.stage == "solver" and c.drawn:
             notes.append(f"HiGHS-feasible QPs: {c.points} of {c.drawn} drawn"
