@@ -35,6 +35,7 @@ from slmpcgen.tools.simulate import (
     find_reference,
     initial_conditions,
     load_reference,
+    runtime_values,
     simulate,
     status_class,
     write_trajectory,
@@ -307,13 +308,16 @@ def build(model: str, output: str | None, backend: Backend | None,
               "temporary folder and loaded with cffi).")
 @click.option("--backend", type=click.Choice(list(BACKENDS)), default=None,
               help="With --controller c: the generated QP solver (default: the model file's).")
+@click.option("--param", "params", multiple=True, metavar="NAME=VALUE",
+              help="A runtime parameter's value (parameters: {value: .., runtime: true}) for "
+              "the controller and the plant; repeat for several.")
 @_precision_option
 @_mode_option
 @_allow_failures_option
 def simulate_command(model: str, reference_csv: str | None, duration: float | None,
                      hold_last: bool, csv_out: str | None, figure_out: str | None,
-                     controller: str, backend: Backend | None, precision: str | None,
-                     mode: Mode | None, allow_failures: bool) -> None:
+                     controller: str, backend: Backend | None, params: tuple[str, ...],
+                     precision: str | None, mode: Mode | None, allow_failures: bool) -> None:
     """Closed loop of MODEL.yaml against the nonlinear plant.
 
     Exit status 1 when a step did not solve (an error or not-solved status), after the metrics:
@@ -331,6 +335,9 @@ def simulate_command(model: str, reference_csv: str | None, duration: float | No
         reference = load_reference(find_reference(model, spec, reference_csv), spec,
                                    duration, hold_last)  # before the slow part
         numeric = NumericModel(build_symbolic(spec))
+        values = runtime_values(spec, params)
+        if params:  # the plant and the numpy reference at these values
+            numeric = numeric.with_parameters(values)
         x0, u0 = initial_conditions(spec)
         show = len(reference.t) > 200 and _progress_wanted()
         with tempfile.TemporaryDirectory(prefix="slmpcgen-") as tmp:
@@ -338,7 +345,10 @@ def simulate_command(model: str, reference_csv: str | None, duration: float | No
             if controller == "c":
                 folder = Path(tmp) / spec.name
                 generate(spec, folder, real=_real(precision), backend=backend, mode=mode)
-                chosen = GeneratedController(folder, Path(tmp) / "build")
+                generated_c = GeneratedController(folder, Path(tmp) / "build")
+                if params:  # kept through the closed loop's reset
+                    generated_c.set_parameters(values)
+                chosen = generated_c
             else:  # the numpy reference of the formulation
                 chosen = formulation_of(mode or spec.mpc.mode).reference(spec, numeric)
             return spec, simulate(spec, numeric, chosen, reference, x0, u0,

@@ -177,3 +177,28 @@ def test_set_parameters_refuses_non_finite_values(tmp_path: Path, bad: list[floa
     before = c.workspace_bytes()
     assert c.set_parameters(bad) == "err_argument"
     assert c.workspace_bytes() == before
+
+
+def test_simulate_param_sets_controller_and_plant(tmp_path: Path) -> None:
+    """simulate --param m=3: the C and the numpy reference run at m = 3 (plant too), so their
+    trajectories agree (1e-2: the reference's OSQP at the file's eps 1e-5 against the exact
+    active set, measured 2.9e-3 at two steps; the payload test above compares at eps 1e-10)
+    and differ from the run at the file's m = 2 (measured 4.8); a constant or unknown name is
+    a one-line error."""
+    spec = _spec(tmp_path)
+    runs = {}
+    for controller, extra in (("c", ["--param", "m=3"]), ("reference", ["--param", "m=3"]),
+                              ("c", [])):
+        out = tmp_path / f"{controller}{len(extra)}.csv"
+        result = CliRunner().invoke(main, ["simulate", spec.file, "--controller", controller,
+                                           "--csv", str(out), *extra])
+        assert result.exit_code == 0, result.output
+        runs[(controller, bool(extra))] = np.genfromtxt(out, delimiter=",", names=True)
+    np.testing.assert_allclose(runs[("c", True)]["f"], runs[("reference", True)]["f"],
+                               rtol=0, atol=1e-2)
+    assert np.abs(runs[("c", True)]["f"] - runs[("c", False)]["f"]).max() > 1.0
+    for item, message in (("k=1", "'k' is a constant of the generated C"),
+                          ("q=1", "'q' is not a parameter (runtime parameters: m, c)"),
+                          ("m=nan", "must be finite")):
+        bad = CliRunner().invoke(main, ["simulate", spec.file, "--param", item])
+        assert bad.exit_code == 2 and message in bad.output, bad.output

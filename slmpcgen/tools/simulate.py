@@ -14,7 +14,7 @@ import re
 import time
 from array import array
 from collections import Counter
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
@@ -246,6 +246,36 @@ def load_reference(path: str | Path, spec: ModelSpec, duration: float | None,
     if spec.mpc.input_weights is None:
         return Reference(t=t, values=resampled)
     return Reference(t=t, values=resampled[:, :spec.ny], inputs=resampled[:, spec.ny:])
+
+
+def runtime_values(spec: ModelSpec, items: Sequence[str]) -> Array:
+    """The runtime parameters' values with ``NAME=VALUE`` items (``simulate --param``) applied
+    over the model file's, in declared order; a one-line error for an unknown name, a
+    parameter that is not a runtime one, or a value that is not a finite number."""
+    names = [r.name for r in spec.runtime_parameters]
+    values = [r.value for r in spec.runtime_parameters]
+    for item in items:
+        name, sep, text = item.partition("=")
+        name = name.strip()
+        if not sep:
+            raise SimulationError(f"--param {escaped(item, 60)}: expected NAME=VALUE")
+        if name not in names:
+            constant = name in dict(spec.parameters)
+            raise SimulationError(
+                f"--param {escaped(item, 60)}: " + (
+                    f"{quoted(name)} is a constant of the generated C (write it "
+                    "{value: .., runtime: true} in the model file)" if constant else
+                    f"{quoted(name)} is not a parameter (runtime parameters: "
+                    f"{', '.join(names) or 'none'})"))
+        try:
+            value = float(text)
+        except ValueError:
+            raise SimulationError(f"--param {escaped(item, 60)}: {quoted(text, 40)} is not a "
+                                  "number") from None
+        if not math.isfinite(value):
+            raise SimulationError(f"--param {escaped(item, 60)}: must be finite")
+        values[names.index(name)] = value
+    return np.array(values, dtype=float)
 
 
 def max_samples(spec: ModelSpec) -> int:
