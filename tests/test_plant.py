@@ -208,3 +208,31 @@ def test_simulate_says_which_effects_were_on() -> None:
 def test_option_errors_are_typed() -> None:
     with pytest.raises(PlantOptionError, match="--delay 5000"):
         with_options(None, {}, ("x",), delay=5000)
+
+
+def test_a_runtime_parameter_is_changed_without_a_rebuild(tmp_path: Path) -> None:
+    from test_malformed import VALID
+
+    from slmpcgen.tools.plant import plant_model
+
+    path = tmp_path / "dint.yaml"
+    path.write_text(VALID.replace("  m: 2.0\n", "  m: {value: 2.0, runtime: true, range: [1, 4]}"
+                                  "\n"), encoding="utf-8")
+    spec = load_spec(path)
+    nominal = NumericModel(build_symbolic(spec))
+    heavier = plant_model(spec, nominal, PlantSpec(parameters=(ParameterValue("m", 0.5, True),)))
+    assert heavier.p.tolist() == [3.0] and nominal.p.tolist() == [2.0]
+    constant = tmp_path / "constant.yaml"
+    constant.write_text(VALID.replace("  m: 2.0\n", "  m: 3.0\n"), encoding="utf-8")
+    reference = NumericModel(build_symbolic(load_spec(constant)))
+    x, u = np.array([0.3, -0.2]), np.array([0.7])
+    np.testing.assert_allclose(heavier.dynamics(x, u), reference.dynamics(x, u), rtol=1e-15)
+    # relative to the nominal's value (simulate --param m=4): 4 * 1.5
+    at_four = plant_model(spec, nominal.with_parameters(np.array([4.0])),
+                          PlantSpec(parameters=(ParameterValue("m", 0.5, True),)))
+    assert at_four.p.tolist() == [6.0]
+    # a constant parameter changed with it: rebuilt, the runtime one still set
+    both = plant_model(spec, nominal, PlantSpec(parameters=(ParameterValue("m", 3.0),
+                                                            ParameterValue("c", 0.2))))
+    assert both.p.tolist() == [3.0]
+    assert not np.allclose(both.dynamics(x, u), heavier.dynamics(x, u))

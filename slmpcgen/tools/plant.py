@@ -20,6 +20,7 @@ test or a user can regenerate them.
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -51,21 +52,33 @@ def white(plant: PlantSpec, spec: ModelSpec, n: int) -> Array:
     return rng.standard_normal((n, spec.nu)) * std
 
 
-def parameter_values(spec: ModelSpec, plant: PlantSpec) -> tuple[tuple[str, float], ...]:
-    """The model's parameters with the plant's values in place of the changed ones."""
+def parameter_values(spec: ModelSpec, plant: PlantSpec,
+                     base: Mapping[str, float] | None = None) -> tuple[tuple[str, float], ...]:
+    """The model's parameters (``base``'s values where given) with the plant's values in place
+    of the changed ones (a relative change applies to the base value)."""
+    values = dict(spec.parameters) | dict(base or {})
     changed = {p.name: p for p in plant.parameters}
-    return tuple((name, changed[name].resolve(value) if name in changed else value)
-                 for name, value in spec.parameters)
+    return tuple((name, changed[name].resolve(values[name]) if name in changed
+                  else values[name]) for name, _ in spec.parameters)
 
 
 def plant_model(spec: ModelSpec, nominal: NumericModel, plant: PlantSpec) -> NumericModel:
-    """The plant's dynamics: ``nominal`` itself when no parameter changes, else a
-    :class:`NumericModel` of the spec with the plant's parameter values (its symbolic checks
-    run: a value that makes a constant non-finite is a :class:`ModelFileError`)."""
-    values = parameter_values(spec, plant)
-    if values == spec.parameters:
+    """The plant's dynamics: ``nominal`` itself when no parameter changes; a runtime parameter
+    (``{value: .., runtime: true}``) changed by ``nominal.with_parameters`` (its base value:
+    the nominal's, e.g. ``simulate --param``); a constant one by a :class:`NumericModel` of
+    the spec with the plant's values (its symbolic checks run: a value that makes a constant
+    non-finite is a :class:`ModelFileError`)."""
+    runtime = [r.name for r in spec.runtime_parameters]
+    base = dict(spec.parameters) | dict(zip(runtime, (float(v) for v in nominal.p)))
+    values = dict(parameter_values(spec, plant, base))
+    if values == base:
         return nominal
-    return NumericModel(build_symbolic(replace(spec, parameters=values, plant=None)))
+    p = np.array([values[name] for name in runtime], dtype=float)
+    if all(values[name] == base[name] for name in values if name not in runtime):
+        return nominal.with_parameters(p)
+    constants = tuple((name, values[name]) for name, _ in spec.parameters)
+    rebuilt = NumericModel(build_symbolic(replace(spec, parameters=constants, plant=None)))
+    return rebuilt.with_parameters(p)
 
 
 @dataclass(frozen=True)
