@@ -11,6 +11,8 @@ every :class:`SlmpcgenError` passes :func:`one_line` as a last guard.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 #: At most this many characters of one piece of user text are shown in a message.
 MAX_SHOWN = 240
 #: A whole message is cut to this many characters (a guard: real messages are far shorter).
@@ -51,6 +53,24 @@ def escaped(text: object, limit: int = MAX_SHOWN) -> str:
 def quoted(text: object, limit: int = MAX_SHOWN) -> str:
     """User text in single quotes (``'dpsi'``), escaped and cut as by :func:`escaped`."""
     return f"'{escaped(text, limit)}'"
+
+
+def value_kind(value: object) -> str:
+    """What a parsed YAML value is, for a message: ``null``, ``a boolean``, ``the text 'x'``
+    (quoted and cut at 40 characters), ``the number 3``, ``a list``, ``a mapping``."""
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return "a boolean"
+    if isinstance(value, str):
+        return f"the text {quoted(value, 40)}"
+    if isinstance(value, (int, float)):
+        return f"the number {value!r}"
+    if isinstance(value, list):
+        return "a list"
+    if isinstance(value, Mapping):
+        return "a mapping"
+    return type(value).__name__
 
 
 def one_line(message: str) -> str:

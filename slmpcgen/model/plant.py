@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from slmpcgen.arrays import Array
-from slmpcgen.errors import ModelFileError, SlmpcgenError, quoted
+from slmpcgen.errors import ModelFileError, SlmpcgenError, quoted, value_kind
 
 PLANT_KEYS = ("parameters", "noise", "delay", "disturbance", "saturation", "seed")
 DISTURBANCE_KEYS = ("step", "time", "white")
@@ -167,7 +167,7 @@ def read_plant(value: Any, file: str, parameters: Mapping[str, float],
         parsed = parse_value(raw)
         if parsed is None:
             raise fail(key, f"expected a number or a relative change such as '+10%', got "
-                       f"{_kind(raw)}")
+                       f"{value_kind(raw)}")
         changed.append(ParameterValue(str(name), *parsed))
     noise = []
     for name, raw in _mapping(section.get("noise", {}), "plant.noise", fail).items():
@@ -178,10 +178,10 @@ def read_plant(value: Any, file: str, parameters: Mapping[str, float],
     delay = section.get("delay", 0)
     if isinstance(delay, bool) or not isinstance(delay, int) or not 0 <= delay <= MAX_DELAY:
         raise fail("plant.delay", f"expected an integer number of samples in [0, {MAX_DELAY}], "
-                   f"got {_kind(delay)}")
+                   f"got {value_kind(delay)}")
     seed = section.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
-        raise fail("plant.seed", f"expected an integer in [0, 2^64 - 1], got {_kind(seed)}")
+        raise fail("plant.seed", f"expected an integer in [0, 2^64 - 1], got {value_kind(seed)}")
     disturbances = []
     for name, raw in _mapping(section.get("disturbance", {}), "plant.disturbance",
                               fail).items():
@@ -207,7 +207,7 @@ def read_plant(value: Any, file: str, parameters: Mapping[str, float],
         if name not in inputs:
             raise fail(key, f"{quoted(name, 60)} is not an input (inputs: {', '.join(inputs)})")
         if not isinstance(raw, list) or len(raw) != 2:
-            raise fail(key, f"expected [min, max], got {_kind(raw)}")
+            raise fail(key, f"expected [min, max], got {value_kind(raw)}")
         lower = None if raw[0] is None else _number(raw[0], f"{key}[0]", fail)
         upper = None if raw[1] is None else _number(raw[1], f"{key}[1]", fail)
         if lower is None and upper is None:
@@ -273,13 +273,13 @@ def _assignment(text: str, option: str, form: str) -> tuple[str, str]:
 
 def _mapping(value: Any, key: str, fail: Any) -> Mapping[str, Any]:
     if not isinstance(value, Mapping):
-        raise fail(key, f"expected a mapping, got {_kind(value)}")
+        raise fail(key, f"expected a mapping, got {value_kind(value)}")
     return value
 
 
 def _number(value: Any, key: str, fail: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise fail(key, f"expected a number, got {_kind(value)}")
+        raise fail(key, f"expected a number, got {value_kind(value)}")
     try:
         result = float(value)
     except OverflowError:
@@ -295,22 +295,6 @@ def _non_negative(value: Any, key: str, fail: Any, what: str) -> float:
     if result < 0.0:
         raise fail(key, f"a {what} must be >= 0, got {value!r}")
     return result
-
-
-def _kind(value: object) -> str:
-    if value is None:
-        return "null"
-    if isinstance(value, bool):
-        return "a boolean"
-    if isinstance(value, str):
-        return f"the text {quoted(value, 40)}"
-    if isinstance(value, (int, float)):
-        return f"the number {value!r}"
-    if isinstance(value, list):
-        return "a list"
-    if isinstance(value, Mapping):
-        return "a mapping"
-    return type(value).__name__
 
 
 def initial_state(states: Sequence[str], x0: Array, options: Sequence[str]) -> Array:

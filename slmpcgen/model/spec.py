@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any, Literal, cast
 
 from slmpcgen.codegen.creal import PRECISIONS, Real
-from slmpcgen.errors import ExpressionError, ModelFileError, quoted
+from slmpcgen.errors import ExpressionError, ModelFileError, quoted, value_kind
 from slmpcgen.limits import LIMITS, TreeSize, mib, tree_size
 from slmpcgen.model import expr as ex
 from slmpcgen.model.plant import PlantSpec, read_plant
@@ -283,12 +283,12 @@ class _Validator:
 
     def mapping(self, value: Any, key: str) -> Mapping[str, Any]:
         if not isinstance(value, Mapping):
-            raise self.fail(key, f"expected a mapping, got {_kind(value)}")
+            raise self.fail(key, f"expected a mapping, got {value_kind(value)}")
         return value
 
     def sequence(self, value: Any, key: str) -> Sequence[Any]:
         if not isinstance(value, list):
-            raise self.fail(key, f"expected a list, got {_kind(value)}")
+            raise self.fail(key, f"expected a list, got {value_kind(value)}")
         return value
 
     def keys(self, value: Mapping[str, Any], key: str, allowed: Sequence[str],
@@ -303,7 +303,7 @@ class _Validator:
 
     def number(self, value: Any, key: str) -> float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise self.fail(key, f"expected a number, got {_kind(value)}")
+            raise self.fail(key, f"expected a number, got {value_kind(value)}")
         try:
             result = float(value)
         except OverflowError:  # an int beyond the double range
@@ -315,7 +315,7 @@ class _Validator:
 
     def integer(self, value: Any, key: str, low: int, high: int) -> int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise self.fail(key, f"expected an integer, got {_kind(value)}")
+            raise self.fail(key, f"expected an integer, got {value_kind(value)}")
         if not low <= value <= high:
             raise self.fail(key, f"expected an integer in [{low}, {high}], got {value}")
         return value
@@ -328,7 +328,7 @@ class _Validator:
 
     def identifier(self, value: Any, key: str) -> str:
         if not isinstance(value, str):
-            raise self.fail(key, f"expected a name, got {_kind(value)}")
+            raise self.fail(key, f"expected a name, got {value_kind(value)}")
         if not value.isascii():
             bad = next(c for c in value if not c.isascii())
             raise self.fail(key, f"name {value!r} has the non-ASCII character {bad!r} "
@@ -444,7 +444,7 @@ class _Validator:
         if description is None:
             description = ""
         if not isinstance(description, str):
-            raise self.fail("description", f"expected text, got {_kind(description)}")
+            raise self.fail("description", f"expected text, got {value_kind(description)}")
         if len(description) > 10_000:
             raise self.fail("description", "longer than 10000 characters")
 
@@ -571,7 +571,8 @@ class _Validator:
             out.append((name, number))
             flag = raw.get("runtime", False)
             if not isinstance(flag, bool):
-                raise self.fail(f"{where}.runtime", f"expected true or false, got {_kind(flag)}")
+                raise self.fail(f"{where}.runtime",
+                                f"expected true or false, got {value_kind(flag)}")
             if "range" in raw and not flag:
                 raise self.fail(f"{where}.range", "only a runtime parameter has a range (add "
                                 "runtime: true)")
@@ -673,7 +674,7 @@ class _Validator:
                     track = raw["track"]
                     if not isinstance(track, bool):
                         raise self.fail(f"{where}.track", f"expected true or false, got "
-                                        f"{_kind(track)}")
+                                        f"{value_kind(track)}")
                 raw = raw["expression"]
                 where = f"{where}.expression"
             tree = self.expression(raw, where, symbols, what)
@@ -776,7 +777,8 @@ class _Validator:
 
     def unit_text(self, value: Any, key: str) -> str:
         if not isinstance(value, str):
-            raise self.fail(key, f"expected a unit as text (rad, m/s, N*m), got {_kind(value)}")
+            raise self.fail(key, "expected a unit as text (rad, m/s, N*m), got "
+                            f"{value_kind(value)}")
         try:
             return check_unit(value)
         except UnitError as exc:
@@ -906,19 +908,3 @@ class _Validator:
 def _a(noun: str) -> str:
     """The noun with its indefinite article ("an input", "a state")."""
     return f"an {noun}" if noun[:1] in ("a", "e", "i", "o", "u") else f"a {noun}"
-
-
-def _kind(value: object) -> str:
-    if value is None:
-        return "null"
-    if isinstance(value, bool):
-        return "a boolean"
-    if isinstance(value, str):
-        return f"the text {value[:40]!r}"
-    if isinstance(value, (int, float)):
-        return f"the number {value!r}"
-    if isinstance(value, list):
-        return "a list"
-    if isinstance(value, Mapping):
-        return "a mapping"
-    return type(value).__name__
