@@ -28,7 +28,12 @@ from slmpcgen.model.spec import MODES, Backend, Mode, ModelSpec, Precision, load
 from slmpcgen.model.symbolic import SymbolicModel, build_symbolic, initial_state_warnings
 from slmpcgen.native.crossbuild import cross_build, tool
 from slmpcgen.native.loader import GeneratedController
-from slmpcgen.tools.conditioning import float32_warning
+from slmpcgen.tools.conditioning import (
+    DOUBLE_CONDITION_LIMIT,
+    FLOAT_CONDITION_LIMIT,
+    conditioning_warning,
+    initial_condition_number,
+)
 from slmpcgen.tools.plant import make_plant
 from slmpcgen.tools.simulate import (
     MAX_SAMPLES,
@@ -206,10 +211,17 @@ def check(model: str) -> None:
         spec = load_spec(model)
         symbolic = build_symbolic(spec)  # symbolic checks (constants, what never works)
         warnings = initial_state_warnings(symbolic, *initial_conditions(spec))
-        if spec.codegen.real == "float" and not warnings:
-            found = float32_warning(spec, NumericModel(symbolic))
+        numeric = NumericModel(symbolic)
+        cond = initial_condition_number(spec, numeric)
+        if not warnings:
+            found = conditioning_warning(spec, numeric, spec.codegen.real, cond)
             warnings += (found,) if found else ()
-        return summary(spec, symbolic), warnings
+        text = summary(spec, symbolic)
+        if cond < float("inf"):
+            text += (f"\n  cond(P)     {cond:.2g}  condensed Hessian at the initial state "
+                     f"(check warns above {DOUBLE_CONDITION_LIMIT:.0e} in double, "
+                     f"{FLOAT_CONDITION_LIMIT:.0e} in float32)")
+        return text, warnings
 
     text, warnings = _run(work)
     for warning in warnings:
@@ -281,8 +293,7 @@ def build(model: str, output: str | None, backend: Backend | None,
         folder = Path(output) if output is not None else Path("generated") / spec.name
         real = _real(precision) or spec.codegen.real
         result = generate(spec, folder, real=real, backend=backend, mode=mode)
-        advice = float32_warning(spec, NumericModel(build_symbolic(spec))) \
-            if real == "float" else None
+        advice = conditioning_warning(spec, NumericModel(build_symbolic(spec)), real)
         return spec, result, advice
 
     spec, result, advice = _run(work)

@@ -19,6 +19,10 @@ from slmpcgen.model.spec import ModelSpec
 
 #: ``cond(P)`` at the initial state above which ``check`` and ``build`` warn about float32.
 FLOAT_CONDITION_LIMIT = 1e7
+#: ... and about double: 1e10 leaves the double Cholesky 6 digits (u = 1.1e-16), the margin
+#: issue 13 measured to be lost on unstable plants over long horizons (an inverted pendulum
+#: pair at N = 40: 3e12; at N = 100: eigenvalues from -9e17 to 8e33, err_solver at every step).
+DOUBLE_CONDITION_LIMIT = 1e10
 
 
 def initial_condition_number(spec: ModelSpec, model: NumericModel) -> float:
@@ -39,9 +43,27 @@ def initial_condition_number(spec: ModelSpec, model: NumericModel) -> float:
         return float("inf")
 
 
-def float32_warning(spec: ModelSpec, model: NumericModel) -> str | None:
-    """``FILE: codegen.precision: ...`` when the float32 build is unlikely to solve its QP."""
-    cond = initial_condition_number(spec, model)
+def conditioning_warning(spec: ModelSpec, model: NumericModel, real: str,
+                         cond: float | None = None) -> str | None:
+    """The warning of :func:`float32_warning` for a float build; for a double build,
+    ``FILE: mpc.horizon: ...`` when ``cond(P)`` exceeds :data:`DOUBLE_CONDITION_LIMIT`."""
+    if real == "float":
+        return float32_warning(spec, model, cond)
+    cond = initial_condition_number(spec, model) if cond is None else cond
+    if not DOUBLE_CONDITION_LIMIT < cond < float("inf"):
+        return None
+    return (f"{spec.file}: mpc.horizon: the condensed QP's Hessian has the condition number "
+            f"{cond:.2g} at the simulation's initial state, above {DOUBLE_CONDITION_LIMIT:.0e}: "
+            "the active-set Cholesky is likely to break down (err_solver, the input held); "
+            "an unstable plant over a long horizon does this: shorten the horizon, raise the "
+            "input-rate weights, or rescale the inputs")
+
+
+def float32_warning(spec: ModelSpec, model: NumericModel,
+                    cond: float | None = None) -> str | None:
+    """``FILE: codegen.precision: ...`` when the float32 build is unlikely to solve its QP
+    (``cond``: the condition number when already computed)."""
+    cond = initial_condition_number(spec, model) if cond is None else cond
     if not FLOAT_CONDITION_LIMIT < cond < float("inf"):  # inf: another warning says why
         return None
     return (f"{spec.file}: codegen.precision: float32: the condensed QP's Hessian has the "
