@@ -212,7 +212,8 @@ def check(model: str) -> None:
         symbolic = build_symbolic(spec)  # symbolic checks (constants, what never works)
         warnings = initial_state_warnings(symbolic, *initial_conditions(spec))
         numeric = NumericModel(symbolic)
-        cond = initial_condition_number(spec, numeric)
+        # the QP at the initial state, unless a warning already says it cannot be built there
+        cond = float("inf") if warnings else initial_condition_number(spec, numeric)
         if not warnings:
             found = conditioning_warning(spec, numeric, spec.codegen.real, cond)
             warnings += (found,) if found else ()

@@ -34,7 +34,8 @@ def initial_condition_number(spec: ModelSpec, model: NumericModel) -> float:
     controller.reset(u0)
     try:
         preview = steady_preview(controller.layout, model, x0, u0)
-        *_, qp = controller.build_qp(x0, preview)
+        with np.errstate(all="ignore"):  # a model undefined there gives inf, silently
+            *_, qp = controller.build_qp(x0, preview)
         p = np.asarray(qp.P, dtype=float)
         if not np.all(np.isfinite(p)):
             return float("inf")
