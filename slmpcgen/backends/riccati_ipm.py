@@ -1,0 +1,144 @@
+"""Solver backend "ipm": the sparse formulation's stage-wise QP by a primal-dual
+interior-point method whose Newton systems are solved by a Riccati recursion over the stages.
+
+Its C is ``ipm_solver.c.j2``; its numpy twin, operation for operation, is
+:mod:`slmpcgen.backends.ipm`. It serves the sparse formulation only (:attr:`serves`): the QP it
+reads is the stage data ``<p>_condense.c`` of ``sparse.c.j2`` leaves in the workspace.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from slmpcgen.backends.base import (
+    BackendBuild,
+    ConstraintAccess,
+    OutputFile,
+    ReferenceSolution,
+    SolverBackend,
+)
+from slmpcgen.backends.ipm import T_START, TAU, IpmSettings, solve_stage_qp
+from slmpcgen.codegen.creal import Real, literal
+from slmpcgen.codegen.workspace import Member, reals
+from slmpcgen.formulations.layout import QpLayout
+from slmpcgen.formulations.stages import CondensedQP, StageQP
+from slmpcgen.model.spec import ModelSpec
+from slmpcgen.model.symbolic import SymbolicModel
+
+#: The iteration bound of the generated C (and its twin): Mehrotra's method needs 5-17 on the
+#: examples (VSA 10-13, the double pendulum at N = 100 5-7); 30 leaves room for hard steps and
+#: bounds the worst case at 30 factorizations.
+MAX_ITER = 30
+#: The stopping tolerance (relative to the QP's scale, see ipm_solver.c.j2) per precision:
+#: 1e-10 in double (6 digits above rounding at the data's scale); 1e-5 in float (about 80 times
+#: float's epsilon: below it the Newton steps are rounding).
+TOLERANCE: dict[Real, float] = {"double": 1.0e-10, "float": 1.0e-5}
+#: The C status a twin's outcome implies.
+C_STATUS = {"solved": "solved", "inaccurate": "warn_not_solved", "not_solved": "err_solver",
+            "failed": "err_solver"}
+
+
+def ipm_settings(real: Real) -> IpmSettings:
+    """The twin's settings for a build in ``real``."""
+    return IpmSettings(max_iter=MAX_ITER, tol=TOLERANCE[real])
+
+
+def rows_per_stage(layout: QpLayout) -> int:
+    """The constraint rows of one stage: the constraint functions, then the bounded inputs."""
+    return layout.ng + len(layout.bounded_inputs)
+
+
+@dataclass(frozen=True)
+class StageTwin:
+    """The numpy twin as ``validate``'s reference solver (cold-started, as the C)."""
+
+    settings: IpmSettings
+
+    def solve_stage(self, qp: StageQP) -> ReferenceSolution:
+        twin = solve_stage_qp(qp, self.settings)
+        return ReferenceSolution(f"the numpy twin: {twin.status}", C_STATUS[twin.status],
+                                 twin.iterations, np.asarray(twin.v).reshape(-1))
+
+    def solve(self, qp: CondensedQP) -> ReferenceSolution:
+        raise TypeError("the ipm backend solves stage-wise QPs (solve_stage)")
+
+    def follow(self, qp: CondensedQP) -> None:
+        """Cold-started: nothing to follow."""
+
+
+@dataclass(frozen=True)
+class RiccatiIpmBackend(SolverBackend):
+    """The ``ipm`` backend (see the module docstring)."""
+
+    def members(self, prefix: str, layout: QpLayout) -> tuple[Member, ...]:
+        nx, nu, n = layout.nx, layout.nu, layout.horizon
+        nz, m = nx + nu, rows_per_stage(layout)
+        rows = n * m
+        return reals(prefix, [
+            ("az", nz * nz, "sparse: Az = [[A_d, B_d], [0, I]]"),
+            ("bz", nz * nu, "sparse: Bz = [B_d; I]"),
+            ("bzc", nz, "sparse: bz = [K_d; 0]"),
+            ("z0", nz, "sparse: z_0 = [x; u_prev]"),
+            ("qs", nz * nz, "sparse: stage Hessian Q"),
+            ("qn", nz * nz, "sparse: last stage's Hessian (terminal weights)"),
+            ("qv", n * nz, "sparse: stage gradients q_1..q_N"),
+            ("drow", m * nz, "sparse: the rows of a stage on z_i"),
+            ("dlo", m, "sparse: their lower bounds (-INFTY: absent)"),
+            ("dhi", m, "sparse: their upper bounds"),
+            ("z", n * nz, "ipm: stages z_1..z_N"),
+            ("pi", n * nz, "ipm: costates"),
+            ("tl", rows, "ipm: lower slacks"), ("th", rows, "ipm: upper slacks"),
+            ("ll", rows, "ipm: lower multipliers"), ("lh", rows, "ipm: upper multipliers"),
+            ("sl", rows, "ipm: lam_lo / t_lo"), ("sh", rows, "ipm: lam_hi / t_hi"),
+            ("rl", rows, "ipm: lower slack residuals"), ("rh", rows, "ipm: upper slack residuals"),
+            ("gz", n * nz, "ipm: stationarity in z"), ("gv", n * nu, "ipm: stationarity in v"),
+            ("gzd", n * nz, "ipm: a step's gradient"),
+            ("rcl", rows, "ipm: complementarity right-hand sides"), ("rch", rows, "ipm: ditto"),
+            ("dv", n * nu, "ipm: step in v"), ("dzs", n * nz, "ipm: step in z"),
+            ("dpi", n * nz, "ipm: step in pi"),
+            ("dtl", rows, "ipm: step in t_lo"), ("dth", rows, "ipm: step in t_hi"),
+            ("dll", rows, "ipm: step in lam_lo"), ("dlh", rows, "ipm: step in lam_hi"),
+            ("atl", rows, "ipm: predictor step in t_lo"), ("ath", rows, "ipm: ditto t_hi"),
+            ("all", rows, "ipm: predictor step in lam_lo"), ("alh", rows, "ipm: ditto lam_hi"),
+            ("ricc_p", n * nz * nz, "ipm: Riccati P_1..P_N"),
+            ("ricc_l", n * nu * nu, "ipm: Cholesky factors of R + Bz' P Bz"),
+            ("ricc_se", n * nu * nz, "ipm: Bz' P Az"),
+            ("ricc_pv", n * nz, "ipm: Riccati vectors p_1..p_N"),
+            ("ricc_k", n * nu, "ipm: feed-forward terms"),
+            ("tmp_pb", nz * nu, "ipm: P Bz"), ("tmp_gain", nu * nz, "ipm: a stage's gain"),
+            ("tmp_closed", nz * nz, "ipm: Az + Bz K"), ("tmp_t", nz * nz, "ipm: P (Az + Bz K)"),
+            ("tmp_qt", nz * nz, "ipm: a stage's Hessian with the barrier"),
+        ])
+
+    def context(self, build: BackendBuild) -> Mapping[str, object]:
+        real = build.real
+        return {"tau": literal(TAU, real), "tol": literal(TOLERANCE[real], real),
+                "t_start": literal(T_START, real), "ipm_max_iter": MAX_ITER}
+
+    def reference_solver(self, spec: ModelSpec, model: SymbolicModel,
+                         layout: QpLayout) -> StageTwin:
+        return StageTwin(ipm_settings(spec.codegen.real))
+
+    def refuse(self, spec: ModelSpec, layout: QpLayout) -> tuple[str, str] | None:
+        if layout.n_soft:
+            return ("constraints", "soft constraints are not in the sparse formulation yet (its "
+                    "slack would couple every stage): use mpc.formulation: condensed")
+        return None
+
+
+IPM = RiccatiIpmBackend(
+    name="ipm",
+    summary="a primal-dual interior-point method (Mehrotra) whose Newton systems are solved by "
+            "a Riccati recursion over the stages",
+    files=(OutputFile("ipm_solver.c.j2", "{p}_solver.c", source=True),),
+    instances="Every workspace is a controller of its own: a program may hold several.",
+    status_comment="the interior-point method's status of the last solve (0 solved, "
+                   "1 inaccurate, 2 not solved, 3 a factorization broke down)",
+    iterations_comment="interior-point iterations of the last solve",
+    constraint_access=ConstraintAccess.STAGEWISE,
+    header_template="ipm_api.h.j2",
+    serves="sparse",
+)

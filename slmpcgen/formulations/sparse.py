@@ -1,0 +1,157 @@
+"""The sparse (stage-wise) formulation: the same QP as the condensed one, kept in stages.
+
+The condensed formulation eliminates the states: its Hessian holds products ``A_d^j`` up to
+``j = N``, so on an unstable plant over a long horizon its condition grows like
+``|lambda_max(A_d)|^{2N}`` and no solver in double can use it (a double inverted pendulum at
+N = 100 reaches 1e33). Here every stage keeps its own variables,
+
+``z_i = [x_{k+i}; u_{k+i-1}]`` (``i = 0..N``, ``z_0`` measured and held) and ``v_i = du_i``
+(``i = 0..N-1``), with ``z_{i+1} = [[A_d, B_d], [0, I]] z_i + [B_d; I] v_i + [K_d; 0]``,
+
+so the equality constraints are the one-step dynamics and no power of ``A_d`` is formed. The
+cost and the constraints are the condensed formulation's, stage by stage (the outputs and
+constraint functions at step ``i`` see ``x_{k+i}`` and ``u_{k+i-1}``, i.e. ``z_i``, see
+:mod:`slmpcgen.formulations.layout`): for every ``du`` the two objectives differ by a constant
+and the feasible sets are the same, so both have the same minimizer (a test checks both).
+
+The solver is :mod:`slmpcgen.backends.ipm`, a primal-dual interior-point method whose Newton
+systems are solved by a Riccati recursion over the stages: ``O(N (nx + nu)^3)`` per iteration.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from slmpcgen.arrays import Array
+from slmpcgen.backends.ipm import USABLE, IpmResult, IpmSettings, solve_stage_qp
+from slmpcgen.errors import SimulationError
+from slmpcgen.formulations.condensed import check_step_inputs, discretize, linearize
+from slmpcgen.formulations.layout import QpLayout, make_layout
+from slmpcgen.formulations.stages import Discretization, Linearization, StageQP
+from slmpcgen.model.numeric import NumericModel
+from slmpcgen.model.spec import ModelSpec
+from slmpcgen.model.symbolic import build_symbolic
+
+
+def augmented_dynamics(layout: QpLayout, disc: Discretization) -> tuple[Array, Array, Array]:
+    """``A_z, B_z, b_z`` of ``z_{i+1} = A_z z_i + B_z v_i + b_z``."""
+    nx, nu = layout.nx, layout.nu
+    nz = nx + nu
+    a = np.zeros((nz, nz))
+    a[:nx, :nx], a[:nx, nx:], a[nx:, nx:] = disc.A_d, disc.B_d, np.eye(nu)
+    b = np.vstack([disc.B_d, np.eye(nu)])
+    return a, b, np.concatenate([disc.K_d, np.zeros(nu)])
+
+
+def stage_rows(layout: QpLayout, lin: Linearization) -> tuple[Array, Array, Array]:
+    """The constraint rows of one stage on ``z_i``: the ``g`` rows ``[G_c, H_c]`` (bounds moved
+    by ``g_c``), then one row per bounded input selecting ``u_{k+i-1}[b]``."""
+    nx, nu = layout.nx, layout.nu
+    bounded = list(layout.bounded_inputs)
+    select = np.zeros((len(bounded), nx + nu))
+    for row, inp in enumerate(bounded):
+        select[row, nx + inp] = 1.0
+    rows = np.vstack([np.hstack([lin.G_c, lin.H_c]), select])
+    lo = np.concatenate([np.asarray(layout.g_lower) - lin.g_c,
+                         np.asarray(layout.u_lower)[bounded]])
+    hi = np.concatenate([np.asarray(layout.g_upper) - lin.g_c,
+                         np.asarray(layout.u_upper)[bounded]])
+    return rows, lo, hi
+
+
+def stage_qp(layout: QpLayout, lin: Linearization, disc: Discretization, x0: Array,
+             u_prev: Array, preview: Array) -> StageQP:
+    """The stage-wise QP of one step linearized once at ``(x0, u_prev)`` (SLMPC)."""
+    if layout.n_soft:  # the condensed slack is one per constraint over the whole horizon
+        raise ValueError("the sparse formulation has no soft constraints yet")
+    n, nx, nu, ny = layout.horizon, layout.nx, layout.nu, layout.ny
+    nz = nx + nu
+    preview = np.asarray(preview, dtype=float).reshape(n, layout.nr)
+    a, b, c = augmented_dynamics(layout, disc)
+    cz = np.hstack([lin.C_c, lin.D_c])
+    rows, lo, hi = stage_rows(layout, lin)
+    m = rows.shape[0]
+    Q = np.zeros((n + 1, nz, nz))
+    q = np.zeros((n + 1, nz))
+    D = np.zeros((n + 1, m, nz))
+    low = np.zeros((n + 1, m))
+    up = np.zeros((n + 1, m))
+    w_out = np.asarray(layout.output_weights, dtype=float)
+    for i in range(1, n + 1):
+        w = w_out + (np.asarray(layout.terminal_weights) if (
+            i == n and layout.terminal_weights is not None) else 0.0)
+        Q[i] = cz.T @ (w[:, None] * cz)
+        q[i] = cz.T @ (w * (lin.y_c - preview[i - 1, :ny]))
+        if layout.input_weights is not None:
+            wu = np.asarray(layout.input_weights, dtype=float)
+            Q[i, nx:, nx:] += np.diag(wu)
+            q[i, nx:] -= wu * preview[i - 1, ny:]
+        D[i], low[i], up[i] = rows, lo, hi
+    R = np.tile(np.diag(np.asarray(layout.input_rate_weights, dtype=float)), (n, 1, 1))
+    return StageQP(z0=np.concatenate([x0, u_prev]), A=np.tile(a, (n, 1, 1)),
+                   B=np.tile(b, (n, 1, 1)), b=np.tile(c, (n, 1)), Q=Q, q=q, R=R, D=D,
+                   lo=low, hi=up)
+
+
+@dataclass(frozen=True)
+class SparseStepResult:
+    """What one sparse reference step computed."""
+
+    linearization: Linearization
+    discretization: Discretization
+    qp: StageQP
+    solution: IpmResult
+    du: Array  # the increments used (zeros when the solver returned nothing usable)
+    status: str
+    iterations: int
+    u: Array
+    solve_seconds: float = field(compare=False)
+
+
+class SparseReferenceController:
+    """The numpy reference of the sparse formulation (SLMPC: one linearization per step), with
+    the interior-point method the generated C runs (:mod:`slmpcgen.backends.ipm`)."""
+
+    def __init__(self, spec: ModelSpec, model: NumericModel | None = None,
+                 settings: IpmSettings | None = None) -> None:
+        self.spec = spec
+        self.model = model if model is not None else NumericModel(build_symbolic(spec))
+        self.layout = make_layout(spec)
+        self.settings = settings if settings is not None else IpmSettings()
+        self.u_prev = np.zeros(spec.nu)
+        self.u_lower = np.asarray(self.layout.u_lower)
+        self.u_upper = np.asarray(self.layout.u_upper)
+
+    def reset(self, u_prev: Array) -> None:
+        """Set the previously applied input (an interior-point method keeps no warm start)."""
+        self.u_prev = np.array(u_prev, dtype=float)
+
+    def build_qp(self, x: Array, preview: Array) -> tuple[Linearization, Discretization,
+                                                          StageQP]:
+        lin = linearize(self.model, x, self.u_prev)
+        disc = discretize(lin, self.layout.sample_time)
+        return lin, disc, stage_qp(self.layout, lin, disc, x, self.u_prev, preview)
+
+    def step(self, x: Array, preview: Array) -> SparseStepResult:
+        x = np.asarray(x, dtype=float)
+        preview = np.asarray(preview, dtype=float)
+        check_step_inputs(self.layout, x, preview)
+        try:
+            lin, disc, qp = self.build_qp(x, preview)
+        except np.linalg.LinAlgError:
+            raise SimulationError("the mass matrix is singular at the measured state") from None
+        for name in ("A", "B", "b", "Q", "q", "R", "D"):
+            if not np.all(np.isfinite(getattr(qp, name))):
+                raise SimulationError(f"the QP array {name} is not finite at the measured state")
+        start = time.perf_counter()
+        result = solve_stage_qp(qp, self.settings)
+        elapsed = time.perf_counter() - start
+        usable = result.status in USABLE and np.all(np.isfinite(result.v))
+        du = result.v.reshape(-1) if usable else np.zeros(self.layout.n_du)
+        u = np.clip(self.u_prev + du[: self.layout.nu], self.u_lower, self.u_upper)
+        self.u_prev = u
+        return SparseStepResult(lin, disc, qp, result, du, result.status, result.iterations,
+                                u.copy(), elapsed)
