@@ -1,4 +1,5 @@
-"""Write the reference trajectories of the cart-pole and SEA-arm examples (numpy only).
+"""Write the reference trajectories of the cart-pole, double-pendulum and SEA-arm examples (numpy
+only).
 
     python examples/make_references.py
 
@@ -61,6 +62,17 @@ def cartpole() -> None:
           [t, p, np.zeros_like(t)])
 
 
+def double_pendulum() -> None:
+    """Cart position: 0 -> +0.5 m -> -0.5 m inside the +-1 m track, both links upright. do-mpc's
+    DIP example alternates its set point the same way (-0.8 m, then +0.8 m from t = 4 s, as a
+    jump); here each move is a smooth step, as in the other references."""
+    t = grid(10.0)
+    x = moves(t, 0.0, [(1.0, 1.5, 0.5), (5.0, 2.0, -0.5)])
+    zero = np.zeros_like(t)
+    write(HERE / "double_pendulum_reference.csv", ["t", "x_ref", "theta1_ref", "theta2_ref"],
+          [t, x, zero, zero])
+
+
 def sea_arm() -> None:
     """Joint-space point-to-point motions between four configurations [rad]."""
     t = grid(7.0)
@@ -72,4 +84,5 @@ def sea_arm() -> None:
 
 if __name__ == "__main__":
     cartpole()
+    double_pendulum()
     sea_arm()
