@@ -89,7 +89,8 @@ class Model:
 
     def reference_controller(self, mode: Mode | None = None) -> Controller:
         """The numpy reference controller of the formulation (``mpc.mode`` unless given)."""
-        return formulation_of(mode or self.spec.mpc.mode).reference(self.spec, self.numeric)
+        return formulation_of(mode or self.spec.mpc.mode, self.spec.mpc.formulation).reference(
+            self.spec, self.numeric)
 
     def simulate(self, reference: str | Path | None = None,
                  controller: Controller | None = None, duration: float | None = None,

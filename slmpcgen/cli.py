@@ -17,6 +17,7 @@ from typing import Any, TypeVar, cast
 import click
 
 from slmpcgen.backends.registry import BACKENDS
+from slmpcgen.backends.registry import backend as backend_of
 from slmpcgen.codegen.creal import PRECISIONS, Real
 from slmpcgen.codegen.emit import Generated, generate
 from slmpcgen.errors import SlmpcgenError, escaped, one_line
@@ -395,7 +396,8 @@ def simulate_command(model: str, reference_csv: str | None, duration: float | No
                     generated_c.set_parameters(values)
                 chosen = generated_c
             else:  # the numpy reference of the formulation
-                chosen = formulation_of(mode or spec.mpc.mode).reference(spec, numeric)
+                kind = backend_of(backend).serves if backend else spec.mpc.formulation
+                chosen = formulation_of(mode or spec.mpc.mode, kind).reference(spec, numeric)
             return spec, simulate(spec, numeric, chosen, reference, x0, u0,
                                   progress=_bar("simulating") if show else None, plant=plant)
 

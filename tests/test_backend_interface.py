@@ -117,7 +117,7 @@ def test_toy_backend_refuses_a_model_with_rows(toy: None, tmp_path: Path) -> Non
 
 def test_registered_names_only() -> None:
     """The toy is not in the table unless a test registers it."""
-    assert set(BACKENDS) == {"osqp", "active_set"}
+    assert set(BACKENDS) == {"osqp", "active_set", "ipm"}
 
 
 @pytest.mark.parametrize("backend", sorted(BACKENDS))

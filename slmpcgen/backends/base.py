@@ -25,7 +25,7 @@ from slmpcgen.codegen.creal import Real
 from slmpcgen.codegen.workspace import Member
 from slmpcgen.formulations.layout import QpLayout
 from slmpcgen.formulations.stages import CondensedQP
-from slmpcgen.model.spec import ModelSpec
+from slmpcgen.model.spec import FormulationKind, ModelSpec
 from slmpcgen.model.symbolic import SymbolicModel
 
 
@@ -58,6 +58,9 @@ class ConstraintAccess(Enum):
     CSC_AFTER_SOLVE = "csc_after_solve"
     #: The backend solves QPs without rows only (it refuses a model with any).
     NONE = "none"
+    #: The sparse formulation's rows: the stage data ``drow``, ``dlo``, ``dhi`` in the
+    #: workspace (one stage's rows, the same at every stage).
+    STAGEWISE = "stagewise"
 
 
 @dataclass(frozen=True)
@@ -135,6 +138,9 @@ class SolverBackend(ABC):
     exact_iterations: bool = False
     #: ``validate``: the float build may stop at its iteration limit where double solves.
     float_may_stop_early: bool = False
+    #: The kind of formulation whose QP it solves (``mpc.formulation``): ``condensed`` (the
+    #: dense QP in increments) or ``sparse`` (the stage-wise QP).
+    serves: FormulationKind = "condensed"
 
     @abstractmethod
     def members(self, prefix: str, layout: QpLayout) -> tuple[Member, ...]:

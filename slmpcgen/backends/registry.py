@@ -10,9 +10,18 @@ from __future__ import annotations
 from slmpcgen.backends.active_set import ACTIVE_SET
 from slmpcgen.backends.base import SolverBackend
 from slmpcgen.backends.osqp import OSQP
+from slmpcgen.backends.riccati_ipm import IPM
+from slmpcgen.model.spec import DEFAULT_BACKEND, FormulationKind
 
 #: Every backend by name, in the order ``--backend`` lists them.
-BACKENDS: dict[str, SolverBackend] = {b.name: b for b in (OSQP, ACTIVE_SET)}
+BACKENDS: dict[str, SolverBackend] = {b.name: b for b in (OSQP, ACTIVE_SET, IPM)}
+#: The backend of each kind of formulation when the model file names none.
+DEFAULT_BACKENDS: dict[FormulationKind, str] = {"condensed": DEFAULT_BACKEND, "sparse": IPM.name}
+
+
+def default_backend(kind: FormulationKind) -> str:
+    """The backend a model file with ``mpc.formulation: kind`` and no ``solver.backend`` gets."""
+    return DEFAULT_BACKENDS[kind]
 
 
 def backend(name: str) -> SolverBackend:

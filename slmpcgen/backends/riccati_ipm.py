@@ -20,7 +20,7 @@ from slmpcgen.backends.base import (
     ReferenceSolution,
     SolverBackend,
 )
-from slmpcgen.backends.ipm import T_START, TAU, IpmSettings, solve_stage_qp
+from slmpcgen.backends.ipm import MU_START, T_START, TAU, IpmSettings, solve_stage_qp
 from slmpcgen.codegen.creal import Real, literal
 from slmpcgen.codegen.workspace import Member, reals
 from slmpcgen.formulations.layout import QpLayout
@@ -116,7 +116,8 @@ class RiccatiIpmBackend(SolverBackend):
     def context(self, build: BackendBuild) -> Mapping[str, object]:
         real = build.real
         return {"tau": literal(TAU, real), "tol": literal(TOLERANCE[real], real),
-                "t_start": literal(T_START, real), "ipm_max_iter": MAX_ITER}
+                "t_start": literal(T_START, real), "mu_start": literal(MU_START, real),
+                "ipm_max_iter": MAX_ITER}
 
     def reference_solver(self, spec: ModelSpec, model: SymbolicModel,
                          layout: QpLayout) -> StageTwin:

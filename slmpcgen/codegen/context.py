@@ -103,6 +103,8 @@ class EmissionContext:
     # -- the formulation
     mode: str
     ltv: bool  # linearized along the plan (the formulation's capability)
+    sparse: bool  # the stage-wise QP (mpc.formulation: sparse)
+    stage_rows: int  # its rows per stage, NG + the bounded inputs (at least 1)
     # -- the backend, as the controller's own files speak of it
     backend: str
     backend_summary: str

@@ -57,6 +57,7 @@ from slmpcgen.errors import ModelFileError
 from slmpcgen.formulations.base import Formulation
 from slmpcgen.formulations.layout import QpLayout, make_layout
 from slmpcgen.formulations.registry import formulation as formulation_of
+from slmpcgen.formulations.registry import has_formulation
 from slmpcgen.model.numeric import NumericModel, initial_conditions
 from slmpcgen.model.spec import Backend, Mode, ModelSpec
 from slmpcgen.model.symbolic import SymbolicModel, build_symbolic
@@ -172,7 +173,8 @@ def workspace_members(spec: ModelSpec, layout: QpLayout, backend: SolverBackend,
     own, plan = backend.members(p, layout), formulation.members(p, layout)
     reals = [m for m in (*own, *plan) if m.ctype != "int"]
     ints = [m for m in (*plan, *own) if m.ctype == "int"]  # the formulation's flag first
-    return (*common_members(p, layout, formulation.blocks(layout.horizon)),
+    return (*common_members(p, layout, formulation.blocks(layout.horizon),
+                            condensed=formulation.kind == "condensed"),
             *runtime_members(p, layout, spec.codegen.runtime, len(spec.runtime_parameters)),
             *reals, *ints)
 
@@ -181,7 +183,8 @@ def workspace_bytes(spec: ModelSpec, layout: QpLayout, real: Real, backend: Back
                     mode: Mode = "slmpc") -> int:
     """sizeof the workspace struct: its arrays, two ints and the scratch union (the largest of
     the stage scratch groups and the backend's work)."""
-    chosen, formulation = backend_of(backend), formulation_of(mode)
+    chosen = backend_of(backend)
+    formulation = formulation_of(mode, chosen.serves)
     groups = scratch_groups(spec.name, layout) + formulation.scratch(spec.name, layout)
     scratch = [group_bytes(fields, real) for _, fields in groups]
     scratch.append(chosen.work_bytes(layout, real))
@@ -194,7 +197,7 @@ def emission_context(spec: ModelSpec, model: SymbolicModel, layout: QpLayout,
     """Everything the templates print, prepared."""
     p = spec.name
     chosen = backend_of(spec.solver.backend if backend is None else backend)
-    formulation = formulation_of(spec.mpc.mode if mode is None else mode)
+    formulation = formulation_of(spec.mpc.mode if mode is None else mode, chosen.serves)
     bounded = {inp: k for k, inp in enumerate(layout.bounded_inputs)}
     bounds = _bound_lists(spec, layout, real)
     try:
@@ -271,6 +274,8 @@ def emission_context(spec: ModelSpec, model: SymbolicModel, layout: QpLayout,
         scratch=scratch_groups(p, layout) + formulation.scratch(p, layout),
         opaque_fields=chosen.opaque_fields(p),
         mode=formulation.mode, ltv=formulation.along_plan,
+        sparse=formulation.kind == "sparse",
+        stage_rows=max(layout.ng + len(layout.bounded_inputs), 1),
         backend=chosen.name, backend_summary=chosen.summary,
         backend_instances=chosen.instances.format(p=p), status_comment=chosen.status_comment,
         iterations_comment=chosen.iterations_comment,
@@ -313,7 +318,12 @@ def generate(spec: ModelSpec, folder: Path, real: Real | None = None,
     start = time.perf_counter()
     chosen = backend_of(spec.solver.backend if backend is None else backend)
     real = spec.codegen.real if real is None else real
-    formulation = formulation_of(spec.mpc.mode if mode is None else mode)
+    chosen_mode = spec.mpc.mode if mode is None else mode
+    if not has_formulation(chosen_mode, chosen.serves):
+        raise ModelFileError(spec.file, "mpc.mode", f"backend {chosen.name} solves the "
+                             f"{chosen.serves} QP, which is not built for mode {chosen_mode!r} "
+                             "yet")
+    formulation = formulation_of(chosen_mode, chosen.serves)
     layout = make_layout(spec)
     if (refusal := chosen.refuse(spec, layout)) is not None:
         raise ModelFileError(spec.file, *refusal)

@@ -61,11 +61,23 @@ def runtime_members(prefix: str, layout: QpLayout, runtime: Sequence[str], n_par
     return reals(prefix, rows)
 
 
-def common_members(prefix: str, layout: QpLayout, blocks: int) -> tuple[Member, ...]:
+def common_members(prefix: str, layout: QpLayout, blocks: int,
+                   condensed: bool = True) -> tuple[Member, ...]:
     """The arrays every controller has; ``blocks`` output and constraint blocks (one per lag,
-    or one per step and increment: the formulation's)."""
+    or one per step and increment: the formulation's). The condensing's output (blocks, free
+    responses, ``q``, ``l``, ``u``) only when ``condensed`` (the sparse formulation's stage
+    data are its backend's)."""
     nx, nu, ny, ng, n = layout.nx, layout.nu, layout.ny, layout.ng, layout.horizon
     nz = nx + nu
+    condensing = [
+        ("ybl", blocks * ny * nu, "output blocks (see _condense.c)"),
+        ("yerr", n * ny, "free output errors y_free - r"),
+        ("gbl", blocks * ng * nu, "constraint blocks (see _condense.c)"),
+        ("gfree", n * ng, "free constraint functions"),
+        ("q", layout.n_var, "QP gradient"),
+        ("l", layout.n_con, "QP lower bounds"),
+        ("u", layout.n_con, "QP upper bounds"),
+    ] if condensed else []
     return reals(prefix, [
         ("u_prev", nu, "input applied last (the linearization input)"),
         ("xdot", nx, "F(x, u_prev)"),
@@ -82,13 +94,7 @@ def common_members(prefix: str, layout: QpLayout, blocks: int) -> tuple[Member, 
         ("A_d", nx * nx, "discrete dynamics"),
         ("B_d", nx * nu, "discrete input matrix"),
         ("K_d", nx, "discrete affine term"),
-        ("ybl", blocks * ny * nu, "output blocks (see _condense.c)"),
-        ("yerr", n * ny, "free output errors y_free - r"),
-        ("gbl", blocks * ng * nu, "constraint blocks (see _condense.c)"),
-        ("gfree", n * ng, "free constraint functions"),
-        ("q", layout.n_var, "QP gradient"),
-        ("l", layout.n_con, "QP lower bounds"),
-        ("u", layout.n_con, "QP upper bounds"),
+        *condensing,
         ("du", layout.n_var, "solution: input increments"),
     ])
 

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 from slmpcgen.codegen.workspace import Member, ints, reals
 from slmpcgen.formulations.layout import QpLayout
 from slmpcgen.model.numeric import NumericModel
-from slmpcgen.model.spec import Mode, ModelSpec
+from slmpcgen.model.spec import FormulationKind, Mode, ModelSpec
 
 if TYPE_CHECKING:  # a Protocol of the closed loop: tools depend on formulations, not back
     from slmpcgen.tools.simulate import Controller
@@ -38,10 +38,14 @@ class Formulation:
     along_plan: bool
     #: The numpy reference controller of this formulation.
     reference: Callable[[ModelSpec, NumericModel], Controller]
+    #: ``mpc.formulation``: the QP its backends solve (a backend's ``serves``).
+    kind: FormulationKind = "condensed"
 
     def blocks(self, horizon: int) -> int:
         """Output and constraint blocks in ``ybl`` and ``gbl``: one per lag (Toeplitz), or one
-        per step and earlier increment along a plan."""
+        per step and earlier increment along a plan (none in the sparse formulation)."""
+        if self.kind == "sparse":
+            return 0
         return horizon * (horizon + 1) // 2 if self.along_plan else horizon
 
     def block_of(self, i: int, l: int) -> int:
@@ -56,6 +60,8 @@ class Formulation:
         every interval's are kept, and this group is left unused)."""
         nx, nu, n = layout.nx, layout.nu, layout.horizon
         t = f"{prefix}_real"
+        if self.kind == "sparse":  # its stage data are the backend's members
+            return ()
         return (("condense", (Member(t, "gamma", n * nx * nu,
                                      "step responses Gamma_j, j = 0..N-1"),
                               Member(t, "xfree", n * nx, "free response x_{k+1..k+N}"))),)

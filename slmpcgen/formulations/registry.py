@@ -5,17 +5,35 @@ from __future__ import annotations
 from slmpcgen.formulations.base import Formulation
 from slmpcgen.formulations.condensed import ReferenceController
 from slmpcgen.formulations.condensed_ltv import LtvReferenceController
-from slmpcgen.model.spec import Mode
+from slmpcgen.formulations.sparse import SparseReferenceController
+from slmpcgen.model.spec import FormulationKind, Mode
 
-#: Every formulation, by ``mpc.mode``: the one place a new formulation is registered.
-FORMULATIONS: dict[Mode, Formulation] = {
-    "slmpc": Formulation("condensed", "slmpc", "condensed.c.j2", along_plan=False,
-                         reference=lambda spec, model: ReferenceController(spec, model=model)),
-    "ltv": Formulation("condensed_ltv", "ltv", "condensed_ltv.c.j2", along_plan=True,
-                       reference=lambda spec, model: LtvReferenceController(spec, model=model)),
-}
+#: Every formulation, by its name (the manifest's ``formulation``).
+FORMULATIONS: dict[str, Formulation] = {f.name: f for f in (
+    Formulation("condensed", "slmpc", "condensed.c.j2", along_plan=False,
+                reference=lambda spec, model: ReferenceController(spec, model=model)),
+    Formulation("condensed_ltv", "ltv", "condensed_ltv.c.j2", along_plan=True,
+                reference=lambda spec, model: LtvReferenceController(spec, model=model)),
+    Formulation("sparse", "slmpc", "sparse.c.j2", along_plan=False,
+                reference=lambda spec, model: SparseReferenceController(spec, model=model),
+                kind="sparse"),
+)}
 
 
-def formulation(mode: Mode) -> Formulation:
-    """The registered formulation of ``mode`` (a ``KeyError`` is our bug: the spec checked it)."""
-    return FORMULATIONS[mode]
+def formulation(mode: Mode, kind: FormulationKind = "condensed") -> Formulation:
+    """The registered formulation of ``mode`` and ``kind`` (a ``KeyError`` is our bug: the spec
+    checked the pair)."""
+    for chosen in FORMULATIONS.values():
+        if chosen.mode == mode and chosen.kind == kind:
+            return chosen
+    raise KeyError((mode, kind))
+
+
+def has_formulation(mode: Mode, kind: FormulationKind) -> bool:
+    """Whether a formulation of ``mode`` and ``kind`` is registered."""
+    return any(f.mode == mode and f.kind == kind for f in FORMULATIONS.values())
+
+
+def named(name: str) -> Formulation:
+    """The formulation a manifest names."""
+    return FORMULATIONS[name]

@@ -60,3 +60,26 @@ class CondensedQP:
     A: Array
     l: Array
     u: Array
+
+
+@dataclass(frozen=True)
+class StageQP:
+    """The sparse (stage-wise) QP of one control step, in the augmented state
+    ``z_i = [x_{k+i}; u_{k+i-1}]`` and the increments ``v_i = du_i``:
+
+    ``min sum_{i=0}^{N-1} 1/2 v_i'R_i v_i + sum_{i=1}^{N} (1/2 z_i'Q_i z_i + q_i'z_i)``
+    s.t. ``z_{i+1} = A_i z_i + B_i v_i + b_i`` (``z_0`` given) and ``lo_i <= D_i z_i <= hi_i``
+    for ``i = 1..N`` (``+-inf`` where a side is absent). Index 0 of ``Q``, ``q``, ``D``, ``lo``
+    and ``hi`` is unused (zeros), so stage ``i`` is index ``i`` everywhere.
+    """
+
+    z0: Array  # (nz,)
+    A: Array  # (N, nz, nz)
+    B: Array  # (N, nz, nv)
+    b: Array  # (N, nz)
+    Q: Array  # (N+1, nz, nz)
+    q: Array  # (N+1, nz)
+    R: Array  # (N, nv, nv)
+    D: Array  # (N+1, m, nz)
+    lo: Array  # (N+1, m)
+    hi: Array  # (N+1, m)

@@ -13,7 +13,7 @@ import keyword
 import math
 import re
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal, cast
 
@@ -68,10 +68,13 @@ TOP_KEYS = ("name", "description", "parameters", "states", "inputs", "definition
             "codegen", "simulation", "units", "display", "plant")
 REQUIRED_TOP = ("name", "states", "inputs", "dynamics", "outputs", "mpc")
 MPC_KEYS = ("sample_time", "horizon", "output_weights", "input_rate_weights")
-MPC_OPTIONAL_KEYS = ("mode", "terminal_weights", "input_weights")
+MPC_OPTIONAL_KEYS = ("mode", "formulation", "terminal_weights", "input_weights")
 #: How the horizon is linearized: once at the measured state (the paper's SLMPC) or at every
 #: interval along the shifted previous plan (slmpcgen/formulations/condensed_ltv.py).
 Mode = Literal["slmpc", "ltv"]
+#: ``mpc.formulation``: the dense QP in increments, or the stage-wise one.
+FormulationKind = Literal["condensed", "sparse"]
+FORMULATION_KINDS: tuple[FormulationKind, ...] = ("condensed", "sparse")
 MODES: tuple[Mode, ...] = ("slmpc", "ltv")
 #: What a constraint bounds: a state, a definition or an output.
 ConstraintKind = Literal["state", "definition", "output"]
@@ -144,6 +147,8 @@ class MpcSettings:
     terminal_weights: tuple[float, ...] | None = None
     #: On ``u_{k+i} - u_ref`` at ``i = 0..N-1`` (None: not written, and ``r`` holds outputs only).
     input_weights: tuple[float, ...] | None = None
+    #: The QP's formulation: condensed (states eliminated) or sparse (stage-wise).
+    formulation: FormulationKind = "condensed"
 
 
 @dataclass(frozen=True)
@@ -463,7 +468,15 @@ class _Validator:
                                        {n for n, _ in definitions}, (*outputs, *untracked))
         input_bounds = self.input_bounds(top.get("input_bounds"), inputs)
         mpc = self.mpc(top["mpc"], len(outputs), len(inputs), bool(untracked))
-        solver = self.solver(top.get("solver"))
+        solver = self.solver(top.get("solver"), mpc.formulation,
+                             self.formulation_written(top["mpc"]))
+        if not self.formulation_written(top["mpc"]):  # the backend's kind of QP
+            from slmpcgen.backends.registry import BACKENDS  # backends import this module
+
+            mpc = replace(mpc, formulation=BACKENDS[solver.backend].serves)
+            if mpc.formulation == "sparse" and mpc.mode != "slmpc":
+                raise self.fail("solver.backend", f"{solver.backend} solves the sparse QP, "
+                                f"which is not built for mode {mpc.mode!r} yet (only slmpc)")
         codegen = self.codegen(top.get("codegen"))
         simulation = self.simulation(top.get("simulation"), len(states), len(inputs),
                                      parameters)
@@ -542,8 +555,11 @@ class _Validator:
                             f"{' + soft slacks' if layout.n_soft else ''}, n_con = {m} rows), "
                             f"more than the bound {mib(LIMITS.qp_dense_bytes)}: shorten the "
                             "horizon or use fewer inputs or constraints")
+        from slmpcgen.formulations.registry import has_formulation  # imports this module
+
         workspace = max(workspace_bytes(spec, layout, "double", backend, mode)
-                        for backend in BACKENDS for mode in MODES)
+                        for backend in BACKENDS for mode in MODES
+                        if has_formulation(mode, BACKENDS[backend].serves))
         if workspace > LIMITS.workspace_bytes:
             raise self.fail("mpc.horizon", f"the generated workspace would need "
                             f"{mib(workspace)} of static RAM (in double, the largest over "
@@ -828,20 +844,41 @@ class _Validator:
             "tracked output" if untracked else "output", False)
         inputs = None if section.get("input_weights") is None else self.weights(
             section["input_weights"], "mpc.input_weights", nu, "input", False)
-        return MpcSettings(ts, horizon, q, r, mode, terminal, inputs)
+        formulation = section.get("formulation", "condensed")
+        if not isinstance(formulation, str) or formulation not in FORMULATION_KINDS:
+            raise self.fail("mpc.formulation", f"unknown formulation {formulation!r} (allowed: "
+                            f"{', '.join(FORMULATION_KINDS)})")
+        if formulation == "sparse" and mode != "slmpc":
+            raise self.fail("mpc.formulation", f"sparse is not built for mode {mode!r} yet "
+                            "(only slmpc): use formulation condensed, or mode slmpc")
+        return MpcSettings(ts, horizon, q, r, mode, terminal, inputs, formulation)
 
-    def solver(self, value: Any) -> SolverSettings:
+    @staticmethod
+    def formulation_written(value: Any) -> bool:
+        return isinstance(value, dict) and "formulation" in value
+
+    def solver(self, value: Any, formulation: FormulationKind = "condensed",
+               written: bool = False) -> SolverSettings:
+        """The solver section; without a backend, the default one of ``formulation``; a
+        backend of another kind of QP than a written ``mpc.formulation`` is refused."""
+        from slmpcgen.backends.registry import BACKENDS, default_backend  # they import us
+
+        default = default_backend(formulation)
         if value is None:
-            return SolverSettings()
+            return SolverSettings(backend=default)
         section = self.mapping(value, "solver")
         self.keys(section, "solver", SOLVER_KEYS)
-        defaults = SolverSettings()
-        from slmpcgen.backends.registry import BACKENDS  # backends import this module
+        defaults = SolverSettings(backend=default)
 
         backend = section.get("backend", defaults.backend)
         if not isinstance(backend, str) or backend not in BACKENDS:
             raise self.fail("solver.backend", f"unknown backend {backend!r} (allowed: "
                             f"{', '.join(BACKENDS)})")
+        serves = BACKENDS[backend].serves
+        if written and serves != formulation:
+            fits = ", ".join(b for b, v in BACKENDS.items() if v.serves == formulation)
+            raise self.fail("solver.backend", f"{backend} solves the {serves} QP, but "
+                            f"mpc.formulation is {formulation} (its backends: {fits})")
         return SolverSettings(
             backend=backend,
             max_iter=self.integer(section.get("max_iter", defaults.max_iter),

@@ -21,7 +21,7 @@ from slmpcgen.backends.registry import backend as backend_of
 from slmpcgen.codegen.creal import Real
 from slmpcgen.codegen.manifest import read_build
 from slmpcgen.errors import BuildError
-from slmpcgen.formulations.registry import formulation as formulation_of
+from slmpcgen.formulations.registry import named as named_formulation
 from slmpcgen.formulations.stages import CondensedQP, Discretization, Linearization
 from slmpcgen.limits import MAX_GENERATED_FILE_BYTES
 from slmpcgen.model.spec import Backend
@@ -103,7 +103,7 @@ class GeneratedController:
         self.bounded_index = [int(v) for v in getattr(lib, f"{prefix}_bounded_index")]
         self.n_soft = int(getattr(lib, f"{P}_NSOFT"))
         #: The formulation (its block numbering); mode "ltv": linearized along the plan.
-        self.formulation = formulation_of(built.mode)
+        self.formulation = named_formulation(built.formulation)
         self.ltv = self.formulation.along_plan
         self.soft_g = [int(v) for v in getattr(lib, f"{prefix}_soft_g")] if self.n_soft else []
 

@@ -98,7 +98,7 @@ def run_one(job: SweepJob, draw: RunDraw) -> RunRow:
     try:
         nominal = nominal_model(job)
         chosen: Controller = controller(job.payload) if job.payload is not None else \
-            formulation_of(job.mode).reference(spec, nominal)
+            formulation_of(job.mode, spec.mpc.formulation).reference(spec, nominal)
         built = time.perf_counter()
         plant = make_plant(spec, nominal, run_plant(job, draw))
         building = time.perf_counter() - built

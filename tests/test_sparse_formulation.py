@@ -1,0 +1,294 @@
+"""The sparse formulation and its interior-point backend ``ipm`` (issue 13).
+
+Independent references:
+* the stage-wise QP is the condensed QP: for random increments, the states rolled out through
+  its dynamics give objective values that differ from ``1/2 du'P du + q'du`` by one constant,
+  and row margins equal the condensed rows' (the quadratic identity, to rounding);
+* the interior-point twin against an exact solver of the condensed QP (the dual active-set
+  method of :mod:`slmpcgen.backends.qp_dense`, exact up to its conditioning) where that QP is
+  well conditioned: the same objective to 1e-9 relative;
+* the generated C against the numpy twin, operation for operation: the same increments to
+  rounding and the same iteration counts;
+* on the double inverted pendulum at N = 100, where the condensed Hessian's condition is ~1e35,
+  the generated C balances the pendulum through the reference's position steps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.optimize
+
+from slmpcgen.backends.ipm import IpmSettings, solve_stage_qp
+from slmpcgen.backends.qp_dense import QpStatus, solve_qp_dual
+from slmpcgen.backends.riccati_ipm import C_STATUS, ipm_settings
+from slmpcgen.codegen.emit import generate
+from slmpcgen.errors import ModelFileError
+from slmpcgen.formulations.condensed import ReferenceController, steady_preview
+from slmpcgen.formulations.layout import make_layout
+from slmpcgen.formulations.sparse import SparseReferenceController, stage_qp
+from slmpcgen.formulations.stages import CondensedQP, StageQP
+from slmpcgen.model.numeric import NumericModel
+from slmpcgen.model.spec import ModelSpec, load_spec
+from slmpcgen.native.loader import GeneratedController
+from slmpcgen.tools.simulate import initial_conditions, load_reference, simulate
+from tests.conftest import EXAMPLES, example
+
+WELL_CONDITIONED = ("vsa_reaction_wheel", "cartpole")
+
+
+def _with_cost_terms(spec: ModelSpec) -> ModelSpec:
+    """The spec with terminal and input weights (every cost term of the formulation)."""
+    return replace(spec, mpc=replace(
+        spec.mpc, terminal_weights=tuple(3.0 * w for w in spec.mpc.output_weights),
+        input_weights=tuple(0.1 for _ in range(spec.nu))))
+
+
+def _points(spec: ModelSpec, model: NumericModel, count: int, seed: int
+            ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Seeded states, previous inputs and previews around the initial condition."""
+    x0, u0 = initial_conditions(spec)
+    layout = make_layout(spec)
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(count):
+        x = x0 + 0.05 * rng.standard_normal(spec.nx)
+        u = u0 + 0.05 * rng.standard_normal(spec.nu)
+        lo = np.where(np.isfinite(layout.u_lower), layout.u_lower, -np.inf)
+        hi = np.where(np.isfinite(layout.u_upper), layout.u_upper, np.inf)
+        u = np.clip(u, lo, hi)
+        preview = steady_preview(layout, model, x0, u0) + 0.3 * rng.standard_normal(
+            (layout.horizon, layout.nr))
+        out.append((x, u, preview))
+    return out
+
+
+def _rollout(qp: StageQP, v: np.ndarray) -> np.ndarray:
+    n = qp.B.shape[0]
+    z = np.zeros((n + 1, qp.z0.size))
+    z[0] = qp.z0
+    for i in range(n):
+        z[i + 1] = qp.A[i] @ z[i] + qp.B[i] @ v[i] + qp.b[i]
+    return z
+
+
+def _stage_objective(qp: StageQP, v: np.ndarray) -> float:
+    z = _rollout(qp, v)
+    cost = sum(0.5 * v[i] @ qp.R[i] @ v[i] for i in range(v.shape[0]))
+    return float(cost + sum(0.5 * z[i] @ qp.Q[i] @ z[i] + qp.q[i] @ z[i]
+                            for i in range(1, z.shape[0])))
+
+
+@pytest.mark.parametrize("name", WELL_CONDITIONED)
+def test_stage_qp_is_the_condensed_qp(name: str) -> None:
+    spec, model = example(name)
+    spec = _with_cost_terms(spec)
+    layout = make_layout(spec)
+    condensed = ReferenceController(spec, model=model)
+    rng = np.random.default_rng(3)
+    for x, u, preview in _points(spec, model, 3, seed=11):
+        condensed.reset(u)
+        lin, disc, _pred, qp = condensed.build_qp(x, preview)
+        sparse = stage_qp(layout, lin, disc, x, u, preview)
+        offsets = []
+        for _ in range(4):
+            du = rng.standard_normal(layout.n_du)
+            v = du.reshape(layout.horizon, layout.nu)
+            dense = 0.5 * du @ qp.P @ du + qp.q @ du
+            offsets.append(_stage_objective(sparse, v) - dense)
+            # the rows: g rows (then input rows) of step i are stage i's rows, same margins
+            z = _rollout(sparse, v)
+            stage_values = np.einsum("imz,iz->im", sparse.D[1:], z[1:])
+            ng, nb = layout.ng, len(layout.bounded_inputs)
+            g_rows = (qp.A[: layout.n_g_rows] @ du).reshape(layout.horizon, ng)
+            u_rows = (qp.A[layout.n_g_rows:] @ du).reshape(layout.horizon, nb)
+            np.testing.assert_allclose(
+                stage_values[:, :ng] - sparse.lo[1:, :ng],
+                g_rows - qp.l[: layout.n_g_rows].reshape(layout.horizon, ng),
+                rtol=1e-9, atol=1e-9)
+            np.testing.assert_allclose(
+                stage_values[:, ng:] - sparse.lo[1:, ng:],
+                u_rows - qp.l[layout.n_g_rows:].reshape(layout.horizon, nb),
+                rtol=1e-9, atol=1e-9)
+        scale = max(1.0, abs(offsets[0]))
+        assert np.ptp(offsets) <= 1e-8 * scale, offsets
+
+
+@pytest.mark.parametrize("name", WELL_CONDITIONED)
+def test_ipm_twin_reaches_the_exact_optimum(name: str) -> None:
+    """Against the exact dual active-set solution of the condensed QP (condition ~1e5-1e6 on
+    these examples). The objective gap is at most what the stopping test allows: the duality
+    gap rows * mu <= rows * tol * scale (tol 1e-10, scale as the method computes it), and below
+    1e-6 relative; the rows hold to 1e-8. Increments are compared loosely (1e-2 of their size):
+    in a valley of curvature ~R (1e-3 on the cart-pole) a gap of 1e-6 moves them by up to
+    sqrt(2e-6 / 1e-3) ~ 0.05."""
+    spec, model = example(name)
+    spec = _with_cost_terms(spec)
+    layout = make_layout(spec)
+    condensed = ReferenceController(spec, model=model)
+    for x, u, preview in _points(spec, model, 4, seed=5):
+        condensed.reset(u)
+        lin, disc, _pred, qp = condensed.build_qp(x, preview)
+        exact = solve_qp_dual(qp.P, qp.q, qp.A, qp.l, qp.u)
+        assert exact.status == QpStatus.OK
+        sparse = stage_qp(layout, lin, disc, x, u, preview)
+        settings = IpmSettings()
+        ours = solve_stage_qp(sparse, settings)
+        assert ours.status == "solved"
+        du = ours.v.reshape(-1)
+
+        def objective(d: np.ndarray, qp: CondensedQP = qp) -> float:
+            return float(0.5 * d @ qp.P @ d + qp.q @ d)
+
+        finite = np.isfinite(sparse.lo[1:]), np.isfinite(sparse.hi[1:])
+        rows = int(finite[0].sum() + finite[1].sum())
+        scale = 1.0 + max(np.abs(sparse.q).max(), np.abs(sparse.lo[1:][finite[0]]).max(),
+                          np.abs(sparse.hi[1:][finite[1]]).max())
+        best = objective(exact.x)
+        gap = objective(du) - best
+        assert -1e-9 * abs(best) <= gap <= rows * settings.tol * scale + 1e-12 * abs(best), gap
+        assert gap <= 1e-6 * max(1.0, abs(best)), gap
+        values = qp.A @ du
+        assert np.all(values >= qp.l - 1e-8) and np.all(values <= qp.u + 1e-8)
+        np.testing.assert_allclose(du, exact.x, atol=1e-2 * max(1.0, np.abs(exact.x).max()))
+
+
+@pytest.fixture(scope="module")
+def pendulum(tmp_path_factory: pytest.TempPathFactory) -> GeneratedController:
+    spec, _ = example("double_pendulum")
+    folder = tmp_path_factory.mktemp("pendulum") / spec.name
+    generate(spec, folder, backend="ipm")
+    return GeneratedController(folder, folder.parent / "build")
+
+
+@pytest.mark.parametrize("name", ["double_pendulum", "vsa_reaction_wheel"])
+def test_generated_c_follows_the_twin(name: str, tmp_path: Path,
+                                      pendulum: GeneratedController) -> None:
+    """The double C against the numpy twin at seeded points: the same status and iterations,
+    the increments to 1e-9 of their size (the twin does the same operations; rounding differs
+    in the order of sums only)."""
+    spec, model = example(name)
+    if name == "double_pendulum":
+        c = pendulum
+    else:
+        folder = tmp_path / spec.name
+        generate(spec, folder, backend="ipm")
+        c = GeneratedController(folder, tmp_path / "build")
+    twin = SparseReferenceController(spec, model=model)
+    solved = 0
+    for x, u, preview in _points(spec, model, 4, seed=2):
+        c.reset(u)
+        twin.reset(u)
+        out = c.step(x, preview)
+        ref = twin.step(x, preview)
+        assert out.status == C_STATUS[ref.status]
+        assert int(c.ws.iterations) == ref.iterations
+        if ref.status == "solved":
+            solved += 1
+            du = c._ws("du", c.n_var)
+            np.testing.assert_allclose(du, ref.du, atol=1e-9 * max(1.0, np.abs(ref.du).max()))
+        np.testing.assert_allclose(out.u, ref.u, atol=1e-9 * max(1.0, np.abs(ref.u).max()))
+    assert solved >= 3
+
+
+def _max_violation(qp: StageQP) -> float:
+    """The least largest row violation over the QP's feasible dynamics (HiGHS: an LP in the
+    stages and one bound s on every row's violation): 0 when the QP is feasible."""
+    n, nz, nv = qp.B.shape
+    nvar = n * nv + n * nz + 1
+
+    def zi(i: int) -> int:
+        return n * nv + (i - 1) * nz
+
+    a_eq = np.zeros((n * nz, nvar))
+    b_eq = np.zeros(n * nz)
+    for i in range(n):
+        r = slice(i * nz, (i + 1) * nz)
+        a_eq[r, zi(i + 1):zi(i + 1) + nz] = np.eye(nz)
+        a_eq[r, i * nv:(i + 1) * nv] = -qp.B[i]
+        if i == 0:
+            b_eq[r] = qp.A[0] @ qp.z0 + qp.b[0]
+        else:
+            a_eq[r, zi(i):zi(i) + nz] = -qp.A[i]
+            b_eq[r] = qp.b[i]
+    rows, rhs = [], []
+    for i in range(1, n + 1):
+        for j in range(qp.D.shape[1]):
+            row = np.zeros(nvar)
+            row[zi(i):zi(i) + nz] = qp.D[i, j]
+            row[-1] = -1.0
+            if np.isfinite(qp.hi[i, j]):
+                rows.append(row)
+                rhs.append(qp.hi[i, j])
+            if np.isfinite(qp.lo[i, j]):
+                low = -row
+                low[-1] = -1.0
+                rows.append(low)
+                rhs.append(-qp.lo[i, j])
+    cost = np.zeros(nvar)
+    cost[-1] = 1.0
+    result = scipy.optimize.linprog(cost, A_ub=np.array(rows), b_ub=np.array(rhs), A_eq=a_eq,
+                                    b_eq=b_eq, bounds=[(None, None)] * (nvar - 1) + [(0, None)],
+                                    method="highs")
+    assert result.status == 0
+    return float(result.fun)
+
+
+def test_ipm_solves_exactly_the_feasible_qps() -> None:
+    """On the pendulum's seeded points (some infeasible: a link tilted 4 degrees against the
+    other with F within +-4 N), the twin solves a QP if and only if an LP finds it feasible;
+    on an infeasible one mu diverges and it says not_solved (the C holds its input)."""
+    spec, model = example("double_pendulum")
+    twin = SparseReferenceController(spec, model=model)
+    verdicts = []
+    for x, u, preview in _points(spec, model, 6, seed=2):
+        twin.reset(u)
+        _, _, qp = twin.build_qp(x, preview)
+        violation = _max_violation(qp)
+        status = solve_stage_qp(qp, ipm_settings("double")).status
+        verdicts.append((violation, status))
+        assert (status == "solved") == (violation <= 1e-9), verdicts
+    assert {s for _, s in verdicts} == {"solved", "not_solved"}, verdicts
+
+
+def test_pendulum_balances_through_the_position_steps(pendulum: GeneratedController) -> None:
+    """The generated C at N = 100 (condensed: condition ~1e35, every step fails) on the whole
+    reference: every step solved, the links within 20 degrees of upright, the cart's position
+    tracked."""
+    spec, model = example("double_pendulum")
+    reference = load_reference(EXAMPLES / "double_pendulum_reference.csv", spec, None)
+    x0, u0 = initial_conditions(spec)
+    result = simulate(spec, model, pendulum, reference, x0, u0)
+    assert result.metrics.failures == 0, result.statuses[:5]
+    angles = result.x[:, 1:3]
+    assert np.max(np.abs(angles)) < np.radians(20.0)
+    assert result.metrics.rmse[0] < 0.5
+
+
+@pytest.mark.parametrize(("text", "key"), [
+    ("  formulation: sparse\nsolver:\n  backend: active_set\n", "solver.backend"),
+    ("  formulation: sparse\n  mode: ltv\n", "mpc.formulation"),
+    ("  formulation: dense\n", "mpc.formulation"),
+])
+def test_inconsistent_formulation_is_refused(tmp_path: Path, text: str, key: str) -> None:
+    source = (EXAMPLES / "cartpole.yaml").read_text()
+    model = tmp_path / "cartpole.yaml"
+    model.write_text(source.replace("  input_rate_weights: [1.0e-3]\n",
+                                    "  input_rate_weights: [1.0e-3]\n" + text))
+    with pytest.raises(ModelFileError) as caught:
+        load_spec(model)
+    assert caught.value.key == key, str(caught.value)
+
+
+def test_backend_ipm_implies_the_sparse_formulation(tmp_path: Path) -> None:
+    source = (EXAMPLES / "cartpole.yaml").read_text()
+    model = tmp_path / "cartpole.yaml"
+    model.write_text(source + "\nsolver:\n  backend: ipm\n")
+    assert load_spec(model).mpc.formulation == "sparse"
+    model.write_text(source.replace("  input_rate_weights: [1.0e-3]\n",
+                                    "  input_rate_weights: [1.0e-3]\n  formulation: sparse\n"))
+    spec = load_spec(model)
+    assert (spec.mpc.formulation, spec.solver.backend) == ("sparse", "ipm")
