@@ -25,6 +25,7 @@ from pathlib import Path
 from slmpcgen.arrays import Array
 from slmpcgen.codegen.creal import PRECISIONS
 from slmpcgen.codegen.emit import Generated, generate
+from slmpcgen.formulations.choice import resolve
 from slmpcgen.formulations.registry import formulation as formulation_of
 from slmpcgen.model.numeric import NumericModel, initial_conditions
 from slmpcgen.model.plant import PlantSpec
@@ -89,8 +90,8 @@ class Model:
 
     def reference_controller(self, mode: Mode | None = None) -> Controller:
         """The numpy reference controller of the formulation (``mpc.mode`` unless given)."""
-        return formulation_of(mode or self.spec.mpc.mode, self.spec.mpc.formulation).reference(
-            self.spec, self.numeric)
+        kind = resolve(self.spec).mpc.formulation  # mpc.formulation: auto chosen
+        return formulation_of(mode or self.spec.mpc.mode, kind).reference(self.spec, self.numeric)
 
     def simulate(self, reference: str | Path | None = None,
                  controller: Controller | None = None, duration: float | None = None,

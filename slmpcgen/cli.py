@@ -16,16 +16,26 @@ from typing import Any, TypeVar, cast
 
 import click
 
-from slmpcgen.backends.registry import BACKENDS
+from slmpcgen.backends.registry import BACKENDS, default_backend
 from slmpcgen.backends.registry import backend as backend_of
 from slmpcgen.codegen.creal import PRECISIONS, Real
 from slmpcgen.codegen.emit import Generated, generate
 from slmpcgen.errors import SlmpcgenError, escaped, one_line
+from slmpcgen.formulations.choice import choose, resolve
 from slmpcgen.formulations.layout import make_layout
 from slmpcgen.formulations.registry import formulation as formulation_of
 from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.plant import MAX_SEED, initial_state, with_options
-from slmpcgen.model.spec import MODES, Backend, Mode, ModelSpec, Precision, load_spec
+from slmpcgen.model.spec import (
+    FORMULATION_KINDS,
+    MODES,
+    Backend,
+    FormulationKind,
+    Mode,
+    ModelSpec,
+    Precision,
+    load_spec,
+)
 from slmpcgen.model.symbolic import SymbolicModel, build_symbolic, initial_state_warnings
 from slmpcgen.native.crossbuild import cross_build, tool
 from slmpcgen.native.loader import GeneratedController
@@ -141,6 +151,33 @@ def _reference_options(action: Callable[..., T]) -> Callable[..., T]:
                         "for bench: the model's sibling <name>_reference.csv).")(action)
 
 
+def _formulation_option(action: Callable[..., T]) -> Callable[..., T]:
+    return click.option(
+        "--formulation", type=click.Choice(list(FORMULATION_KINDS)), default=None,
+        help="condensed: the dense QP in input increments; sparse: the stage-wise QP, solved "
+        "by the ipm backend (default: the model file's mpc.formulation, else auto: sparse when "
+        "the condensed Hessian's condition at the initial state exceeds 1e10).")(action)
+
+
+def _formulation_backend(model: str, backend: Backend | None,
+                         formulation: FormulationKind | None) -> Backend | None:
+    """``--formulation`` as the backend it implies: sparse is the ipm backend's QP; condensed
+    keeps the model file's backend when it solves the condensed QP, else the default one.
+    With ``--backend`` too, the two must agree."""
+    if formulation is None:
+        return backend
+    if backend is not None:
+        serves = BACKENDS[backend].serves
+        if serves != formulation:
+            raise click.UsageError(f"--backend {backend} solves the {serves} QP, not the "
+                                   f"{formulation} one")
+        return backend
+    if formulation == "sparse":
+        return default_backend("sparse")
+    written = load_spec(model).solver.backend
+    return written if BACKENDS[written].serves == "condensed" else default_backend("condensed")
+
+
 def _mode_option(action: Callable[..., T]) -> Callable[..., T]:
     return click.option(
         "--mode", type=click.Choice(list(MODES)), default=None,
@@ -215,14 +252,16 @@ def check(model: str) -> None:
         numeric = NumericModel(symbolic)
         # the QP at the initial state, unless a warning already says it cannot be built there
         cond = float("inf") if warnings else initial_condition_number(spec, numeric)
-        if not warnings:
+        choice = choose(spec, spec.codegen.real)
+        if not warnings and choice.kind == "condensed":
             found = conditioning_warning(spec, numeric, spec.codegen.real, cond)
             warnings += (found,) if found else ()
         text = summary(spec, symbolic)
         if cond < float("inf"):
             text += (f"\n  cond(P)     {cond:.2g}  condensed Hessian at the initial state "
-                     f"(check warns above {DOUBLE_CONDITION_LIMIT:.0e} in double, "
+                     f"(a condensed build warns above {DOUBLE_CONDITION_LIMIT:.0e} in double, "
                      f"{FLOAT_CONDITION_LIMIT:.0e} in float32)")
+        text += f"\n  formulation {choice.describe()}"
         return text, warnings
 
     text, warnings = _run(work)
@@ -280,10 +319,12 @@ def summary(spec: ModelSpec, symbolic: SymbolicModel | None = None) -> str:
 @click.option("--backend", type=click.Choice(list(BACKENDS)), default=None,
               help="QP solver of the generated controller (default: the model file's "
               "solver.backend).")
+@_formulation_option
 @_precision_option
 @_mode_option
 def build(model: str, output: str | None, backend: Backend | None,
-          precision: str | None, mode: Mode | None) -> None:
+          formulation: FormulationKind | None, precision: str | None,
+          mode: Mode | None) -> None:
     """Generate the dependency-free C controller of MODEL.yaml.
 
     The output folder must not exist, be empty or hold an earlier build (its manifest
@@ -292,10 +333,13 @@ def build(model: str, output: str | None, backend: Backend | None,
 
     def work() -> tuple[ModelSpec, Generated, str | None]:
         spec = load_spec(model)
+        backend_ = _formulation_backend(model, backend, formulation)
         folder = Path(output) if output is not None else Path("generated") / spec.name
         real = _real(precision) or spec.codegen.real
-        result = generate(spec, folder, real=real, backend=backend, mode=mode)
-        advice = conditioning_warning(spec, NumericModel(build_symbolic(spec)), real)
+        result = generate(spec, folder, real=real, backend=backend_, mode=mode)
+        kind = backend_of(backend_).serves if backend_ else resolve(spec, real).mpc.formulation
+        advice = None if kind == "sparse" else conditioning_warning(
+            spec, NumericModel(build_symbolic(spec)), real)
         return spec, result, advice
 
     spec, result, advice = _run(work)
@@ -339,6 +383,7 @@ def build(model: str, output: str | None, backend: Backend | None,
               "temporary folder and loaded with cffi).")
 @click.option("--backend", type=click.Choice(list(BACKENDS)), default=None,
               help="With --controller c: the generated QP solver (default: the model file's).")
+@_formulation_option
 @click.option("--param", "params", multiple=True, metavar="NAME=VALUE",
               help="A runtime parameter's value (parameters: {value: .., runtime: true}) for "
               "the controller and the plant; repeat for several.")
@@ -353,7 +398,8 @@ def build(model: str, output: str | None, backend: Backend | None,
 @_allow_failures_option
 def simulate_command(model: str, reference_csv: str | None, duration: float | None,
                      hold_last: bool, csv_out: str | None, figure_out: str | None,
-                     controller: str, backend: Backend | None, params: tuple[str, ...],
+                     controller: str, backend: Backend | None,
+                     formulation: FormulationKind | None, params: tuple[str, ...],
                      precision: str | None, mode: Mode | None, mismatch: tuple[str, ...],
                      noise: tuple[str, ...], delay: int | None, seed: int | None,
                      initial: tuple[str, ...], allow_failures: bool) -> None:
@@ -386,17 +432,19 @@ def simulate_command(model: str, reference_csv: str | None, duration: float | No
                                noise, delay, seed)
         plant = make_plant(spec, numeric, effects)
         show = len(reference.t) > 200 and _progress_wanted()
+        backend_ = _formulation_backend(model, backend, formulation)
         with tempfile.TemporaryDirectory(prefix="slmpcgen-") as tmp:
             chosen: Controller
             if controller == "c":
                 folder = Path(tmp) / spec.name
-                generate(spec, folder, real=_real(precision), backend=backend, mode=mode)
+                generate(spec, folder, real=_real(precision), backend=backend_, mode=mode)
                 generated_c = GeneratedController(folder, Path(tmp) / "build")
                 if params:  # kept through the closed loop's reset
                     generated_c.set_parameters(values)
                 chosen = generated_c
             else:  # the numpy reference of the formulation
-                kind = backend_of(backend).serves if backend else spec.mpc.formulation
+                kind = backend_of(backend_).serves if backend_ else \
+                    resolve(spec, _real(precision)).mpc.formulation
                 chosen = formulation_of(mode or spec.mpc.mode, kind).reference(spec, numeric)
             return spec, simulate(spec, numeric, chosen, reference, x0, u0,
                                   progress=_bar("simulating") if show else None, plant=plant)
@@ -494,10 +542,12 @@ def metrics_table(spec: ModelSpec, result: SimulationResult,
               help="Benchmark this generated folder (default: generate into a temporary one).")
 @click.option("--backend", type=click.Choice(list(BACKENDS)), default=None,
               help="QP solver to generate and time (default: the model file's).")
+@_formulation_option
 @_precision_option
 @_mode_option
 def bench_command(model: str, reference_csv: str | None, steps: int | None, repeat: int,
-                  generated: str | None, backend: Backend | None, precision: str | None,
+                  generated: str | None, backend: Backend | None,
+                  formulation: FormulationKind | None, precision: str | None,
                   mode: Mode | None) -> None:
     """Time one control step of the generated C, stage by stage, against the reference.
 
@@ -507,9 +557,11 @@ def bench_command(model: str, reference_csv: str | None, steps: int | None, repe
     from slmpcgen.tools import bench
 
     show = _progress_wanted()
-    result = _run(lambda: bench.run_bench(model, reference_csv, steps, repeat, generated,
-                                          progress=_bar("recording") if show else None,
-                                          backend=backend, real=_real(precision), mode=mode))
+    result = _run(lambda: bench.run_bench(
+        model, reference_csv, steps, repeat, generated,
+        progress=_bar("recording") if show else None,
+        backend=_formulation_backend(model, backend, formulation), real=_real(precision),
+        mode=mode))
     click.echo(bench.format_table(result))
     if bench.failures(result):
         sys.exit(EXIT_FAILED)

@@ -25,6 +25,12 @@ from slmpcgen.tools.simulate import initial_conditions
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = ROOT / "examples"
 EXAMPLE_MODELS = sorted(p.stem for p in EXAMPLES.glob("*.yaml"))
+#: The examples whose QP is the condensed one (mpc.formulation auto chooses it): the tests of
+#: the condensed stages run on these. The double pendulum at N = 100 is the sparse
+#: formulation's example: its condensed Hessian has the condition 2.3e35, its predictions
+#: overflow their digits, and tests/test_sparse_formulation.py covers it.
+SPARSE_EXAMPLES = ("double_pendulum",)
+CONDENSED_EXAMPLES = [name for name in EXAMPLE_MODELS if name not in SPARSE_EXAMPLES]
 
 
 #: Under CI (``CI`` set, as ``.ci/run`` sets it) every test must run: ``.ci/run`` installs every
@@ -211,6 +217,6 @@ def shifted_csv(text: str, ulps: int = 1, row: int | None = None, by: float = 0.
     return "\n".join(out) + "\n"
 
 
-@pytest.fixture(params=EXAMPLE_MODELS)
+@pytest.fixture(params=CONDENSED_EXAMPLES)
 def example_name(request: pytest.FixtureRequest) -> str:
     return str(request.param)

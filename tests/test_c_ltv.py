@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from conftest import EXAMPLE_MODELS, EXAMPLES, example, random_points, reference_closed_loop
+from conftest import CONDENSED_EXAMPLES, EXAMPLES, example, random_points, reference_closed_loop
 
 from slmpcgen.cli import main
 from slmpcgen.codegen.emit import generate
@@ -56,7 +56,7 @@ def _q_terms(layout: object, pred: object, preview: np.ndarray) -> tuple[np.ndar
             dense.Sy.T @ (weights * np.asarray(preview).reshape(-1)))
 
 
-@pytest.fixture(scope="module", params=EXAMPLE_MODELS)
+@pytest.fixture(scope="module", params=CONDENSED_EXAMPLES)
 def built(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
           ) -> tuple[str, GeneratedController]:
     name = str(request.param)

@@ -135,17 +135,28 @@ def test_the_upright_poles_are_those_of_the_issue() -> None:
     assert np.abs(real[2:4]).max() < 1e-6
 
 
-def test_check_warns_that_the_condensed_hessian_is_ill_conditioned() -> None:
+def test_check_chooses_sparse_and_a_forced_condensed_build_warns(tmp_path: Path) -> None:
+    """``auto`` (no mpc.formulation written) picks the sparse formulation from the condensed
+    Hessian's condition at the initial state, without a warning; the model forced condensed
+    gets the one-line warning instead."""
     result = CliRunner().invoke(main, ["check", str(MODEL)])
     assert result.exit_code == 0, result.output
     assert "mass matrix 3x3" in result.stdout
     assert "100 variables, 200 constraint rows" in result.stdout
     printed = float(re.search(r"cond\(P\)\s+(\S+)", result.stdout).group(1))  # type: ignore[union-attr]
     assert printed > 1e30  # measured 2.3e35: e^(2 * 10.6 * 4 s) and more
+    assert "formulation sparse (auto: cond(P) of the condensed QP" in result.stdout
+    assert "warning:" not in result.stderr, result.stderr
+    forced = tmp_path / MODEL.name
+    forced.write_text(MODEL.read_text(encoding="utf-8").replace(
+        "  horizon: 100", "  formulation: condensed\n  horizon: 100", 1), encoding="utf-8")
+    result = CliRunner().invoke(main, ["check", str(forced)])
+    assert result.exit_code == 0, result.output
     warnings = [line for line in result.stderr.splitlines() if line.startswith("warning:")]
     assert len(warnings) == 1, result.stderr
-    assert f"{MODEL}: mpc.horizon: the condensed QP's Hessian has the condition number" \
+    assert f"{forced}: mpc.horizon: the condensed QP's Hessian has the condition number" \
         in warnings[0]
+    assert "formulation condensed (mpc.formulation or solver.backend" in result.stdout
 
 
 def test_the_reference_is_what_make_references_writes(tmp_path: Path,

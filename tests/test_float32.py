@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 from conftest import (
-    EXAMPLE_MODELS,
+    CONDENSED_EXAMPLES,
     EXAMPLES,
     reference_closed_loop,
     vsa_closed_loop_against_reference,
@@ -97,7 +97,7 @@ def test_workspace_size_is_reported_and_halved(tmp_path: Path) -> None:
     assert 0.49 < sizes["float"] / sizes["double"] < 0.52, sizes
 
 
-@pytest.mark.parametrize("name", EXAMPLE_MODELS)
+@pytest.mark.parametrize("name", CONDENSED_EXAMPLES)
 def test_float_stages_match_the_reference(tmp_path: Path, name: str) -> None:
     spec = load_spec(EXAMPLES / f"{name}.yaml")
     folder = generate(spec, tmp_path / spec.name, real="float").folder

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.signal
-from conftest import EXAMPLE_MODELS, EXAMPLES, example, random_points, reference_closed_loop
+from conftest import CONDENSED_EXAMPLES, EXAMPLES, example, random_points, reference_closed_loop
 from scipy.integrate import solve_ivp
 from test_examples_closed_loop import CASES
 
@@ -73,7 +73,7 @@ input_bounds: {tau: [-2, 2]}
 mpc: {sample_time: 0.05, horizon: 8, output_weights: [10], input_rate_weights: [0.1]}
 simulation: {initial_state: [0.3, 0], initial_input: [0]}
 """
-MODEL_NAMES = [*EXAMPLE_MODELS, "nonlinear_rows"]
+MODEL_NAMES = [*CONDENSED_EXAMPLES, "nonlinear_rows"]
 Case = tuple[str, ModelSpec, NumericModel]
 
 

@@ -55,6 +55,7 @@ from slmpcgen.codegen.workspace import (
 )
 from slmpcgen.errors import ModelFileError
 from slmpcgen.formulations.base import Formulation
+from slmpcgen.formulations.choice import resolve
 from slmpcgen.formulations.layout import QpLayout, make_layout
 from slmpcgen.formulations.registry import formulation as formulation_of
 from slmpcgen.formulations.registry import has_formulation
@@ -316,8 +317,10 @@ def generate(spec: ModelSpec, folder: Path, real: Real | None = None,
     ``mpc.mode``.
     """
     start = time.perf_counter()
-    chosen = backend_of(spec.solver.backend if backend is None else backend)
     real = spec.codegen.real if real is None else real
+    if backend is None:  # mpc.formulation: auto is chosen here
+        spec = resolve(spec, real)
+    chosen = backend_of(spec.solver.backend if backend is None else backend)
     chosen_mode = spec.mpc.mode if mode is None else mode
     if not has_formulation(chosen_mode, chosen.serves):
         raise ModelFileError(spec.file, "mpc.mode", f"backend {chosen.name} solves the "

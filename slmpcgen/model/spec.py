@@ -149,6 +149,10 @@ class MpcSettings:
     input_weights: tuple[float, ...] | None = None
     #: The QP's formulation: condensed (states eliminated) or sparse (stage-wise).
     formulation: FormulationKind = "condensed"
+    #: ``mpc.formulation: auto`` (the default) with no ``solver.backend``: the formulation is
+    #: chosen when the controller is built (slmpcgen/formulations/choice.py), ``formulation``
+    #: and the backend are the condensed defaults until then.
+    auto_formulation: bool = False
 
 
 @dataclass(frozen=True)
@@ -468,12 +472,13 @@ class _Validator:
                                        {n for n, _ in definitions}, (*outputs, *untracked))
         input_bounds = self.input_bounds(top.get("input_bounds"), inputs)
         mpc = self.mpc(top["mpc"], len(outputs), len(inputs), bool(untracked))
-        solver = self.solver(top.get("solver"), mpc.formulation,
-                             self.formulation_written(top["mpc"]))
-        if not self.formulation_written(top["mpc"]):  # the backend's kind of QP
+        solver = self.solver(top.get("solver"), mpc.formulation, not mpc.auto_formulation)
+        backend_written = isinstance(top.get("solver"), dict) and "backend" in top["solver"]
+        if mpc.auto_formulation and backend_written:  # the backend's kind of QP decides
             from slmpcgen.backends.registry import BACKENDS  # backends import this module
 
-            mpc = replace(mpc, formulation=BACKENDS[solver.backend].serves)
+            mpc = replace(mpc, formulation=BACKENDS[solver.backend].serves,
+                          auto_formulation=False)
             if mpc.formulation == "sparse" and mpc.mode != "slmpc":
                 raise self.fail("solver.backend", f"{solver.backend} solves the sparse QP, "
                                 f"which is not built for mode {mpc.mode!r} yet (only slmpc)")
@@ -844,18 +849,18 @@ class _Validator:
             "tracked output" if untracked else "output", False)
         inputs = None if section.get("input_weights") is None else self.weights(
             section["input_weights"], "mpc.input_weights", nu, "input", False)
-        formulation = section.get("formulation", "condensed")
-        if not isinstance(formulation, str) or formulation not in FORMULATION_KINDS:
+        formulation = section.get("formulation", "auto")
+        if not isinstance(formulation, str) or formulation not in ("auto", *FORMULATION_KINDS):
             raise self.fail("mpc.formulation", f"unknown formulation {formulation!r} (allowed: "
-                            f"{', '.join(FORMULATION_KINDS)})")
+                            f"auto, {', '.join(FORMULATION_KINDS)})")
         if formulation == "sparse" and mode != "slmpc":
             raise self.fail("mpc.formulation", f"sparse is not built for mode {mode!r} yet "
                             "(only slmpc): use formulation condensed, or mode slmpc")
-        return MpcSettings(ts, horizon, q, r, mode, terminal, inputs, formulation)
-
-    @staticmethod
-    def formulation_written(value: Any) -> bool:
-        return isinstance(value, dict) and "formulation" in value
+        if formulation == "auto":  # chosen at build time, unless a backend decides it
+            return MpcSettings(ts, horizon, q, r, mode, terminal, inputs, "condensed",
+                               auto_formulation=True)
+        return MpcSettings(ts, horizon, q, r, mode, terminal, inputs,
+                           cast(FormulationKind, formulation))
 
     def solver(self, value: Any, formulation: FormulationKind = "condensed",
                written: bool = False) -> SolverSettings:

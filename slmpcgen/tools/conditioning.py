@@ -11,37 +11,16 @@ first 200 steps. :data:`FLOAT_CONDITION_LIMIT` (1e7, 0.6 / u) lies between the t
 
 from __future__ import annotations
 
-import numpy as np
-
-from slmpcgen.formulations.condensed import ReferenceController, steady_preview
-from slmpcgen.model.numeric import NumericModel, initial_conditions
+from slmpcgen.formulations.choice import (
+    DOUBLE_CONDITION_LIMIT,
+    FLOAT_CONDITION_LIMIT,
+    initial_condition_number,
+)
+from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.spec import ModelSpec
 
-#: ``cond(P)`` at the initial state above which ``check`` and ``build`` warn about float32.
-FLOAT_CONDITION_LIMIT = 1e7
-#: ... and about double: 1e10 leaves the double Cholesky 6 digits (u = 1.1e-16), the margin
-#: issue 13 measured to be lost on unstable plants over long horizons (an inverted pendulum
-#: pair at N = 40: 3e12; at N = 100: eigenvalues from -9e17 to 8e33, err_solver at every step).
-DOUBLE_CONDITION_LIMIT = 1e10
-
-
-def initial_condition_number(spec: ModelSpec, model: NumericModel) -> float:
-    """``cond_2(P)`` of the condensed QP the reference builds at the simulation's initial state
-    and input, with the references at the outputs there (the first QP of a closed loop);
-    ``inf`` when it cannot be built there (a warning of its own says why)."""
-    x0, u0 = initial_conditions(spec)
-    controller = ReferenceController(spec, model=model)
-    controller.reset(u0)
-    try:
-        preview = steady_preview(controller.layout, model, x0, u0)
-        with np.errstate(all="ignore"):  # a model undefined there gives inf, silently
-            *_, qp = controller.build_qp(x0, preview)
-        p = np.asarray(qp.P, dtype=float)
-        if not np.all(np.isfinite(p)):
-            return float("inf")
-        return float(np.linalg.cond(p))
-    except (np.linalg.LinAlgError, ValueError, FloatingPointError):
-        return float("inf")
+__all__ = ["DOUBLE_CONDITION_LIMIT", "FLOAT_CONDITION_LIMIT", "conditioning_warning",
+           "float32_warning", "initial_condition_number"]
 
 
 def conditioning_warning(spec: ModelSpec, model: NumericModel, real: str,

@@ -4,7 +4,20 @@ where, the per-stage times, the iterations, the statuses and the input check), e
 
 from __future__ import annotations
 
+from slmpcgen.backends.registry import backend as backend_of
 from slmpcgen.tools.bench.statistics import INPUT_TOLERANCE, BenchResult, failures
+
+
+def sparse(result: BenchResult) -> bool:
+    """The bench built the sparse formulation (its reference is the interior-point twin)."""
+    return backend_of(result.backend).serves == "sparse"
+
+
+def reference_class(result: BenchResult) -> str:
+    """The reference controller the bench timed."""
+    if sparse(result):
+        return "SparseReferenceController"
+    return "LtvReferenceController" if result.mode == "ltv" else "ReferenceController"
 
 
 def format_table(result: BenchResult) -> str:
@@ -36,8 +49,7 @@ def format_table(result: BenchResult) -> str:
         f"{m.date}",
         f"C: {m.compiler}; {m.compiler_command} {m.flags} (OSQP files: + their silencers); "
         f"clock_gettime(CLOCK_MONOTONIC), resolution {result.replay.clock_resolution_ns} ns",
-        f"reference: {m.python}; time.perf_counter around "
-        f"{'LtvReferenceController' if result.mode == 'ltv' else 'ReferenceController'}.step",
+        f"reference: {m.python}; time.perf_counter around {reference_class(result)}.step",
         "C stages: one replay timing each stage; C step: a separate replay timing the whole "
         "step",
         "",
@@ -56,7 +68,8 @@ def format_table(result: BenchResult) -> str:
         f"{'solver iterations':<22}{'median':>10}{'p99':>10}{'max':>10}",
     ]
     for label, its in ((f"C ({result.backend})", result.c_iterations),
-                       ("reference (osqp)", result.reference_iterations)):
+                       (f"reference ({'ipm' if sparse(result) else 'osqp'})",
+                        result.reference_iterations)):
         lines.append(f"{label:<22}{its.median:>10g}{its.p99:>10.1f}{its.max:>10g}")
     lines += [
         "",
@@ -65,6 +78,8 @@ def format_table(result: BenchResult) -> str:
         f"C inputs vs reference inputs: max |u_C - u_ref| / max(1, |u_ref|) = "
         f"{result.max_input_deviation:.2g} (tolerance {INPUT_TOLERANCE:g}: "
         f"{'pass' if result.max_input_deviation <= INPUT_TOLERANCE else 'FAIL'})",
+        "  (the C's numpy twin: the same method, so values beyond rounding are a fault)"
+        if sparse(result) else
         "  (a gross check: the reference is OSQP stopped at eps 1e-5, so values up to ~0.3 "
         "are its own error; slmpcgen validate checks the C solver to 1e-6)",
     ]

@@ -21,9 +21,10 @@ from slmpcgen.arrays import Array
 from slmpcgen.formulations.condensed import ReferenceController, StepResult
 from slmpcgen.formulations.condensed_ltv import LtvReferenceController, LtvStepResult
 from slmpcgen.formulations.registry import formulation as formulation_of
+from slmpcgen.formulations.sparse import SparseReferenceController, SparseStepResult
 from slmpcgen.formulations.stages import CondensedQP
 from slmpcgen.model.numeric import NumericModel
-from slmpcgen.model.spec import Mode, ModelSpec
+from slmpcgen.model.spec import FormulationKind, Mode, ModelSpec
 from slmpcgen.tools.bench.errors import BenchError
 from slmpcgen.tools.simulate import Reference, initial_conditions, simulate
 from slmpcgen.tools.simulate import find_reference as find_reference  # re-exported
@@ -106,18 +107,18 @@ def truncate(reference: Reference, steps: int | None) -> Reference:
 class _Recorder:
     """A reference controller that records what every step received and took."""
 
-    def __init__(self, inner: ReferenceController | LtvReferenceController) -> None:
+    def __init__(self, inner: AnyReferenceController) -> None:
         self.inner = inner
         self.x: list[Array] = []
         self.preview: list[Array] = []
         self.u_prev: list[Array] = []
         self.seconds: list[float] = []
-        self.results: list[StepResult | LtvStepResult] = []
+        self.results: list[StepResult | LtvStepResult | SparseStepResult] = []
 
     def reset(self, u_prev: Array) -> None:
         self.inner.reset(u_prev)
 
-    def step(self, x: Array, preview: Array) -> StepResult | LtvStepResult:
+    def step(self, x: Array, preview: Array) -> StepResult | LtvStepResult | SparseStepResult:
         self.x.append(np.array(x, dtype=float))
         self.preview.append(np.array(preview, dtype=float))
         self.u_prev.append(self.inner.u_prev.copy())
@@ -135,19 +136,22 @@ def closed_loop_qps(spec: ModelSpec, model: NumericModel,
     x0, u0 = initial_conditions(spec)
     recorder = _Recorder(ReferenceController(spec, model=model))
     simulate(spec, model, recorder, reference, x0, u0)
-    return tuple(r.qp for r in recorder.results)
+    return tuple(r.qp for r in recorder.results if isinstance(r.qp, CondensedQP))
 
 
-def reference_controller(spec: ModelSpec, model: NumericModel,
-                         mode: Mode = "slmpc") -> ReferenceController | LtvReferenceController:
-    """The numpy reference of the generated controller's formulation (the recording reads
-    its steps' QPs, which both formulations' references give)."""
-    return cast(ReferenceController | LtvReferenceController,
-                formulation_of(mode).reference(spec, model))
+#: The numpy reference controllers a recording runs (one per formulation).
+AnyReferenceController = ReferenceController | LtvReferenceController | SparseReferenceController
+
+
+def reference_controller(spec: ModelSpec, model: NumericModel, mode: Mode = "slmpc",
+                         kind: FormulationKind = "condensed") -> AnyReferenceController:
+    """The numpy reference of the generated controller's formulation."""
+    return cast(AnyReferenceController, formulation_of(mode, kind).reference(spec, model))
 
 
 def record(spec: ModelSpec, model: NumericModel, reference: Reference, repeat: int = 1,
-           progress: Progress | None = None, mode: Mode = "slmpc") -> Recording:
+           progress: Progress | None = None, mode: Mode = "slmpc",
+           kind: FormulationKind = "condensed") -> Recording:
     """Run the reference closed loop on ``reference`` and record every step, then replay the
     recorded steps ``repeat - 1`` times through a fresh reference controller for more timings.
 
@@ -167,7 +171,7 @@ def record(spec: ModelSpec, model: NumericModel, reference: Reference, repeat: i
     Recording
     """
     x0, u0 = initial_conditions(spec)
-    recorder = _Recorder(reference_controller(spec, model, mode))
+    recorder = _Recorder(reference_controller(spec, model, mode, kind))
     simulate(spec, model, recorder, reference, x0, u0, progress=progress)
     recording = Recording(
         u_init=np.array(u0, dtype=float), x=np.array(recorder.x),
@@ -176,12 +180,12 @@ def record(spec: ModelSpec, model: NumericModel, reference: Reference, repeat: i
         iterations=np.array([r.iterations for r in recorder.results]),
         statuses=tuple(r.status for r in recorder.results),
         seconds=np.array([recorder.seconds]))
-    replays = [replay_reference(spec, model, recording, mode) for _ in range(repeat - 1)]
+    replays = [replay_reference(spec, model, recording, mode, kind) for _ in range(repeat - 1)]
     return replace(recording, seconds=np.vstack([recording.seconds, *replays]))
 
 
 def replay_reference(spec: ModelSpec, model: NumericModel, recording: Recording,
-                     mode: Mode = "slmpc") -> Array:
+                     mode: Mode = "slmpc", kind: FormulationKind = "condensed") -> Array:
     """Time the reference controller on the recorded steps (previous input set each step, the
     OSQP warm start carried over as in the closed loop).
 
@@ -190,7 +194,7 @@ def replay_reference(spec: ModelSpec, model: NumericModel, recording: Recording,
     Array
         ``(steps,)``: seconds of each ``ReferenceController.step``.
     """
-    controller = reference_controller(spec, model, mode)
+    controller = reference_controller(spec, model, mode, kind)
     controller.reset(recording.u_init)
     seconds = np.zeros(recording.steps)
     for k in range(recording.steps):

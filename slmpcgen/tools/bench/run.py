@@ -8,8 +8,11 @@ import dataclasses
 import tempfile
 from pathlib import Path
 
+from slmpcgen.backends.registry import backend as backend_of
 from slmpcgen.codegen.creal import PRECISION_OF, Real
 from slmpcgen.codegen.emit import generate
+from slmpcgen.formulations.choice import resolve
+from slmpcgen.formulations.registry import named as named_formulation
 from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.spec import Backend, Mode, load_spec
 from slmpcgen.model.symbolic import build_symbolic
@@ -81,7 +84,11 @@ def run_bench(model_file: str | Path, reference_file: str | Path | None = None,
     numeric = NumericModel(build_symbolic(spec))
     chosen = (FolderBuild(folder, spec.name).mode() if folder is not None
               else (mode or spec.mpc.mode))
-    recording = record(spec, numeric, reference, repeat, progress, chosen)
+    if folder is not None:
+        kind = named_formulation(FolderBuild(folder, spec.name).record.formulation).kind
+    else:
+        kind = backend_of(backend).serves if backend else resolve(spec, real).mpc.formulation
+    recording = record(spec, numeric, reference, repeat, progress, chosen, kind)
     with tempfile.TemporaryDirectory(prefix="slmpcgen-bench-") as tmp:
         if folder is None:
             folder = Path(tmp) / spec.name

@@ -16,6 +16,7 @@ import numpy as np
 
 from slmpcgen.arrays import Array
 from slmpcgen.errors import SlmpcgenError
+from slmpcgen.formulations.choice import resolve
 from slmpcgen.formulations.registry import formulation as formulation_of
 from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.plant import ParameterValue, PlantSpec
@@ -98,7 +99,7 @@ def run_one(job: SweepJob, draw: RunDraw) -> RunRow:
     try:
         nominal = nominal_model(job)
         chosen: Controller = controller(job.payload) if job.payload is not None else \
-            formulation_of(job.mode, spec.mpc.formulation).reference(spec, nominal)
+            formulation_of(job.mode, resolve(spec).mpc.formulation).reference(spec, nominal)
         built = time.perf_counter()
         plant = make_plant(spec, nominal, run_plant(job, draw))
         building = time.perf_counter() - built
