@@ -35,6 +35,7 @@ from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.spec import ModelSpec, load_spec
 from slmpcgen.native.loader import GeneratedController
 from slmpcgen.tools.simulate import initial_conditions, load_reference, simulate
+from slmpcgen.tools.validate import format_report, validate_model
 from tests.conftest import EXAMPLES, example
 
 WELL_CONDITIONED = ("vsa_reaction_wheel", "cartpole")
@@ -121,8 +122,8 @@ def test_stage_qp_is_the_condensed_qp(name: str) -> None:
 def test_ipm_twin_reaches_the_exact_optimum(name: str) -> None:
     """Against the exact dual active-set solution of the condensed QP (condition ~1e5-1e6 on
     these examples). The objective gap is at most what the stopping test allows: the duality
-    gap rows * mu <= rows * tol * scale (tol 1e-10, scale as the method computes it), and below
-    1e-6 relative; the rows hold to 1e-8. Increments are compared loosely (1e-2 of their size):
+    gap rows * mu <= tol * scale (tol 1e-10, scale as the method computes it), and below 1e-8
+    relative; the rows hold to 1e-8. Increments are compared loosely (1e-2 of their size):
     in a valley of curvature ~R (1e-3 on the cart-pole) a gap of 1e-6 moves them by up to
     sqrt(2e-6 / 1e-3) ~ 0.05."""
     spec, model = example(name)
@@ -149,8 +150,8 @@ def test_ipm_twin_reaches_the_exact_optimum(name: str) -> None:
                           np.abs(sparse.hi[1:][finite[1]]).max())
         best = objective(exact.x)
         gap = objective(du) - best
-        assert -1e-9 * abs(best) <= gap <= rows * settings.tol * scale + 1e-12 * abs(best), gap
-        assert gap <= 1e-6 * max(1.0, abs(best)), gap
+        assert -1e-9 * abs(best) <= gap <= settings.tol * scale + 1e-12 * abs(best), (gap, rows)
+        assert gap <= 1e-8 * max(1.0, abs(best)), gap
         values = qp.A @ du
         assert np.all(values >= qp.l - 1e-8) and np.all(values <= qp.u + 1e-8)
         np.testing.assert_allclose(du, exact.x, atol=1e-2 * max(1.0, np.abs(exact.x).max()))
@@ -292,3 +293,23 @@ def test_backend_ipm_implies_the_sparse_formulation(tmp_path: Path) -> None:
                                     "  input_rate_weights: [1.0e-3]\n  formulation: sparse\n"))
     spec = load_spec(model)
     assert (spec.mpc.formulation, spec.solver.backend) == ("sparse", "ipm")
+
+
+@pytest.mark.parametrize("name", ["double_pendulum", "vsa_reaction_wheel", "cartpole"])
+def test_validate_checks_every_stage_of_the_sparse_build(name: str, tmp_path: Path) -> None:
+    """``slmpcgen validate`` on sparse builds: the qp stage compares the C's stage data with the
+    numpy stage-wise QP, the solver stage the C step with the twin on the C's own QP at
+    HiGHS-feasible points (same status, same iterations, u_k to 1e-6)."""
+    model = EXAMPLES / f"{name}.yaml"
+    if name != "double_pendulum":  # auto keeps these condensed: force the sparse one
+        model = tmp_path / model.name
+        source = (EXAMPLES / f"{name}.yaml").read_text(encoding="utf-8")
+        model.write_text(source.replace("\n  horizon:", "\n  formulation: sparse\n  horizon:", 1),
+                         encoding="utf-8")
+    report = validate_model(model, count=6)
+    by_stage = {(c.stage, c.point_class): c for c in report.checks}
+    assert {c.stage for c in report.checks} == {"dynamics", "linearization", "discretization",
+                                                 "qp", "solver"}
+    assert report.passed, format_report(report)
+    assert all(c.points >= 6 for c in report.checks), format_report(report)
+    assert by_stage[("solver", "near")].statuses.count("solved") >= 5

@@ -14,14 +14,15 @@ Method (Mehrotra's predictor-corrector, as in Rao, Wright and Rawlings 1998 and 
   corrector). Because the LQ problem is solved for the new point (not the step), the dynamics
   hold exactly at every iterate and the equality residual is zero by construction;
 * the step length keeps a fraction :data:`TAU` of the distance to the boundary;
-* the stopping test: the stationarity residual (inf-norm), the slack residual and the mean
-  complementarity ``mu`` all below the tolerance of the precision (:class:`IpmSettings`);
+* the stopping test: the stationarity residual (inf-norm), the slack residual and the duality
+  gap ``rows * mu`` (``mu`` the mean complementarity) all below the tolerance of the precision
+  times the QP's scale (:class:`IpmSettings`), so the objective is within that of the optimum;
 * the iteration bound is fixed (:attr:`IpmSettings.max_iter`), so the worst case is bounded:
   every iteration costs the same (one factorization, two solves). At the bound the iterate is
   used only when it is near a solution (:class:`IpmResult`).
 
 The start is the unconstrained minimizer (``Sigma = 0``), slacks ``max(slack, floor)`` with
-``floor = max(1, its largest row violation)`` and multipliers ``MU_START / t``: the same on
+``floor = max(1, its largest row violation)`` and multipliers ``MU_START scale / t``: the same on
 every step (an interior-point method gains little from a warm start, and a cold start makes
 the worst case the typical case).
 """
@@ -42,9 +43,11 @@ TAU = 0.995
 #: largest row violation (a start far outside makes the first steps short: on the VSA's
 #: 35-degree steps, a floor of 1 took up to 29 iterations, the violation as floor 13).
 T_START = 1.0
-#: The start's multipliers are ``MU_START / t`` (its complementarity ``mu = MU_START``); 10 is
-#: measured: on 34 VSA and cart-pole steps it gave the fewest iterations at the worst step
-#: (1: 17, 10: 13, 100: 14) for one more at the median.
+#: The start's multipliers are ``MU_START scale / t`` (its complementarity ``MU_START scale``,
+#: ``scale`` the QP's, see :class:`IpmSettings`): measured on 72 feasible QPs (validate's points
+#: of the cart-pole, the SEA arm and the VSA, and 34 steps of the VSA closed loop), 10 gave the
+#: fewest iterations at the worst QP (15; 1: 27, 3: 24, and an unscaled 10: 45) for one more at
+#: the median.
 MU_START = 10.0
 #: The statuses whose iterate a controller applies.
 USABLE = frozenset({"solved", "inaccurate"})
@@ -279,14 +282,15 @@ def solve_stage_qp(qp: StageQP, settings: IpmSettings,
     floor = max(settings.t_start, violation)
     t_lo = np.where(has_lo, np.maximum(dz - method.lo, floor), 1.0)
     t_hi = np.where(has_hi, np.maximum(method.hi - dz, floor), 1.0)
-    it = _Iterate(v, z, pi, t_lo, t_hi, np.where(has_lo, settings.mu_start / t_lo, 0.0),
-                  np.where(has_hi, settings.mu_start / t_hi, 0.0))
+    mu0 = settings.mu_start * method.scale
+    it = _Iterate(v, z, pi, t_lo, t_hi, np.where(has_lo, mu0 / t_lo, 0.0),
+                  np.where(has_hi, mu0 / t_hi, 0.0))
     tol = settings.tol * method.scale
     iterations, res, norm = 0, method.residuals(it), float("nan")
     for iterations in range(settings.max_iter + 1):
         res = method.residuals(it)
         norm = res.norm()
-        if norm <= tol and res.mu <= tol:
+        if norm <= tol and res.mu * method.rows <= tol:  # the duality gap rows * mu
             return IpmResult(it.v, it.z, it.pi, it.l_lo, it.l_hi, "solved", iterations, res.mu,
                              norm)
         if iterations == settings.max_iter or not np.isfinite(norm):
@@ -316,7 +320,7 @@ def solve_stage_qp(qp: StageQP, settings: IpmSettings,
                       it.t_lo + alpha * step.t_lo, it.t_hi + alpha * step.t_hi,
                       it.l_lo + alpha * step.l_lo, it.l_hi + alpha * step.l_hi)
     loose = np.sqrt(settings.tol) * method.scale  # the bound's iterate is used if it is near
-    usable = bool(np.isfinite(norm) and norm <= loose and res.mu <= loose)
+    usable = bool(np.isfinite(norm) and norm <= loose and res.mu * method.rows <= loose)
     return IpmResult(it.v, it.z, it.pi, it.l_lo, it.l_hi,
                      "inaccurate" if usable else "not_solved", iterations, res.mu, norm)
 

@@ -96,6 +96,34 @@ def stage_qp(layout: QpLayout, lin: Linearization, disc: Discretization, x0: Arr
                    lo=low, hi=up)
 
 
+def stacked_rows(qp: StageQP) -> tuple[Array, Array, Array]:
+    """The QP's rows over the variables ``w = [v_0 .. v_{N-1}, z_1 .. z_N]``: the dynamics as
+    equality rows (``l = u``), then each stage's rows (``+-inf`` where a side is absent)."""
+    n, nz, nv = qp.B.shape
+    m = qp.D.shape[1]
+    cols = n * nv + n * nz
+
+    def z(i: int) -> slice:
+        return slice(n * nv + (i - 1) * nz, n * nv + i * nz)
+
+    dyn = np.zeros((n * nz, cols))
+    rhs = np.zeros(n * nz)
+    for i in range(n):
+        r = slice(i * nz, (i + 1) * nz)
+        dyn[r, z(i + 1)] = np.eye(nz)
+        dyn[r, i * nv:(i + 1) * nv] = -qp.B[i]
+        if i == 0:
+            rhs[r] = qp.A[0] @ qp.z0 + qp.b[0]
+        else:
+            dyn[r, z(i)] = -qp.A[i]
+            rhs[r] = qp.b[i]
+    rows = np.zeros((n * m, cols))
+    for i in range(1, n + 1):
+        rows[(i - 1) * m:i * m, z(i)] = qp.D[i]
+    return (np.vstack([dyn, rows]), np.concatenate([rhs, qp.lo[1:].reshape(-1)]),
+            np.concatenate([rhs, qp.hi[1:].reshape(-1)]))
+
+
 @dataclass(frozen=True)
 class SparseStepResult:
     """What one sparse reference step computed."""

@@ -18,11 +18,11 @@ import numpy as np
 from slmpcgen.arrays import Array
 from slmpcgen.backends.base import ConstraintAccess
 from slmpcgen.backends.registry import backend as backend_of
-from slmpcgen.codegen.creal import Real
+from slmpcgen.codegen.creal import INFINITY, Real
 from slmpcgen.codegen.manifest import read_build
 from slmpcgen.errors import BuildError
 from slmpcgen.formulations.registry import named as named_formulation
-from slmpcgen.formulations.stages import CondensedQP, Discretization, Linearization
+from slmpcgen.formulations.stages import CondensedQP, Discretization, Linearization, StageQP
 from slmpcgen.limits import MAX_GENERATED_FILE_BYTES
 from slmpcgen.model.spec import Backend
 from slmpcgen.model.yamlio import read_limited
@@ -246,6 +246,42 @@ class GeneratedController:
         A = self.constraint_matrix(a_mask)
         return CondensedQP(P=P, q=self._ws("q", self.n_var), A=A,
                            l=self._ws("l", self.n_con), u=self._ws("u", self.n_con))
+
+    def stage_qp(self, x: Array, preview: Array, rate_weights: Array) -> StageQP:
+        """``<name>_condense`` of the sparse formulation after linearize and discretize: the
+        stage data the C's solver reads (its one stage's ``Az``, ``Bz``, ``bz``, Hessians and
+        rows, repeated over the stages as :class:`StageQP` holds them; bounds at +-INFTY
+        become +-inf). ``R`` is ``diag(rate_weights)`` (the model file's: compiled in, not
+        readable here) unless the build keeps its weights in the workspace."""
+        xb, _ = self._in(x, self.nx)
+        rb, _ = self._in(preview, self.horizon * self.nr)
+        self._check(int(self._fn("condense")(self.ws, xb, rb)), "condense")
+        n, nz, nu = self.horizon, self.nx + self.nu, self.nu
+        m = int(getattr(self.c.lib, f"{self.prefix.upper()}_IPM_M"))
+        infty = INFINITY[self.real]
+
+        def bound(name: str) -> Array:
+            value = self._ws(name, m)
+            return np.where(value <= -infty, -np.inf, np.where(value >= infty, np.inf, value))
+
+        rows = self._ws("drow", m * nz, (m, nz))
+        q_stage, q_last = self._ws("qs", nz * nz, (nz, nz)), self._ws("qn", nz * nz, (nz, nz))
+        Q = np.zeros((n + 1, nz, nz))
+        Q[1:] = q_stage
+        Q[n] = q_last
+        q = np.zeros((n + 1, nz))
+        q[1:] = self._ws("qv", n * nz, (n, nz))
+        D = np.zeros((n + 1, m, nz))
+        D[1:] = rows
+        lo, hi = np.zeros((n + 1, m)), np.zeros((n + 1, m))
+        lo[1:], hi[1:] = bound("dlo"), bound("dhi")
+        runtime = "r_weight" in dir(self.ws)
+        r = np.diag(self._ws("r_weight", nu) if runtime else np.asarray(rate_weights, float))
+        return StageQP(
+            z0=self._ws("z0", nz), A=np.tile(self._ws("az", nz * nz, (nz, nz)), (n, 1, 1)),
+            B=np.tile(self._ws("bz", nz * nu, (nz, nu)), (n, 1, 1)),
+            b=np.tile(self._ws("bzc", nz), (n, 1)), Q=Q, q=q,
+            R=np.tile(r, (n, 1, 1)), D=D, lo=lo, hi=hi)
 
     def constraint_matrix(self, a_mask: Any) -> Array:
         """The constraint matrix of the QP in the workspace (after ``<name>_condense``) as the

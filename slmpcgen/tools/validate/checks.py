@@ -16,6 +16,7 @@ import numpy as np
 from slmpcgen.arrays import Array
 from slmpcgen.backends.base import ConstraintAccess
 from slmpcgen.backends.registry import backend as backend_of
+from slmpcgen.backends.riccati_ipm import StageTwin, ipm_settings
 from slmpcgen.formulations.condensed import (
     OSQP_INFTY,
     discretize,
@@ -23,7 +24,8 @@ from slmpcgen.formulations.condensed import (
     output_weight_diagonal,
 )
 from slmpcgen.formulations.layout import QpLayout
-from slmpcgen.formulations.stages import CondensedQP, Discretization
+from slmpcgen.formulations.sparse import stacked_rows
+from slmpcgen.formulations.stages import CondensedQP, Discretization, StageQP
 from slmpcgen.model.numeric import initial_conditions
 from slmpcgen.model.spec import ModelSpec
 from slmpcgen.tools.validate import solvers
@@ -165,7 +167,22 @@ def entry_labels(spec: ModelSpec, layout: QpLayout) -> dict[str, Labels]:
         "A": _labeller(rows, variables), "A_product": _labeller(rows, variables),
         "l": _labeller(rows), "u": _labeller(rows),
         "u_k": _labeller(us),
+        **stage_labels(spec, layout),
     }
+
+
+def stage_labels(spec: ModelSpec, layout: QpLayout) -> dict[str, Labels]:
+    """How the sparse formulation's stage data are named: ``z`` entries by state, then
+    ``<input>(prev)``; a stage row by constraint, then ``<input> bound``; stages from 1."""
+    us = spec.inputs
+    zs = (*spec.states, *(f"{u}(prev)" for u in us))
+    rows = (*(c.name for c in spec.constraints),
+            *(f"{us[b]} bound" for b in layout.bounded_inputs))
+    stages = tuple(f"stage {i + 1}" for i in range(layout.horizon))
+    return {"Az": _labeller(zs, zs), "Bz": _labeller(zs, us), "bz": _labeller(zs),
+            "z0": _labeller(zs), "Q": _labeller(zs, zs), "Q_N": _labeller(zs, zs),
+            "q_stages": _labeller(stages, zs), "D": _labeller(rows, zs), "lo": _labeller(rows),
+            "hi": _labeller(rows)}
 
 
 @dataclass
@@ -396,6 +413,56 @@ def _qp_terms(subject: Subject, p: Point) -> tuple[CondensedQP, dict[str, tuple[
     }
 
 
+def _c_stage_qp(subject: Subject, p: Point) -> StageQP:
+    """The C's stage-wise QP at the point: linearize, discretize and condense, as the step
+    does (the sparse formulation)."""
+    subject.c.linearize(p.x, p.u)
+    subject.c.discretize()
+    return subject.c.stage_qp(p.x, p.preview, np.asarray(subject.layout.input_rate_weights))
+
+
+def _stage_fields(qp: StageQP) -> dict[str, Array]:
+    """The arrays of a stage-wise QP the C stores once (one stage), and the gradients; the
+    absent bounds at +-1e30 as the C holds them."""
+    return {"Az": qp.A[0], "Bz": qp.B[0], "bz": qp.b[0], "z0": qp.z0, "Q": qp.Q[1],
+            "Q_N": qp.Q[-1], "q_stages": qp.q[1:], "D": qp.D[1],
+            "lo": np.clip(qp.lo[1], -OSQP_INFTY, OSQP_INFTY),
+            "hi": np.clip(qp.hi[1], -OSQP_INFTY, OSQP_INFTY)}
+
+
+def check_stage_qp(subject: Subject, points: Sequence[Point], tolerance: float | None,
+                   point_class: str) -> StageCheck:
+    """The sparse formulation's qp stage: the C's stage data after linearize, discretize and
+    condense against the numpy stage-wise QP (:func:`slmpcgen.formulations.sparse.stage_qp`)
+    at the point; the bounds at +-1e30 must be equal exactly. The differences are measured
+    against their terms, as for the condensed QP: ``bz = [K_d; 0]`` against ``Az z_0`` (``K_d``
+    cancels ``A_d x + B_d u`` at an equilibrium) and the rows' bounds ``lower - g_c`` against
+    the bounds and ``g_c``."""
+    worst = _start(subject, "qp", tolerance, point_class)
+    bounded = list(subject.layout.bounded_inputs)
+    lowers = np.asarray(subject.layout.u_lower)[bounded]
+    uppers = np.asarray(subject.layout.u_upper)[bounded]
+    for p in points:
+        def reference(p: Point = p) -> StageQP:
+            subject.sparse_reference.reset(p.u)
+            return subject.sparse_reference.build_qp(p.x, p.preview)[2]
+        expected = worst.reference_call(p, reference)
+        ours = worst.c_call(p, _c_stage_qp, subject, p)
+        if expected is None or ours is None:
+            continue
+        worst.points += 1
+        found, wanted = _stage_fields(ours), _stage_fields(expected)
+        terms: dict[str, tuple[Array, ...]] = {"bz": (expected.A[0] @ expected.z0,)}
+        for side, bounds in (("lo", (*subject.layout.g_lower, *lowers)),
+                             ("hi", (*subject.layout.g_upper, *uppers))):
+            raw = np.clip(np.asarray(bounds, dtype=float), -OSQP_INFTY, OSQP_INFTY)
+            terms[side] = (raw, np.where(np.abs(raw) < OSQP_INFTY, raw - wanted[side], 0.0))
+        for name, target in wanted.items():
+            worst.array(p.index, name, found[name], target, terms.get(name, ()),
+                        infinite_bounds=name in ("lo", "hi"))
+    return worst.result()
+
+
 def check_qp(subject: Subject, points: Sequence[Point], tolerance: float | None = None,
              point_class: str = "given", own_norms: bool = False) -> StageCheck:
     """``<name>_condense`` after linearize and discretize at ``(x, u)`` with the point's
@@ -406,6 +473,8 @@ def check_qp(subject: Subject, points: Sequence[Point], tolerance: float | None 
     rows its solver's operator gives (``<name>_qp_a_row``), and also ``A_product``, the
     columns of its ``A x`` (``<name>_qp_a_product``) on the unit vectors; for ``osqp`` the CSC
     values ``A_x`` that ``<name>_solve`` hands to OSQP."""
+    if subject.sparse:
+        return check_stage_qp(subject, points, tolerance, point_class)
     worst = _start(subject, "qp", tolerance, point_class)
     for p in points:
         found = worst.reference_call(p, _qp_terms, subject, p)
@@ -482,6 +551,8 @@ def check_solver(subject: Subject, points: Sequence[Point], tolerance: float | N
     degenerate QPs). The first input is judged in units of ``u cond(P) max(|u_k|, 1)``
     (:data:`~slmpcgen.tools.validate.tolerance.TOLERANCES_FLOAT` gives why).
     """
+    if subject.sparse:
+        return check_stage_solver(subject, points, tolerance, point_class, count)
     worst = _start(subject, "solver", tolerance, point_class)
     backend = backend_of(subject.c.backend)
     own = solvers.reference_solver(subject)
@@ -553,6 +624,80 @@ def check_solver(subject: Subject, points: Sequence[Point], tolerance: float | N
                               f"(margin {margin:g}), {wanted_count} wanted")
     check = worst.result()
     return replace(check, drawn=drawn, pulled=pulled)
+
+
+def check_stage_solver(subject: Subject, points: Sequence[Point], tolerance: float | None,
+                       point_class: str, count: int | None) -> StageCheck:
+    """The sparse formulation's solver stage: ``<name>_step`` from ``u_prev = u`` against the
+    numpy twin of the interior-point method given the C's own stage-wise QP (read back after
+    linearize, discretize and condense), at points whose QP HiGHS certifies feasible (the
+    dynamics as equality rows, :func:`~slmpcgen.tools.validate.points.feasibility_margin`),
+    pulled towards ``(x0, u0)`` as for the condensed QP. In double both run the same
+    operations, so the statuses and the iteration counts must be equal and the first inputs
+    agree to the tolerance relative to ``max(|u|, 1)``. A float build is refused: the sparse
+    path is validated in double only (docs/sparse.md)."""
+    worst = _start(subject, "solver", tolerance, point_class)
+    if subject.real == "float":
+        return StageCheck("solver", point_class, 0, 0.0, 0.0, worst.tolerance, False, -1, "",
+                          skipped="the sparse formulation's float32 build is not validated "
+                          "yet (docs/sparse.md)")
+    twin = StageTwin(ipm_settings(subject.real))
+    wanted_count = len(points) if count is None else count
+    margin = FEASIBILITY_MARGIN[subject.real]
+    layout = subject.layout
+    u_lower, u_upper = np.asarray(layout.u_lower), np.asarray(layout.u_upper)
+    drawn = pulled = 0
+    x0, u0 = initial_conditions(subject.spec)
+    for drawn_point in points:
+        if worst.points >= wanted_count:
+            break
+        drawn += 1
+        qp: StageQP | None = None
+        for halvings in range(MAX_PULLS + 1):
+            p = pulled_point(subject.model, drawn_point, x0, u0, 0.5**halvings)
+            before = len(worst.problems)
+            qp = worst.c_call(p, _c_stage_qp, subject, p)
+            if qp is None or len(worst.problems) > before:
+                qp = None
+                break
+            if stage_feasibility_margin(qp) >= margin:
+                pulled += halvings > 0
+                break
+            qp = None
+        if qp is None:
+            continue
+        worst.c_call(p, subject.c.reset, p.u)
+        found = twin.solve_stage(qp)
+        ours = subject.c.step(p.x, p.preview)
+        worst.points += 1
+        worst.statuses.append(ours.status)
+        if ours.status.startswith("err"):
+            same = (f": {SAME_ALGORITHM_FAILS}" if found.status == ours.status else "")
+            worst.problems.append(f"point {p.index}: the C step returned {ours.status} on a QP "
+                                  f"HiGHS certifies feasible ({found.said}{same})")
+        elif ours.status != found.status:
+            worst.problems.append(f"point {p.index}: the C step returned {ours.status}, "
+                                  f"{found.said} ({found.status})")
+        if ours.iterations != found.iterations:
+            worst.problems.append(f"point {p.index}: {ours.iterations} iterations in C, "
+                                  f"{found.iterations} in the numpy twin")
+        if found.status == "err_solver" or found.du is None:
+            expected = np.clip(p.u, u_lower, u_upper)
+        else:
+            expected = np.clip(p.u + found.du[: layout.nu], u_lower, u_upper)
+        worst.entrywise(p.index, "u_k", ours.u, expected, np.maximum(np.abs(expected), 1.0))
+    if worst.points < wanted_count:
+        worst.problems.append(f"only {worst.points} of the {drawn} points drawn {TOO_FEW_FEASIBLE} "
+                              f"(margin {margin:g}), {wanted_count} wanted")
+    return replace(worst.result(), drawn=drawn, pulled=pulled)
+
+
+def stage_feasibility_margin(qp: StageQP) -> float:
+    """:func:`~slmpcgen.tools.validate.points.feasibility_margin` of the stage-wise QP's rows,
+    its dynamics as equality rows (the LP in the increments and the stages)."""
+    A, low, up = stacked_rows(qp)
+    return feasibility_margin(CondensedQP(P=np.zeros((0, 0)), q=np.zeros(A.shape[1]), A=A,
+                                          l=low, u=up))
 
 
 #: The check of each stage.

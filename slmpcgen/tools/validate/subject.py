@@ -11,6 +11,7 @@ from slmpcgen.codegen.manifest import Mismatch, mismatch
 from slmpcgen.codegen.output import OutputError
 from slmpcgen.formulations.condensed import ReferenceController
 from slmpcgen.formulations.layout import QpLayout, make_layout
+from slmpcgen.formulations.sparse import SparseReferenceController
 from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.spec import ModelSpec
 from slmpcgen.model.symbolic import build_symbolic
@@ -40,6 +41,9 @@ class Subject:
         self.p_mask = self.layout.p_pattern()
         self.a_mask = self.layout.a_pattern()
         self.reference = ReferenceController(spec, model=self.model)
+        #: The sparse formulation (its qp and solver stages are the stage-wise ones).
+        self.sparse = controller.formulation.kind == "sparse"
+        self.sparse_reference = SparseReferenceController(spec, model=self.model)
         self.real: Real = controller.real
         sizes = (controller.nx, controller.nu, controller.ny, controller.ng, controller.horizon)
         wanted = (spec.nx, spec.nu, spec.ny, len(spec.constraints), spec.mpc.horizon)
