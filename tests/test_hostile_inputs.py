@@ -542,7 +542,7 @@ MANIFEST_EDITS: dict[str, tuple[Callable[[dict[str, Any]], None], str]] = {
                      "sources, compiler flags or include folders are not those of"),
     "prefix_path": (lambda d: d.update(prefix="../dint"), "not the manifest this slmpcgen"),
     "unknown_backend": (lambda d: d.update(backend="evil\u001b[2J"),
-                        "does not have (known: osqp, active_set)"),
+                        "does not have (known: osqp, active_set, ipm)"),
     "not_json": (lambda d: d.clear(), "not the manifest slmpcgen build writes"),
 }
 

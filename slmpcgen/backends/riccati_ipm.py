@@ -75,7 +75,7 @@ class RiccatiIpmBackend(SolverBackend):
 
     def members(self, prefix: str, layout: QpLayout) -> tuple[Member, ...]:
         nx, nu, n = layout.nx, layout.nu, layout.horizon
-        nz, m = nx + nu, rows_per_stage(layout)
+        nz, m = nx + nu, max(rows_per_stage(layout), 1)  # <P>_IPM_M: one masked row at least
         rows = n * m
         return reals(prefix, [
             ("az", nz * nz, "sparse: Az = [[A_d, B_d], [0, I]]"),

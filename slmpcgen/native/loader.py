@@ -257,14 +257,15 @@ class GeneratedController:
         rb, _ = self._in(preview, self.horizon * self.nr)
         self._check(int(self._fn("condense")(self.ws, xb, rb)), "condense")
         n, nz, nu = self.horizon, self.nx + self.nu, self.nu
-        m = int(getattr(self.c.lib, f"{self.prefix.upper()}_IPM_M"))
+        stored = int(getattr(self.c.lib, f"{self.prefix.upper()}_IPM_M"))  # at least 1
+        m = self.ng + sum(1 for b in self.bounded_index if b >= 0)
         infty = INFINITY[self.real]
 
         def bound(name: str) -> Array:
-            value = self._ws(name, m)
+            value = self._ws(name, stored)[:m]
             return np.where(value <= -infty, -np.inf, np.where(value >= infty, np.inf, value))
 
-        rows = self._ws("drow", m * nz, (m, nz))
+        rows = self._ws("drow", stored * nz, (stored, nz))[:m]
         q_stage, q_last = self._ws("qs", nz * nz, (nz, nz)), self._ws("qn", nz * nz, (nz, nz))
         Q = np.zeros((n + 1, nz, nz))
         Q[1:] = q_stage
