@@ -54,6 +54,8 @@ SANITIZED: tuple[tuple[str, Backend, int], ...] = (
     ("cartpole", "active_set", 3_000),
     ("vsa_reaction_wheel", "osqp", 100),
     ("cartpole", "osqp", 100),
+    ("vsa_reaction_wheel", "ipm", 300),
+    ("cartpole", "ipm", 300),
 )
 MODELS = ("vsa_reaction_wheel", "cartpole")
 SEED = 5

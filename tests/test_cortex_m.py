@@ -1,6 +1,6 @@
 """The generated controller builds for a Cortex-M4F (arm-none-eabi-gcc, hard-float FPv4-SP).
 
-For the VSA example with both backends, in double and in float32: every C source compiles with
+For the VSA example with every backend, in double and in float32: every C source compiles with
 the strict flags for the target (OSQP's with their per-file silencers), the objects make a
 static library, ours reference no heap, stdio or exit symbol (and in float32 no double
 routine), and arm-none-eabi-size gives the flash and RAM (printed; run with
@@ -59,7 +59,8 @@ def _is_double_routine(name: str) -> bool:
 
 
 CASES: tuple[tuple[Backend, Real], ...] = (
-    ("active_set", "double"), ("osqp", "double"), ("active_set", "float"), ("osqp", "float"))
+    ("active_set", "double"), ("osqp", "double"), ("active_set", "float"), ("osqp", "float"),
+    ("ipm", "double"), ("ipm", "float"))
 
 
 @dataclass(frozen=True)

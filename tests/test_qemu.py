@@ -89,7 +89,8 @@ REFERENCE_CSV = "vsa_reference_16s.csv"
 #: step, 1450 iterations over 279..281 (7-15 s; float 2-4 s).
 WINDOW: dict[tuple[Backend, Real], tuple[int, int]] = {
     ("active_set", "double"): (225, 75), ("active_set", "float"): (70, 300),
-    ("osqp", "double"): (250, 32), ("osqp", "float"): (250, 32)}
+    ("osqp", "double"): (250, 32), ("osqp", "float"): (250, 32),
+    ("ipm", "double"): (250, 32), ("ipm", "float"): (250, 32)}
 #: max |u_qemu - u_host| allowed with newlib's libm, in A (the reasons are in the docstring).
 TOLERANCE: dict[Real, float] = {"double": 1e-9, "float": 1e-2}
 #: The libm functions the generated sources may call: those the table replaces (the model's,
@@ -107,7 +108,9 @@ QEMU_TIMEOUT_SECONDS = 120.0
 CASES = [pytest.param(("active_set", "double"), id="active_set-double"),
          pytest.param(("osqp", "double"), id="osqp-double"),
          pytest.param(("active_set", "float"), id="active_set-float"),
-         pytest.param(("osqp", "float"), id="osqp-float")]
+         pytest.param(("osqp", "float"), id="osqp-float"),
+         pytest.param(("ipm", "double"), id="ipm-double"),
+         pytest.param(("ipm", "float"), id="ipm-float")]
 
 
 @dataclass(frozen=True)
@@ -372,7 +375,9 @@ def case(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactor
 def test_the_window_has_active_constraints_and_solver_work(case: Case) -> None:
     """The replay is not only steady state: in the recorded closed loop at least two constraints
     sit on a bound (within 1e-3 of their range) during the window, and the solver works (its
-    iteration counts vary), so a difference of the builds there would show."""
+    iteration counts vary: by at least 3 values for the condensed backends, 2 for the
+    interior-point method, whose count hardly depends on the active set), so a difference of the
+    builds there would show."""
     spec, _ = example(MODEL)
     loop = reference_closed_loop(MODEL, REFERENCE_CSV)
     first, count = case.recorded.first, len(case.recorded.x)
@@ -382,7 +387,8 @@ def test_the_window_has_active_constraints_and_solver_work(case: Case) -> None:
     on_bound = np.minimum(np.abs(g - lower), np.abs(upper - g)) <= 1e-3 * (upper - lower)
     assert on_bound.any(axis=1).sum() >= 10, on_bound.sum(axis=0)
     assert on_bound.any(axis=0).sum() >= 2, on_bound.sum(axis=0)
-    assert len(set(case.host.iterations.tolist())) >= 3, case.host.iterations
+    varied = 2 if case.backend == "ipm" else 3
+    assert len(set(case.host.iterations.tolist())) >= varied, case.host.iterations
 
 
 def test_qemu_inputs_match_the_host_build(case: Case) -> None:
