@@ -56,9 +56,9 @@ NAME_POOL: tuple[str, ...] = (
 MODEL_NAMES: tuple[str, ...] = ("plant", "m", "c", "fp", "flt", "qp", "rnd", "ws")
 TERM_KINDS: tuple[str, ...] = ("linear", "product", "square", "cube", "sin", "cos", "sinprod",
                                "tanh", "atan", "ratio")
-BACKENDS: tuple[str, ...] = ("active_set", "osqp")
+BACKENDS: tuple[str, ...] = ("active_set", "osqp", "ipm")
 #: Model names the backend refuses with its own error (OSQP's functions ``c_*``).
-OSQP_CLASHES: dict[str, tuple[str, ...]] = {"active_set": (), "osqp": ("c",)}
+OSQP_CLASHES: dict[str, tuple[str, ...]] = {"active_set": (), "osqp": ("c",), "ipm": ()}
 
 
 @dataclass(frozen=True)
@@ -241,7 +241,9 @@ def random_models(draw: st.DrawFn) -> RandomModel:
     keys = list(dict.fromkeys([*states, *defs, *outputs]))
     constrained = draw(st.lists(st.sampled_from(keys), max_size=3, unique=True))
     if constrained:
-        data["constraints"] = {k: _bound(draw, 20, features) for k in constrained}
+        # the sparse formulation refuses equality rows (docs/sparse.md): none with ipm
+        data["constraints"] = {k: _bound(draw, 20, features, equality=backend != "ipm")
+                               for k in constrained}
     features.append(f"ng={len(constrained)}")
     bounded = draw(st.lists(st.sampled_from(inputs), max_size=nu, unique=True))
     if bounded:

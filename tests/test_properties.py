@@ -41,10 +41,11 @@ from model_strategies import RandomModel, model_text, random_models
 
 from slmpcgen.arrays import Array
 from slmpcgen.backends.qp_dense import QpStatus, kkt, solve_qp_dual
+from slmpcgen.backends.riccati_ipm import ipm_settings
 from slmpcgen.codegen.emit import generate
 from slmpcgen.errors import ModelFileError, SlmpcgenError
 from slmpcgen.formulations.condensed import OSQP_INFTY
-from slmpcgen.formulations.stages import CondensedQP
+from slmpcgen.formulations.stages import CondensedQP, StageQP
 from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.spec import load_spec
 from slmpcgen.model.symbolic import build_symbolic
@@ -217,6 +218,9 @@ def check_against_exact_minimizer(subject: Subject, points: tuple[Point, ...]) -
     c, spec, layout = subject.c, subject.spec, subject.layout
     problems = []
     for p in points:
+        if subject.sparse:
+            problems += _sparse_against_exact_minimizer(subject, p)
+            continue
         qp = c_qp(subject, p)
         c.reset(p.u)
         step = c.step(p.x, p.preview)
@@ -265,6 +269,45 @@ def check_against_exact_minimizer(subject: Subject, points: tuple[Point, ...]) -
             problems.append(f"{where}: (du - x*)'P(du - x*) = {error:.3e} > {allowed:.3e}, the "
                             "bound OSQP's termination test implies")
     return problems
+
+
+def _sparse_against_exact_minimizer(subject: Subject, p: Point) -> list[str]:
+    """``ipm`` (the sparse formulation): where the C step says solved, its increments minimize
+    the condensed QP of the numpy reference (the same QP: tests/test_sparse_formulation.py)
+    to the stopping test's bound, ``(du - x*)'P(du - x*) <= 2 (f(du) - f(x*)) <= 2 tol scale``
+    (the duality gap the method stops at, scale as it computes it), with 10x for the rounding
+    of the C's own QP and 1e-9 of the objective's scale for the second solver; ``err_solver``
+    only where no solver certifies a solution."""
+    c, layout = subject.c, subject.layout
+    subject.reference.reset(p.u)
+    *_, qp = subject.reference.build_qp(p.x, p.preview)
+    subject.sparse_reference.reset(p.u)
+    stages = subject.sparse_reference.build_qp(p.x, p.preview)[2]
+    c.reset(p.u)
+    step = c.step(p.x, p.preview)
+    du = workspace_array(c, "du", layout.n_var)
+    exact = exact_minimizer(qp)
+    where = f"point {p.index} (ipm, C {step.status}, certified minimizer: " \
+            f"{'none' if exact is None else exact.found_by})"
+    event(f"near QP: C {step.status} (ipm)")
+    if step.status == "solved" and exact is None:
+        return [f"{where}: no solver certifies a solution of this QP"]
+    if step.status != "solved" or exact is None:
+        return []
+    e = du - exact.x
+    error, scale = float(e @ qp.P @ e), max(1.0, float(exact.x @ qp.P @ exact.x))
+    tol = ipm_settings("double").tol * stage_scale(stages)
+    event(f"ipm: e'Pe / scale in {_decade(error / scale)}")
+    if not error <= 20 * tol + 1e-9 * scale:
+        return [f"{where}: (du - x*)'P(du - x*) = {error:.3e} > 2 * 10 * {tol:.3e}"]
+    return []
+
+
+def stage_scale(qp: StageQP) -> float:
+    """The interior-point method's scale of the stage-wise QP (1 + its largest gradient or
+    finite bound)."""
+    finite = [np.abs(b[np.isfinite(b)]) for b in (qp.lo[1:], qp.hi[1:])]
+    return 1.0 + max(float(np.max(np.abs(qp.q))), *(float(f.max(initial=0.0)) for f in finite))
 
 
 def _decade(value: float) -> str:

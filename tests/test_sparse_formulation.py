@@ -269,6 +269,23 @@ def test_pendulum_balances_through_the_position_steps(pendulum: GeneratedControl
     assert result.metrics.rmse[0] < 0.5
 
 
+def test_equality_and_soft_constraints_are_refused_by_the_sparse_formulation(
+        tmp_path: Path) -> None:
+    """Both name their constraint's key; auto keeps such a model condensed."""
+    source = (EXAMPLES / "cartpole.yaml").read_text(encoding="utf-8")
+    model = tmp_path / "cartpole.yaml"
+    for bound, key in (("p: [0.0, 0.0]", "constraints.p"),
+                       ("p: {bounds: [-1.0, 1.0], soft: {linear: 10.0, quadratic: 1.0}}",
+                        "constraints.p.soft")):
+        text = source.replace("  p: [-1.0, 1.0]", f"  {bound}", 1)
+        model.write_text(text.replace("  input_rate_weights: [1.0e-3]\n",
+                                      "  input_rate_weights: [1.0e-3]\n  formulation: sparse\n"),
+                         encoding="utf-8")
+        with pytest.raises(ModelFileError) as caught:
+            load_spec(model)
+        assert caught.value.key == key, str(caught.value)
+
+
 @pytest.mark.parametrize(("text", "key"), [
     ("  formulation: sparse\nsolver:\n  backend: active_set\n", "solver.backend"),
     ("  formulation: sparse\n  mode: ltv\n", "mpc.formulation"),

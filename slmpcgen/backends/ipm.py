@@ -301,7 +301,7 @@ def solve_stage_qp(qp: StageQP, settings: IpmSettings,
         Qt[1:] += np.einsum("imz,im,imy->izy", method.D, sigma, method.D)
         f = factorize(qp, Qt)
         if f is None:
-            return _failed(qp)
+            return _failed(qp, iterations)
         # predictor (affine scaling): rc = -lam t
         aff = method.direction(it, res, f, -it.l_lo * it.t_lo, -it.l_hi * it.t_hi)
         alpha_aff = method.step_length(it, aff)
@@ -325,8 +325,9 @@ def solve_stage_qp(qp: StageQP, settings: IpmSettings,
                      "inaccurate" if usable else "not_solved", iterations, res.mu, norm)
 
 
-def _failed(qp: StageQP) -> IpmResult:
+def _failed(qp: StageQP, iterations: int = 0) -> IpmResult:
     n, nz, nv = qp.B.shape
     m = qp.D.shape[1]
     return IpmResult(np.zeros((n, nv)), np.zeros((n + 1, nz)), np.zeros((n + 1, nz)),
-                     np.zeros((n, m)), np.zeros((n, m)), "failed", 0, float("nan"), float("nan"))
+                     np.zeros((n, m)), np.zeros((n, m)), "failed", iterations, float("nan"),
+                     float("nan"))

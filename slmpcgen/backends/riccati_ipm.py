@@ -41,6 +41,23 @@ C_STATUS = {"solved": "solved", "inaccurate": "warn_not_solved", "not_solved": "
             "failed": "err_solver"}
 
 
+def sparse_refusal(spec: ModelSpec) -> tuple[str, str] | None:
+    """``(key, reason)`` when the sparse formulation cannot build ``spec`` yet: a soft
+    constraint (the condensed slack is one per constraint over the whole horizon: it would
+    couple every stage) or an equality constraint (lower == upper: its two sides leave the
+    interior-point method no interior, their slacks and multipliers degenerate)."""
+    for c in spec.constraints:
+        if c.soft is not None:
+            return (f"constraints.{c.name}.soft", "soft constraints are not in the sparse "
+                    "formulation yet (its slack would couple every stage): use "
+                    "mpc.formulation: condensed")
+        if c.bound.lower is not None and c.bound.lower == c.bound.upper:
+            return (f"constraints.{c.name}", "an equality constraint (lower == upper) is not "
+                    "in the sparse formulation yet (the interior-point method needs an "
+                    "interior): use mpc.formulation: condensed")
+    return None
+
+
 def ipm_settings(real: Real) -> IpmSettings:
     """The twin's settings for a build in ``real``."""
     return IpmSettings(max_iter=MAX_ITER, tol=TOLERANCE[real])
@@ -82,6 +99,7 @@ class RiccatiIpmBackend(SolverBackend):
             ("bz", nz * nu, "sparse: Bz = [B_d; I]"),
             ("bzc", nz, "sparse: bz = [K_d; 0]"),
             ("z0", nz, "sparse: z_0 = [x; u_prev]"),
+            ("cz", layout.ny * nz, "sparse: Cz = [C_c, D_c], the outputs on z_i"),
             ("qs", nz * nz, "sparse: stage Hessian Q"),
             ("qn", nz * nz, "sparse: last stage's Hessian (terminal weights)"),
             ("qv", n * nz, "sparse: stage gradients q_1..q_N"),
@@ -124,10 +142,7 @@ class RiccatiIpmBackend(SolverBackend):
         return StageTwin(ipm_settings(spec.codegen.real))
 
     def refuse(self, spec: ModelSpec, layout: QpLayout) -> tuple[str, str] | None:
-        if layout.n_soft:
-            return ("constraints", "soft constraints are not in the sparse formulation yet (its "
-                    "slack would couple every stage): use mpc.formulation: condensed")
-        return None
+        return sparse_refusal(spec)
 
 
 IPM = RiccatiIpmBackend(

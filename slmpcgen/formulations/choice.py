@@ -77,8 +77,11 @@ class FormulationChoice:
 
 
 def _sparse_serves(spec: ModelSpec) -> bool:
-    """The sparse formulation can build this model (mode slmpc, no soft constraints)."""
-    return spec.mpc.mode == "slmpc" and not any(c.soft is not None for c in spec.constraints)
+    """The sparse formulation can build this model (mode slmpc, no soft or equality
+    constraint)."""
+    from slmpcgen.backends.riccati_ipm import sparse_refusal  # backends import formulations
+
+    return spec.mpc.mode == "slmpc" and sparse_refusal(spec) is None
 
 
 @lru_cache(maxsize=64)
