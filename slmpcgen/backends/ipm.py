@@ -94,6 +94,8 @@ class Factor:
     P: Array
     L: Array
     Se: Array
+    #: The feedback gains ``K_i = -Re_i^-1 Se_i`` (the forward pass applies them)
+    K: Array
 
 
 def factorize(qp: StageQP, Qt: Array) -> Factor | None:
@@ -103,6 +105,7 @@ def factorize(qp: StageQP, Qt: Array) -> Factor | None:
     P = np.zeros((n + 1, nz, nz))
     L = np.zeros((n, nv, nv))
     Se = np.zeros((n, nv, nz))
+    K = np.zeros((n, nv, nz))
     P[n] = Qt[n]
     for i in range(n - 1, -1, -1):
         a, b = qp.A[i], qp.B[i]
@@ -113,15 +116,15 @@ def factorize(qp: StageQP, Qt: Array) -> Factor | None:
         except np.linalg.LinAlgError:
             return None
         Se[i] = pb.T @ a
+        K[i] = gain = -_chol_solve(L[i], Se[i])
         if i > 0:
             # Joseph's form P = Qt + (A + BK)' P (A + BK) + K'RK: a sum of positive
             # semidefinite terms, so rounding cannot make P indefinite (the textbook
             # Qt + A'PA - Se' Re^-1 Se cancels when Sigma is large and loses it).
-            gain = -_chol_solve(L[i], Se[i])
             closed = a + b @ gain
             pnew = Qt[i] + closed.T @ P[i + 1] @ closed + gain.T @ qp.R[i] @ gain
             P[i] = 0.5 * (pnew + pnew.T)
-    return Factor(P, L, Se)
+    return Factor(P, L, Se, K)
 
 
 def lq_solve(qp: StageQP, f: Factor, qt: Array, r: Array, b: Array, z0: Array
@@ -144,7 +147,7 @@ def lq_solve(qp: StageQP, f: Factor, qt: Array, r: Array, b: Array, z0: Array
     pi = np.zeros((n + 1, nz))
     z[0] = z0
     for i in range(n):
-        v[i] = k[i] - _chol_solve(f.L[i], f.Se[i] @ z[i])
+        v[i] = k[i] + f.K[i] @ z[i]
         z[i + 1] = qp.A[i] @ z[i] + qp.B[i] @ v[i] + b[i]
         pi[i + 1] = f.P[i + 1] @ z[i + 1] + p[i + 1]
     return v, z, pi

@@ -124,9 +124,10 @@ class RiccatiIpmBackend(SolverBackend):
             ("ricc_p", n * nz * nz, "ipm: Riccati P_1..P_N"),
             ("ricc_l", n * nu * nu, "ipm: Cholesky factors of R + Bz' P Bz"),
             ("ricc_se", n * nu * nz, "ipm: Bz' P Az"),
+            ("ricc_gain", n * nu * nz, "ipm: the gains K = -(R + Bz' P Bz)^-1 Bz' P Az"),
             ("ricc_pv", n * nz, "ipm: Riccati vectors p_1..p_N"),
             ("ricc_k", n * nu, "ipm: feed-forward terms"),
-            ("tmp_pb", nz * nu, "ipm: P Bz"), ("tmp_gain", nu * nz, "ipm: a stage's gain"),
+            ("tmp_pb", nz * nu, "ipm: P Bz"),
             ("tmp_closed", nz * nz, "ipm: Az + Bz K"), ("tmp_t", nz * nz, "ipm: P (Az + Bz K)"),
             ("tmp_qt", nz * nz, "ipm: a stage's Hessian with the barrier"),
         ])
