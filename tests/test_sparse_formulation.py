@@ -330,3 +330,22 @@ def test_validate_checks_every_stage_of_the_sparse_build(name: str, tmp_path: Pa
     assert report.passed, format_report(report)
     assert all(c.points >= 6 for c in report.checks), format_report(report)
     assert by_stage[("solver", "near")].statuses.count("solved") >= 5
+
+
+def test_float32_pendulum_tracks_as_the_double_build(tmp_path: Path) -> None:
+    """The float32 sparse build on the whole pendulum reference: every step solved and the
+    same tracking as the double build to 1e-3 (measured: x RMSE 4.09469 mm against 4.09468;
+    the float IPM stops at 1e-5 of the QP's scale). Its stages are not validated like the
+    double build's (docs/sparse.md): this is the closed-loop evidence."""
+    spec, model = example("double_pendulum")
+    reference = load_reference(EXAMPLES / "double_pendulum_reference.csv", spec, None)
+    x0, u0 = initial_conditions(spec)
+    rmse = {}
+    for real in ("double", "float"):
+        folder = tmp_path / real / spec.name
+        generate(spec, folder, real=real)  # type: ignore[arg-type]
+        result = simulate(spec, model, GeneratedController(folder, tmp_path / real / "build"),
+                          reference, x0, u0)
+        assert result.metrics.failures == 0, (real, result.statuses[:5])
+        rmse[real] = np.asarray(result.metrics.rmse)
+    np.testing.assert_allclose(rmse["float"], rmse["double"], rtol=1e-3)
