@@ -29,7 +29,8 @@ def format_table(result: BenchResult) -> str:
     over = f"> {result.sample_time * 1e3:g} ms"
     labels = {"linearize": "C linearize", "discretize": "C discretize",
               "condense": "C condense", "solve": "C solve", "sum of stages": "C sum of stages",
-              "step": "C step", "reference step": "reference step"}
+              "step": "C step", "step, one replay": "C step, 1 replay",
+              "reference step": "reference step"}
 
     def statuses(counts: tuple[tuple[str, int], ...]) -> str:
         return ", ".join(f"{s} {n}" for s, n in counts)
@@ -51,7 +52,8 @@ def format_table(result: BenchResult) -> str:
         f"clock_gettime(CLOCK_MONOTONIC), resolution {result.replay.clock_resolution_ns} ns",
         f"reference: {m.python}; time.perf_counter around {reference_class(result)}.step",
         "C stages: one replay timing each stage; C step: a separate replay timing the whole "
-        "step",
+        f"step; every line is the per-step minimum over the {result.repeat} replays, but "
+        "'C step, 1 replay': the first step replay's raw times (what one run sees)",
         "",
         f"{'time per step [us]':<22}{'median':>10}{'p90':>10}{'p99':>10}{'max':>10}"
         f"{'max at':>8}{over:>9}",
