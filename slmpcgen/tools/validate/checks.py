@@ -565,28 +565,13 @@ def check_solver(subject: Subject, points: Sequence[Point], tolerance: float | N
     margin = FEASIBILITY_MARGIN[subject.real]
     layout = subject.layout
     u_lower, u_upper = np.asarray(layout.u_lower), np.asarray(layout.u_upper)
-    drawn = pulled = 0
-    x0, u0 = initial_conditions(subject.spec)
-    for drawn_point in points:
-        if worst.points >= wanted_count:
-            break
-        drawn += 1
-        for halvings in range(MAX_PULLS + 1):
-            p = pulled_point(subject.model, drawn_point, x0, u0, 0.5**halvings)
-            before = len(worst.problems)
-            qp = worst.c_call(p, _c_qp, subject, p)
-            if qp is None or len(worst.problems) > before:
-                break
-            if not all(np.all(np.isfinite(getattr(qp, k))) for k in QP_FIELDS):
-                worst.problems.append(f"point {p.index}: the C's QP is not finite there")
-                qp = None
-                break
-            if feasibility_margin(qp) >= margin:
-                pulled += halvings > 0
-                break
-            qp = None  # not certified feasible: pulled halfway to (x0, u0), or left out
-        if qp is None:
-            continue
+    draws = _Draws()
+
+    def finite(qp: CondensedQP) -> bool:
+        return all(np.all(np.isfinite(getattr(qp, k))) for k in QP_FIELDS)
+
+    for p, qp in _certified(subject, points, worst, wanted_count, draws, _c_qp, finite,
+                            feasibility_margin):
         worst.c_call(p, subject.c.reset, p.u)
         found = reference(qp)
         said, wanted, iterations, du = found.said, found.status, found.iterations, found.du
@@ -619,11 +604,53 @@ def check_solver(subject: Subject, points: Sequence[Point], tolerance: float | N
         if subject.real == "float":  # in units of u cond(P) (TOLERANCES_FLOAT["solver"])
             width = width * FLOAT_UNIT_ROUNDOFF * float(np.linalg.cond(qp.P))
         worst.entrywise(p.index, "u_k", ours.u, expected, width)
-    if worst.points < wanted_count:
-        worst.problems.append(f"only {worst.points} of the {drawn} points drawn {TOO_FEW_FEASIBLE} "
-                              f"(margin {margin:g}), {wanted_count} wanted")
-    check = worst.result()
-    return replace(check, drawn=drawn, pulled=pulled)
+    return draws.result(worst, wanted_count, margin)
+
+
+@dataclass
+class _Draws:
+    """How many seeded points a solver stage drew, and how many it pulled towards (x0, u0)."""
+
+    drawn: int = 0
+    pulled: int = 0
+
+    def result(self, worst: _Worst, wanted: int, margin: float) -> StageCheck:
+        """The check, failed by a shortfall of certified points."""
+        if worst.points < wanted:
+            worst.problems.append(f"only {worst.points} of the {self.drawn} points drawn "
+                                  f"{TOO_FEW_FEASIBLE} (margin {margin:g}), {wanted} wanted")
+        return replace(worst.result(), drawn=self.drawn, pulled=self.pulled)
+
+
+Q = TypeVar("Q")
+
+
+def _certified(subject: Subject, points: Sequence[Point], worst: _Worst, wanted: int,
+               draws: _Draws, read: Callable[[Subject, Point], Q], finite: Callable[[Q], bool],
+               margin_of: Callable[[Q], float]) -> Iterator[tuple[Point, Q]]:
+    """The solver stage's points, in order, with the C's QP there (``read``), until ``wanted``
+    were compared: each drawn point, pulled halfway towards ``(x0, u0)`` (its references
+    moving with the outputs) up to ``MAX_PULLS`` times until HiGHS certifies its QP feasible
+    by the margin (``margin_of``), else left out; a C error or a non-finite QP is a problem."""
+    margin = FEASIBILITY_MARGIN[subject.real]
+    x0, u0 = initial_conditions(subject.spec)
+    for drawn_point in points:
+        if worst.points >= wanted:
+            return
+        draws.drawn += 1
+        for halvings in range(MAX_PULLS + 1):
+            p = pulled_point(subject.model, drawn_point, x0, u0, 0.5**halvings)
+            before = len(worst.problems)
+            qp = worst.c_call(p, read, subject, p)
+            if qp is None or len(worst.problems) > before:
+                break
+            if not finite(qp):
+                worst.problems.append(f"point {p.index}: the C's QP is not finite there")
+                break
+            if margin_of(qp) >= margin:
+                draws.pulled += halvings > 0
+                yield p, qp
+                break
 
 
 def check_stage_solver(subject: Subject, points: Sequence[Point], tolerance: float | None,
@@ -646,26 +673,13 @@ def check_stage_solver(subject: Subject, points: Sequence[Point], tolerance: flo
     margin = FEASIBILITY_MARGIN[subject.real]
     layout = subject.layout
     u_lower, u_upper = np.asarray(layout.u_lower), np.asarray(layout.u_upper)
-    drawn = pulled = 0
-    x0, u0 = initial_conditions(subject.spec)
-    for drawn_point in points:
-        if worst.points >= wanted_count:
-            break
-        drawn += 1
-        qp: StageQP | None = None
-        for halvings in range(MAX_PULLS + 1):
-            p = pulled_point(subject.model, drawn_point, x0, u0, 0.5**halvings)
-            before = len(worst.problems)
-            qp = worst.c_call(p, _c_stage_qp, subject, p)
-            if qp is None or len(worst.problems) > before:
-                qp = None
-                break
-            if stage_feasibility_margin(qp) >= margin:
-                pulled += halvings > 0
-                break
-            qp = None
-        if qp is None:
-            continue
+    draws = _Draws()
+
+    def finite(qp: StageQP) -> bool:
+        return all(np.all(np.isfinite(a)) for a in (qp.A, qp.B, qp.b, qp.Q, qp.q, qp.D))
+
+    for p, qp in _certified(subject, points, worst, wanted_count, draws, _c_stage_qp, finite,
+                            stage_feasibility_margin):
         worst.c_call(p, subject.c.reset, p.u)
         found = twin.solve_stage(qp)
         ours = subject.c.step(p.x, p.preview)
@@ -686,10 +700,7 @@ def check_stage_solver(subject: Subject, points: Sequence[Point], tolerance: flo
         else:
             expected = np.clip(p.u + found.du[: layout.nu], u_lower, u_upper)
         worst.entrywise(p.index, "u_k", ours.u, expected, np.maximum(np.abs(expected), 1.0))
-    if worst.points < wanted_count:
-        worst.problems.append(f"only {worst.points} of the {drawn} points drawn {TOO_FEW_FEASIBLE} "
-                              f"(margin {margin:g}), {wanted_count} wanted")
-    return replace(worst.result(), drawn=drawn, pulled=pulled)
+    return draws.result(worst, wanted_count, margin)
 
 
 def stage_feasibility_margin(qp: StageQP) -> float:
