@@ -262,6 +262,12 @@ def check(model: str) -> None:
                      f"(a condensed build warns above {DOUBLE_CONDITION_LIMIT:.0e} in double, "
                      f"{FLOAT_CONDITION_LIMIT:.0e} in float32)")
         text += f"\n  formulation {choice.describe()}"
+        if choice.kind == "sparse":
+            layout = make_layout(spec)
+            n, nz, rows = layout.horizon, layout.nx + layout.nu, layout.n_g_rows + layout.n_u_rows
+            text += (f"\n  stage QP    {n * (nz + layout.nu)} variables (each of the {n} "
+                     f"stages: z = [x; u_prev], {nz}, and du, {layout.nu}), {n * nz} dynamics "
+                     f"equalities, {rows} rows")
         return text, warnings
 
     text, warnings = _run(work)

@@ -146,6 +146,9 @@ def test_check_chooses_sparse_and_a_forced_condensed_build_warns(tmp_path: Path)
     printed = float(re.search(r"cond\(P\)\s+(\S+)", result.stdout).group(1))  # type: ignore[union-attr]
     assert printed > 1e30  # measured 2.3e35: e^(2 * 10.6 * 4 s) and more
     assert "formulation sparse (auto: cond(P) of the condensed QP" in result.stdout
+    # N (nx + 2 nu) variables, N (nx + nu) dynamics equalities, N (ng + nb) rows
+    assert "stage QP    800 variables" in result.stdout
+    assert "700 dynamics equalities, 200 rows" in result.stdout
     assert "warning:" not in result.stderr, result.stderr
     forced = tmp_path / MODEL.name
     forced.write_text(MODEL.read_text(encoding="utf-8").replace(
