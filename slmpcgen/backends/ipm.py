@@ -55,11 +55,14 @@ USABLE = frozenset({"solved", "inaccurate"})
 
 @dataclass(frozen=True)
 class IpmSettings:
-    """The iteration bound and the tolerance of the stopping test.
+    """The iteration bound, the tolerance of the stopping test and the start.
 
-    ``tol``: the stationarity and slack residuals (inf-norm, in the cost's and the rows' units)
-    and ``mu`` below it end the iteration; 1e-8 in double is 8 digits below the unit scale of
-    the data and far above rounding (1e-16 times the data's ~1e3 magnitude)."""
+    The iteration ends when the stationarity and slack residuals (inf-norm) and the duality gap
+    ``rows * mu`` are all below ``tol * scale``, ``scale = 1 +`` the largest gradient or finite
+    bound of the QP (relative: the data are in the model's physical units). 1e-10 in double
+    is six digits above rounding at that scale (1e-16 times it, and the Newton systems'
+    condition); the generated C uses the values of
+    :data:`slmpcgen.backends.riccati_ipm.TOLERANCE` (1e-5 in float)."""
 
     max_iter: int = 30
     tol: float = 1.0e-10
@@ -71,7 +74,8 @@ class IpmSettings:
 class IpmResult:
     """The solution (``v``: the increments, ``z``: the stages, ``pi``: the costates), the status
     and the iterations. Statuses: ``solved``; at the iteration bound ``inaccurate`` (residual
-    and ``mu`` below the square root of the tolerance: the iterate is used) or ``not_solved``
+    and duality gap below the square root of the tolerance, times the scale: the iterate is
+    used) or ``not_solved``
     (it is not: the controller holds its input, e.g. on an infeasible QP, where ``mu``
     diverges); ``failed``: a Cholesky factorization broke down."""
 
