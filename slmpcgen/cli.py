@@ -159,11 +159,11 @@ def _formulation_option(action: Callable[..., T]) -> Callable[..., T]:
         "the condensed Hessian's condition at the initial state exceeds 1e10).")(action)
 
 
-def _formulation_backend(model: str, backend: Backend | None,
+def _formulation_backend(written: Backend, backend: Backend | None,
                          formulation: FormulationKind | None) -> Backend | None:
     """``--formulation`` as the backend it implies: sparse is the ipm backend's QP; condensed
-    keeps the model file's backend when it solves the condensed QP, else the default one.
-    With ``--backend`` too, the two must agree."""
+    keeps the model file's backend (``written``) when it solves the condensed QP, else the
+    default one. With ``--backend`` too, the two must agree."""
     if formulation is None:
         return backend
     if backend is not None:
@@ -174,7 +174,6 @@ def _formulation_backend(model: str, backend: Backend | None,
         return backend
     if formulation == "sparse":
         return default_backend("sparse")
-    written = load_spec(model).solver.backend
     return written if BACKENDS[written].serves == "condensed" else default_backend("condensed")
 
 
@@ -264,7 +263,7 @@ def check(model: str) -> None:
         text += f"\n  formulation {choice.describe()}"
         if choice.kind == "sparse":
             layout = make_layout(spec)
-            n, nz, rows = layout.horizon, layout.nx + layout.nu, layout.n_g_rows + layout.n_u_rows
+            n, nz, rows = layout.horizon, layout.nx + layout.nu, layout.horizon * layout.stage_rows
             text += (f"\n  stage QP    {n * (nz + layout.nu)} variables (each of the {n} "
                      f"stages: z = [x; u_prev], {nz}, and du, {layout.nu}), {n * nz} dynamics "
                      f"equalities, {rows} rows")
@@ -339,7 +338,7 @@ def build(model: str, output: str | None, backend: Backend | None,
 
     def work() -> tuple[ModelSpec, Generated, str | None]:
         spec = load_spec(model)
-        backend_ = _formulation_backend(model, backend, formulation)
+        backend_ = _formulation_backend(spec.solver.backend, backend, formulation)
         folder = Path(output) if output is not None else Path("generated") / spec.name
         real = _real(precision) or spec.codegen.real
         result = generate(spec, folder, real=real, backend=backend_, mode=mode)
@@ -438,7 +437,7 @@ def simulate_command(model: str, reference_csv: str | None, duration: float | No
                                noise, delay, seed)
         plant = make_plant(spec, numeric, effects)
         show = len(reference.t) > 200 and _progress_wanted()
-        backend_ = _formulation_backend(model, backend, formulation)
+        backend_ = _formulation_backend(spec.solver.backend, backend, formulation)
         with tempfile.TemporaryDirectory(prefix="slmpcgen-") as tmp:
             chosen: Controller
             if controller == "c":
@@ -566,7 +565,8 @@ def bench_command(model: str, reference_csv: str | None, steps: int | None, repe
     result = _run(lambda: bench.run_bench(
         model, reference_csv, steps, repeat, generated,
         progress=_bar("recording") if show else None,
-        backend=_formulation_backend(model, backend, formulation), real=_real(precision),
+        backend=backend if formulation is None else _formulation_backend(
+            load_spec(model).solver.backend, backend, formulation), real=_real(precision),
         mode=mode))
     click.echo(bench.format_table(result))
     if bench.failures(result):

@@ -40,12 +40,13 @@ from hypothesis import strategies as st
 from model_strategies import RandomModel, model_text, random_models
 
 from slmpcgen.arrays import Array
+from slmpcgen.backends.ipm import qp_scale
 from slmpcgen.backends.qp_dense import QpStatus, kkt, solve_qp_dual
 from slmpcgen.backends.riccati_ipm import ipm_settings
 from slmpcgen.codegen.emit import generate
 from slmpcgen.errors import ModelFileError, SlmpcgenError
 from slmpcgen.formulations.condensed import OSQP_INFTY
-from slmpcgen.formulations.stages import CondensedQP, StageQP
+from slmpcgen.formulations.stages import CondensedQP
 from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.spec import load_spec
 from slmpcgen.model.symbolic import build_symbolic
@@ -296,18 +297,11 @@ def _sparse_against_exact_minimizer(subject: Subject, p: Point) -> list[str]:
         return []
     e = du - exact.x
     error, scale = float(e @ qp.P @ e), max(1.0, float(exact.x @ qp.P @ exact.x))
-    tol = ipm_settings("double").tol * stage_scale(stages)
+    tol = ipm_settings("double").tol * qp_scale(stages)
     event(f"ipm: e'Pe / scale in {_decade(error / scale)}")
     if not error <= 20 * tol + 1e-9 * scale:
         return [f"{where}: (du - x*)'P(du - x*) = {error:.3e} > 2 * 10 * {tol:.3e}"]
     return []
-
-
-def stage_scale(qp: StageQP) -> float:
-    """The interior-point method's scale of the stage-wise QP (1 + its largest gradient or
-    finite bound)."""
-    finite = [np.abs(b[np.isfinite(b)]) for b in (qp.lo[1:], qp.hi[1:])]
-    return 1.0 + max(float(np.max(np.abs(qp.q))), *(float(f.max(initial=0.0)) for f in finite))
 
 
 def _decade(value: float) -> str:

@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 import scipy.optimize
 
-from slmpcgen.backends.ipm import IpmSettings, solve_stage_qp
+from slmpcgen.backends.ipm import IpmSettings, qp_scale, solve_stage_qp
 from slmpcgen.backends.qp_dense import QpStatus, solve_qp_dual
 from slmpcgen.backends.riccati_ipm import C_STATUS, ipm_settings
 from slmpcgen.codegen.emit import generate
@@ -146,8 +146,7 @@ def test_ipm_twin_reaches_the_exact_optimum(name: str) -> None:
 
         finite = np.isfinite(sparse.lo[1:]), np.isfinite(sparse.hi[1:])
         rows = int(finite[0].sum() + finite[1].sum())
-        scale = 1.0 + max(np.abs(sparse.q).max(), np.abs(sparse.lo[1:][finite[0]]).max(),
-                          np.abs(sparse.hi[1:][finite[1]]).max())
+        scale = qp_scale(sparse)
         best = objective(exact.x)
         gap = objective(du) - best
         assert -1e-9 * abs(best) <= gap <= settings.tol * scale + 1e-12 * abs(best), (gap, rows)

@@ -170,17 +170,33 @@ def _step_to_boundary(value: Array, step: Array, mask: Mask) -> float:
     return float(min(1.0, np.min(-value[shrinking] / step[shrinking])))
 
 
-@dataclass
-class _Iterate:
-    """The primal-dual point: increments, stages 1..N, costates 1..N, slacks, multipliers."""
+@dataclass(frozen=True)
+class _Point:
+    """A primal-dual point, or a Newton step of one: increments, stages (row 0 = z_0, held:
+    zero in a step), costates (row 0 unused), slacks and multipliers."""
 
     v: Array
-    z: Array  # (N+1, nz), row 0 = z_0
-    pi: Array  # (N+1, nz), row 0 unused
+    z: Array  # (N+1, nz)
+    pi: Array  # (N+1, nz)
     t_lo: Array
     t_hi: Array
     l_lo: Array
     l_hi: Array
+
+    def arrays(self) -> tuple[Array, ...]:
+        """Its arrays in field order (``dataclasses.astuple`` would copy them)."""
+        return (self.v, self.z, self.pi, self.t_lo, self.t_hi, self.l_lo, self.l_hi)
+
+    def moved(self, step: _Point, alpha: float) -> _Point:
+        """``self + alpha step``."""
+        return _Point(*(a + alpha * b for a, b in zip(self.arrays(), step.arrays())))
+
+
+def qp_scale(qp: StageQP) -> float:
+    """The scale of the stopping test and the start: ``1 +`` the largest gradient or finite
+    bound of the QP."""
+    finite = [np.abs(b[np.isfinite(b)]) for b in (qp.lo[1:], qp.hi[1:])]
+    return 1.0 + max(float(np.max(np.abs(qp.q))), *(float(f.max(initial=0.0)) for f in finite))
 
 
 @dataclass(frozen=True)
@@ -199,19 +215,6 @@ class _Residuals:
                    float(np.max(np.abs(self.r_hi), initial=0.0)))
 
 
-@dataclass(frozen=True)
-class _Step:
-    """A Newton step (increments, stages 1..N at rows 1.., costates, slacks, multipliers)."""
-
-    v: Array
-    z: Array
-    pi: Array
-    t_lo: Array
-    t_hi: Array
-    l_lo: Array
-    l_hi: Array
-
-
 class _Method:
     """The QP's rows and masks, and the operations of one iteration on them."""
 
@@ -224,16 +227,14 @@ class _Method:
         self.lo = np.where(self.has_lo, qp.lo[1:], 0.0)
         self.hi = np.where(self.has_hi, qp.hi[1:], 0.0)
         self.rows = int(self.has_lo.sum() + self.has_hi.sum())
-        self.scale = 1.0 + max(float(np.max(np.abs(qp.q))),
-                               float(np.max(np.abs(self.lo), initial=0.0)),
-                               float(np.max(np.abs(self.hi), initial=0.0)))
+        self.scale = qp_scale(qp)
 
     def values(self, z: Array) -> Array:
         """``D_i z_i`` of stages 1..N."""
         values: Array = np.einsum("imz,iz->im", self.D, z[1:])
         return values
 
-    def residuals(self, it: _Iterate) -> _Residuals:
+    def residuals(self, it: _Point) -> _Residuals:
         qp, D = self.qp, self.D
         dz = self.values(it.z)
         grad_z = (np.einsum("iab,ib->ia", qp.Q[1:], it.z[1:]) + qp.q[1:] - it.pi[1:]
@@ -245,8 +246,8 @@ class _Method:
         mu = float((it.l_lo * it.t_lo).sum() + (it.l_hi * it.t_hi).sum()) / max(self.rows, 1)
         return _Residuals(grad_z, grad_v, r_lo, r_hi, mu)
 
-    def direction(self, it: _Iterate, res: _Residuals, f: Factor, rc_lo: Array, rc_hi: Array
-                  ) -> _Step:
+    def direction(self, it: _Point, res: _Residuals, f: Factor, rc_lo: Array, rc_hi: Array
+                  ) -> _Point:
         """The Newton step for complementarity right-hand sides ``rc`` (an LQ problem in the
         step: zero start and no affine term, the dynamics hold at every iterate)."""
         has_lo, has_hi = self.has_lo, self.has_hi
@@ -263,9 +264,9 @@ class _Method:
         dt_hi = np.where(has_hi, -ddz + res.r_hi, 0.0)
         dl_lo = np.where(has_lo, (rc_lo - it.l_lo * dt_lo) / it.t_lo, 0.0)
         dl_hi = np.where(has_hi, (rc_hi - it.l_hi * dt_hi) / it.t_hi, 0.0)
-        return _Step(dv, dz, dpi, dt_lo, dt_hi, dl_lo, dl_hi)
+        return _Point(dv, dz, dpi, dt_lo, dt_hi, dl_lo, dl_hi)
 
-    def step_length(self, it: _Iterate, step: _Step) -> float:
+    def step_length(self, it: _Point, step: _Point) -> float:
         return min(_step_to_boundary(it.t_lo, step.t_lo, self.has_lo),
                    _step_to_boundary(it.t_hi, step.t_hi, self.has_hi),
                    _step_to_boundary(it.l_lo, step.l_lo, self.has_lo),
@@ -290,7 +291,7 @@ def solve_stage_qp(qp: StageQP, settings: IpmSettings,
     t_lo = np.where(has_lo, np.maximum(dz - method.lo, floor), 1.0)
     t_hi = np.where(has_hi, np.maximum(method.hi - dz, floor), 1.0)
     mu0 = settings.mu_start * method.scale
-    it = _Iterate(v, z, pi, t_lo, t_hi, np.where(has_lo, mu0 / t_lo, 0.0),
+    it = _Point(v, z, pi, t_lo, t_hi, np.where(has_lo, mu0 / t_lo, 0.0),
                   np.where(has_hi, mu0 / t_hi, 0.0))
     tol = settings.tol * method.scale
     iterations, res, norm = 0, method.residuals(it), float("nan")
@@ -323,9 +324,7 @@ def solve_stage_qp(qp: StageQP, settings: IpmSettings,
         alpha = min(1.0, TAU * method.step_length(it, step))
         if trace is not None:
             trace.append((norm, res.mu, alpha_aff, alpha))
-        it = _Iterate(it.v + alpha * step.v, it.z + alpha * step.z, it.pi + alpha * step.pi,
-                      it.t_lo + alpha * step.t_lo, it.t_hi + alpha * step.t_hi,
-                      it.l_lo + alpha * step.l_lo, it.l_hi + alpha * step.l_hi)
+        it = it.moved(step, alpha)
     loose = np.sqrt(settings.tol) * method.scale  # the bound's iterate is used if it is near
     usable = bool(np.isfinite(norm) and norm <= loose and res.mu * method.rows <= loose)
     return IpmResult(it.v, it.z, it.pi, it.l_lo, it.l_hi,

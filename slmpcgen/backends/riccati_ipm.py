@@ -63,11 +63,6 @@ def ipm_settings(real: Real) -> IpmSettings:
     return IpmSettings(max_iter=MAX_ITER, tol=TOLERANCE[real])
 
 
-def rows_per_stage(layout: QpLayout) -> int:
-    """The constraint rows of one stage: the constraint functions, then the bounded inputs."""
-    return layout.ng + len(layout.bounded_inputs)
-
-
 @dataclass(frozen=True)
 class StageTwin:
     """The numpy twin as ``validate``'s reference solver (cold-started, as the C)."""
@@ -92,7 +87,7 @@ class RiccatiIpmBackend(SolverBackend):
 
     def members(self, prefix: str, layout: QpLayout) -> tuple[Member, ...]:
         nx, nu, n = layout.nx, layout.nu, layout.horizon
-        nz, m = nx + nu, max(rows_per_stage(layout), 1)  # <P>_IPM_M: one masked row at least
+        nz, m = nx + nu, max(layout.stage_rows, 1)  # <P>_IPM_M: one masked row at least
         rows = n * m
         return reals(prefix, [
             ("az", nz * nz, "sparse: Az = [[A_d, B_d], [0, I]]"),

@@ -90,6 +90,12 @@ class QpLayout:
         return self.horizon * len(self.bounded_inputs)
 
     @property
+    def stage_rows(self) -> int:
+        """The rows of one stage of the sparse formulation: the constraint functions, then the
+        bounded inputs (``n_g_rows + n_u_rows`` is ``horizon`` of them)."""
+        return self.ng + len(self.bounded_inputs)
+
+    @property
     def soft_rows(self) -> int:
         """First row of group 3 (the soft constraints' upper sides)."""
         return self.n_g_rows + self.n_u_rows
