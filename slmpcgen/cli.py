@@ -303,10 +303,14 @@ def summary(spec: ModelSpec, symbolic: SymbolicModel | None = None) -> str:
         f"({layout.n_g_rows} state/output, {layout.n_u_rows} input)",
     ]
     extra = [what for what, on in (("terminal weights at k+N", spec.mpc.terminal_weights),
-                                   ("input weights", spec.mpc.input_weights)) if on is not None]
+                                   ("input weights", spec.mpc.input_weights),
+                                   ("LQR terminal cost", spec.mpc.terminal)) if on is not None]
     if extra:
         lines.append(f"  cost        Q, R, {', '.join(extra)}; a row of r has {layout.nr} "
                      f"columns")
+    if layout.terminal_cost is not None:
+        lines.append(f"  terminal    LQR cost-to-go of the linearization at the initial state "
+                     f"(its closed loop contracts by {layout.terminal_cost.radius:.3g} per step)")
     runtime = []
     if spec.runtime_parameters:
         runtime.append(f"parameters {', '.join(r.name for r in spec.runtime_parameters)}")

@@ -68,6 +68,10 @@ class EmissionContext:
     r_weights: str
     terminal_weights: str | None  # mpc.terminal_weights as C literals, None when not written
     input_weights: str | None  # mpc.input_weights, None when not written
+    terminal_lqr: bool  # mpc.terminal: lqr (slmpcgen/formulations/terminal.py)
+    terminal_hessian: str  # its H, T - I and E (NZ x NZ, row-major) as C literals, or ""
+    terminal_on_gradient: str
+    terminal_on_drift: str
     r_columns: str  # the macro of the columns of a row of r: <NAME>_NY, or <NAME>_NR
     np: int  # runtime parameters (arguments of the model functions, ws->p)
     runtime_parameters: tuple[str, ...]  # their names, in order

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import cast
 
+import numpy as np
 import sympy as sp
 
 from slmpcgen import __version__
@@ -59,6 +60,7 @@ from slmpcgen.formulations.choice import resolve
 from slmpcgen.formulations.layout import QpLayout, make_layout
 from slmpcgen.formulations.registry import formulation as formulation_of
 from slmpcgen.formulations.registry import has_formulation
+from slmpcgen.formulations.terminal import TerminalCost
 from slmpcgen.model.numeric import NumericModel, initial_conditions
 from slmpcgen.model.spec import Backend, Mode, ModelSpec
 from slmpcgen.model.symbolic import SymbolicModel, build_symbolic
@@ -121,6 +123,16 @@ def _constants(spec: ModelSpec, key: str, values: Iterable[float], real: Real,
             entry = f"{key}.{names[i]}" if names is not None else f"{key}[{i}]"
             raise ModelFileError(spec.file, entry, _range_reason(str(exc), real)) from None
     return ", ".join(out)
+
+
+def _terminal_constants(spec: ModelSpec, terminal: TerminalCost | None, name: str,
+                        real: Real) -> str:
+    """One of the LQR terminal cost's ``NZ x NZ`` matrices as row-major C literals ("" without
+    ``mpc.terminal``)."""
+    if terminal is None:
+        return ""
+    values = np.asarray(getattr(terminal, name), dtype=float).reshape(-1)
+    return _constants(spec, "mpc.terminal", values, real)
 
 
 def _range_reason(problem: str, real: Real, note: str = "") -> str:
@@ -207,6 +219,10 @@ def emission_context(spec: ModelSpec, model: SymbolicModel, layout: QpLayout,
         raise _model_constant_error(spec, model, real, exc) from None
     soft = [spec.constraints[c] for c in layout.soft]
     soft_keys = [f"constraints.{c.name}.soft" for c in soft]
+    terminal = layout.terminal_cost
+    if spec.mpc.terminal is not None and terminal is None:
+        raise ValueError("mpc.terminal needs the layout's designed terminal cost: "
+                         "make_layout(spec, model)")
     x0, u0 = initial_conditions(spec)
     y0 = NumericModel(model).outputs(x0, u0)
     vendor = chosen.vendor_sources(real)
@@ -242,6 +258,10 @@ def emission_context(spec: ModelSpec, model: SymbolicModel, layout: QpLayout,
             spec, "mpc.terminal_weights", layout.terminal_weights, real),
         input_weights=None if layout.input_weights is None else _constants(
             spec, "mpc.input_weights", layout.input_weights, real),
+        terminal_lqr=terminal is not None,
+        terminal_hessian=_terminal_constants(spec, terminal, "hessian", real),
+        terminal_on_gradient=_terminal_constants(spec, terminal, "on_gradient", real),
+        terminal_on_drift=_terminal_constants(spec, terminal, "on_drift", real),
         r_columns=f"{p.upper()}_NR" if layout.input_weights is not None else f"{p.upper()}_NY",
         np=len(spec.runtime_parameters),
         runtime_parameters=tuple(r.name for r in spec.runtime_parameters),
@@ -327,11 +347,13 @@ def generate(spec: ModelSpec, folder: Path, real: Real | None = None,
                              f"{chosen.serves} QP, which is not built for mode {chosen_mode!r} "
                              "yet")
     formulation = formulation_of(chosen_mode, chosen.serves)
-    layout = make_layout(spec)
+    layout = make_layout(spec, sizes_only=True)
     if (refusal := chosen.refuse(spec, layout)) is not None:
         raise ModelFileError(spec.file, *refusal)
     check_target(folder)  # refuse a folder that is not ours before the work
     model = build_symbolic(spec)
+    if spec.mpc.terminal is not None:  # the LQR terminal cost is designed from the model
+        layout = make_layout(spec, NumericModel(model))
     context = emission_context(spec, model, layout, real, chosen.name, formulation.mode)
     p = spec.name
     with staging_folder(folder) as stage:

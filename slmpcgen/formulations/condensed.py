@@ -31,6 +31,7 @@ from slmpcgen.arrays import Array, Mask
 from slmpcgen.errors import SimulationError
 from slmpcgen.formulations.layout import QpLayout, make_layout
 from slmpcgen.formulations.stages import CondensedQP, Discretization, Linearization, Prediction
+from slmpcgen.formulations.terminal import condensed_terms, terminal_terms
 from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.spec import ModelSpec, SolverSettings
 from slmpcgen.model.symbolic import build_symbolic
@@ -124,9 +125,11 @@ def predict(layout: QpLayout, lin: Linearization, disc: Discretization, x0: Arra
                       Sy=Sy, y_free=y_free, Sg=Sg, g_free=g_free)
 
 
-def condense(layout: QpLayout, pred: Prediction, preview: Array, u_prev: Array) -> CondensedQP:
+def condense(layout: QpLayout, pred: Prediction, preview: Array, u_prev: Array,
+             terminal: tuple[Array, Array] | None = None) -> CondensedQP:
     """The QP in increments: cost ``1/2 (e'Qe + du'R du)``, ``e = y - r``, and the rows of
-    :mod:`slmpcgen.formulations.layout` (input bounds as rows on ``u_prev + sum du``, errata 5)."""
+    :mod:`slmpcgen.formulations.layout` (input bounds as rows on ``u_prev + sum du``, errata 5);
+    ``terminal``: the LQR terminal term ``(H, h)`` on ``z_N`` (:mod:`.terminal`)."""
     n, nu = layout.horizon, layout.nu
     q_diag = output_weight_diagonal(layout)
     r_diag = np.tile(layout.input_rate_weights, n)
@@ -135,6 +138,10 @@ def condense(layout: QpLayout, pred: Prediction, preview: Array, u_prev: Array) 
     P = pred.Sy.T @ (q_diag[:, None] * pred.Sy) + np.diag(r_diag)
     q = pred.Sy.T @ (q_diag * error_free)
     P, q = add_input_cost(layout, P, q, preview, u_prev)
+    if terminal is not None:
+        nx = layout.nx
+        p_add, q_add = condensed_terms(terminal, pred.Sx[-nx:], pred.x_free[-nx:], u_prev)
+        P, q = P + p_add, q + q_add
 
     g_low = np.tile(layout.g_lower, n) - pred.g_free
     g_up = np.tile(layout.g_upper, n) - pred.g_free
@@ -147,6 +154,18 @@ def condense(layout: QpLayout, pred: Prediction, preview: Array, u_prev: Array) 
     qp = CondensedQP(P=0.5 * (P + P.T), q=q, A=A, l=np.concatenate([g_low, u_low]),
                      u=np.concatenate([g_up, u_up]))
     return soften(layout, qp) if layout.n_soft else qp
+
+
+def terminal_at(layout: QpLayout, lin: Linearization, disc: Discretization, preview: Array,
+                zbar: Array) -> tuple[Array, Array] | None:
+    """The LQR terminal term ``(H, h)`` about ``zbar`` with the last reference row, or None
+    without ``mpc.terminal``."""
+    if layout.terminal_cost is None:
+        return None
+    last = np.asarray(preview, dtype=float).reshape(layout.horizon, layout.nr)[-1]
+    return terminal_terms(layout.terminal_cost, lin, disc, np.asarray(layout.output_weights),
+                          None if layout.input_weights is None else
+                          np.asarray(layout.input_weights), last, zbar)
 
 
 def steady_preview(layout: QpLayout, model: NumericModel, x: Array, u: Array) -> Array:
@@ -255,7 +274,7 @@ class ReferenceController:
                  model: NumericModel | None = None) -> None:
         self.spec = spec
         self.model = model if model is not None else NumericModel(build_symbolic(spec))
-        self.layout = make_layout(spec)
+        self.layout = make_layout(spec, self.model)
         self.settings = solver if solver is not None else spec.solver
         self._p_mask = self.layout.p_pattern()
         self._a_mask = self.layout.a_pattern()
@@ -275,7 +294,8 @@ class ReferenceController:
         lin = linearize(self.model, x, self.u_prev)
         disc = discretize(lin, self.layout.sample_time)
         pred = predict(self.layout, lin, disc, x, self.u_prev)
-        return lin, disc, pred, condense(self.layout, pred, preview, self.u_prev)
+        terminal = terminal_at(self.layout, lin, disc, preview, np.concatenate([x, self.u_prev]))
+        return lin, disc, pred, condense(self.layout, pred, preview, self.u_prev, terminal)
 
     def step(self, x: Array, preview: Array) -> StepResult:
         """One control step: ``preview`` holds the references at ``k+1..k+N`` (N x n_y)."""

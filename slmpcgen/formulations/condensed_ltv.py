@@ -160,9 +160,11 @@ from slmpcgen.formulations.condensed import (
     linearize,
     output_weight_diagonal,
     soften,
+    terminal_at,
 )
 from slmpcgen.formulations.layout import QpLayout, make_layout
 from slmpcgen.formulations.stages import CondensedQP, Discretization, Linearization, Prediction
+from slmpcgen.formulations.terminal import condensed_terms
 from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.spec import ModelSpec, SolverSettings
 from slmpcgen.model.symbolic import build_symbolic
@@ -295,7 +297,7 @@ def predict_ltv(layout: QpLayout, lins: tuple[Linearization, ...],
 
 
 def condense_ltv(layout: QpLayout, pred: LtvPrediction, preview: Array,
-                 u_prev: Array) -> CondensedQP:
+                 u_prev: Array, terminal: tuple[Array, Array] | None = None) -> CondensedQP:
     """The QP of :func:`slmpcgen.formulations.condensed.condense` from the block prediction,
     summing over
     the non-zero blocks only (module docstring, 4)."""
@@ -318,6 +320,10 @@ def condense_ltv(layout: QpLayout, pred: LtvPrediction, preview: Array,
         P[cm, cm] = 0.5 * (blocks[m] + blocks[m].T) + rw
         q[cm] = np.einsum("iop,io,io->p", Y[m:, m], qw[m:], err[m:])
     P, q = add_input_cost(layout, P, q, preview, u_prev)
+    if terminal is not None:  # x_N's sensitivities are the last block row of Gamma
+        sens = pred.gamma[n - 1].transpose(1, 0, 2).reshape(layout.nx, n * nu)
+        p_add, q_add = condensed_terms(terminal, sens, pred.x_free[n - 1], u_prev)
+        P, q = P + p_add, q + q_add
 
     a_g = pred.g_blocks.transpose(0, 2, 1, 3).reshape(n * ng, n * nu)
     g_low = np.tile(layout.g_lower, n) - pred.g_free.reshape(-1)
@@ -353,7 +359,10 @@ def build_ltv_qp(layout: QpLayout, model: NumericModel, x: Array, u_prev: Array,
         inputs, warm = shift_inputs(plan), True
     points, lins, discs = rollout_intervals(model, layout.sample_time, x, inputs, warm)
     pred = predict_ltv(layout, lins, discs, x, u_prev)
-    return points, lins, discs, pred, condense_ltv(layout, pred, preview, u_prev)
+    # the terminal term about the plan's last operating point, with its interval's linearization
+    terminal = terminal_at(layout, lins[-1], discs[-1], preview,
+                           np.concatenate([points.x[-1], points.u[-1]]))
+    return points, lins, discs, pred, condense_ltv(layout, pred, preview, u_prev, terminal)
 
 
 class LtvReferenceController:
@@ -373,7 +382,7 @@ class LtvReferenceController:
                  solver: SolverSettings | None = None) -> None:
         self.spec = spec
         self.model = model if model is not None else NumericModel(build_symbolic(spec))
-        self.layout = make_layout(spec)
+        self.layout = make_layout(spec, self.model)
         # The QP is solved by the SLMPC reference's own OSQP code path (same pattern, set-up,
         # warm start and fallback), so both references solve identical QPs identically.
         self._qp_solver = ReferenceController(spec, solver=solver, model=self.model)

@@ -30,12 +30,17 @@ linearization loses entries).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from slmpcgen.arrays import Mask
 from slmpcgen.model.spec import ModelSpec
+
+if TYPE_CHECKING:
+    from slmpcgen.formulations.terminal import TerminalCost
+    from slmpcgen.model.numeric import NumericModel
 
 
 @dataclass(frozen=True)
@@ -62,6 +67,8 @@ class QpLayout:
     terminal_weights: tuple[float, ...] | None = None
     #: Weights on ``u_{k+i} - u_ref_i`` (None: no input cost, no input references in ``r``).
     input_weights: tuple[float, ...] | None = None
+    #: ``mpc.terminal: lqr``: the LQR terminal cost's constants (None: no such term).
+    terminal_cost: TerminalCost | None = field(default=None, compare=False)
 
     @property
     def nr(self) -> int:
@@ -136,9 +143,19 @@ class QpLayout:
         return mask
 
 
-def make_layout(spec: ModelSpec) -> QpLayout:
-    """QP layout of a spec."""
+def make_layout(spec: ModelSpec, model: NumericModel | None = None, *,
+                sizes_only: bool = False) -> QpLayout:
+    """QP layout of a spec. With ``mpc.terminal: lqr`` the terminal cost is designed from
+    ``model`` (built from the spec when not given), unless only the sizes are wanted."""
     inf = float("inf")
+    terminal_cost = None
+    if spec.mpc.terminal is not None and not sizes_only:
+        from slmpcgen.formulations.terminal import design  # it imports the formulations
+        from slmpcgen.model.numeric import NumericModel
+        from slmpcgen.model.symbolic import build_symbolic
+
+        terminal_cost = design(spec, model if model is not None else
+                               NumericModel(build_symbolic(spec)))
 
     def side(value: float | None, default: float) -> float:
         return default if value is None else value
@@ -156,4 +173,5 @@ def make_layout(spec: ModelSpec) -> QpLayout:
         soft_linear=tuple(c.soft.linear for c in spec.constraints if c.soft is not None),
         soft_quadratic=tuple(c.soft.quadratic for c in spec.constraints if c.soft is not None),
         terminal_weights=spec.mpc.terminal_weights, input_weights=spec.mpc.input_weights,
+        terminal_cost=terminal_cost,
     )

@@ -28,22 +28,13 @@ import numpy as np
 from slmpcgen.arrays import Array
 from slmpcgen.backends.ipm import USABLE, IpmResult, IpmSettings, solve_stage_qp
 from slmpcgen.errors import SimulationError
-from slmpcgen.formulations.condensed import check_step_inputs, discretize, linearize
+from slmpcgen.formulations.condensed import check_step_inputs, discretize, linearize, terminal_at
 from slmpcgen.formulations.layout import QpLayout, make_layout
 from slmpcgen.formulations.stages import Discretization, Linearization, StageQP
+from slmpcgen.formulations.terminal import augmented
 from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.spec import ModelSpec
 from slmpcgen.model.symbolic import build_symbolic
-
-
-def augmented_dynamics(layout: QpLayout, disc: Discretization) -> tuple[Array, Array, Array]:
-    """``A_z, B_z, b_z`` of ``z_{i+1} = A_z z_i + B_z v_i + b_z``."""
-    nx, nu = layout.nx, layout.nu
-    nz = nx + nu
-    a = np.zeros((nz, nz))
-    a[:nx, :nx], a[:nx, nx:], a[nx:, nx:] = disc.A_d, disc.B_d, np.eye(nu)
-    b = np.vstack([disc.B_d, np.eye(nu)])
-    return a, b, np.concatenate([disc.K_d, np.zeros(nu)])
 
 
 def stage_rows(layout: QpLayout, lin: Linearization) -> tuple[Array, Array, Array]:
@@ -70,7 +61,7 @@ def stage_qp(layout: QpLayout, lin: Linearization, disc: Discretization, x0: Arr
     n, nx, nu, ny = layout.horizon, layout.nx, layout.nu, layout.ny
     nz = nx + nu
     preview = np.asarray(preview, dtype=float).reshape(n, layout.nr)
-    a, b, c = augmented_dynamics(layout, disc)
+    a, b, c = augmented(disc)
     cz = np.hstack([lin.C_c, lin.D_c])
     rows, lo, hi = stage_rows(layout, lin)
     m = rows.shape[0]
@@ -90,6 +81,10 @@ def stage_qp(layout: QpLayout, lin: Linearization, disc: Discretization, x0: Arr
             Q[i, nx:, nx:] += np.diag(wu)
             q[i, nx:] -= wu * preview[i - 1, ny:]
         D[i], low[i], up[i] = rows, lo, hi
+    terminal = terminal_at(layout, lin, disc, preview, np.concatenate([x0, u_prev]))
+    if terminal is not None:  # the LQR cost-to-go beyond the horizon, on z_N
+        Q[n] += terminal[0]
+        q[n] += terminal[1]
     R = np.tile(np.diag(np.asarray(layout.input_rate_weights, dtype=float)), (n, 1, 1))
     return StageQP(z0=np.concatenate([x0, u_prev]), A=np.tile(a, (n, 1, 1)),
                    B=np.tile(b, (n, 1, 1)), b=np.tile(c, (n, 1)), Q=Q, q=q, R=R, D=D,
@@ -147,7 +142,7 @@ class SparseReferenceController:
                  settings: IpmSettings | None = None) -> None:
         self.spec = spec
         self.model = model if model is not None else NumericModel(build_symbolic(spec))
-        self.layout = make_layout(spec)
+        self.layout = make_layout(spec, self.model)
         self.settings = settings if settings is not None else IpmSettings()
         self.u_prev = np.zeros(spec.nu)
         self.u_lower = np.asarray(self.layout.u_lower)

@@ -68,7 +68,7 @@ TOP_KEYS = ("name", "description", "parameters", "states", "inputs", "definition
             "codegen", "simulation", "units", "display", "plant")
 REQUIRED_TOP = ("name", "states", "inputs", "dynamics", "outputs", "mpc")
 MPC_KEYS = ("sample_time", "horizon", "output_weights", "input_rate_weights")
-MPC_OPTIONAL_KEYS = ("mode", "formulation", "terminal_weights", "input_weights")
+MPC_OPTIONAL_KEYS = ("mode", "formulation", "terminal", "terminal_weights", "input_weights")
 #: How the horizon is linearized: once at the measured state (the paper's SLMPC) or at every
 #: interval along the shifted previous plan (slmpcgen/formulations/condensed_ltv.py).
 Mode = Literal["slmpc", "ltv"]
@@ -76,6 +76,12 @@ Mode = Literal["slmpc", "ltv"]
 FormulationKind = Literal["condensed", "sparse"]
 FORMULATION_KINDS: tuple[FormulationKind, ...] = ("condensed", "sparse")
 MODES: tuple[Mode, ...] = ("slmpc", "ltv")
+#: ``mpc.terminal``: the LQR cost-to-go of the linearization at the simulation's initial state,
+#: designed when the controller is built (slmpcgen/formulations/terminal.py). ``lqr`` is
+#: written as a synonym; ``none`` (the default) adds no terminal cost.
+Terminal = Literal["lqr_at_build"]
+TERMINAL_NAMES: dict[str, Terminal | None] = {"none": None, "lqr": "lqr_at_build",
+                                               "lqr_at_build": "lqr_at_build"}
 #: What a constraint bounds: a state, a definition or an output.
 ConstraintKind = Literal["state", "definition", "output"]
 #: The model file's ``codegen.precision`` (the C type of each: :data:`PRECISIONS`).
@@ -149,6 +155,8 @@ class MpcSettings:
     input_weights: tuple[float, ...] | None = None
     #: The QP's formulation: condensed (states eliminated) or sparse (stage-wise).
     formulation: FormulationKind = "condensed"
+    #: ``mpc.terminal``: None (not written or ``none``), or the LQR terminal cost.
+    terminal: Terminal | None = None
     #: ``mpc.formulation: auto`` (the default) with no ``solver.backend``: the formulation is
     #: chosen when the controller is built (slmpcgen/formulations/choice.py), ``formulation``
     #: and the backend are the condensed defaults until then.
@@ -426,7 +434,7 @@ class _Validator:
         from slmpcgen.backends.registry import backend  # backends import this module
         from slmpcgen.formulations.layout import make_layout  # layout imports this module
 
-        refusal = backend(spec.solver.backend).refuse(spec, make_layout(spec))
+        refusal = backend(spec.solver.backend).refuse(spec, make_layout(spec, sizes_only=True))
         if refusal is not None:
             raise self.fail(*refusal)
 
@@ -483,6 +491,10 @@ class _Validator:
                 raise self.fail("solver.backend", f"{solver.backend} solves the sparse QP, "
                                 f"which is not built for mode {mpc.mode!r} yet (only slmpc)")
         codegen = self.codegen(top.get("codegen"))
+        if mpc.terminal is not None and "weights" in codegen.runtime:
+            raise self.fail("mpc.terminal", "the LQR terminal cost is designed at build time "
+                            "from the model file's weights, so it cannot follow weights set at "
+                            "run time (codegen.runtime: weights): drop one of the two")
         simulation = self.simulation(top.get("simulation"), len(states), len(inputs),
                                      parameters)
         plant = read_plant(top.get("plant"), self.file, dict(parameters), states, inputs)
@@ -550,7 +562,7 @@ class _Validator:
         from slmpcgen.codegen.emit import workspace_bytes  # emit imports this module
         from slmpcgen.formulations.layout import make_layout  # layout imports this module
 
-        layout = make_layout(spec)
+        layout = make_layout(spec, sizes_only=True)
         n, m = layout.n_var, layout.n_con
         dense = 8 * (n * n + m * n)
         if dense > LIMITS.qp_dense_bytes:
@@ -849,6 +861,12 @@ class _Validator:
             "tracked output" if untracked else "output", False)
         inputs = None if section.get("input_weights") is None else self.weights(
             section["input_weights"], "mpc.input_weights", nu, "input", False)
+        written_terminal = section.get("terminal", "none")
+        if not isinstance(written_terminal, str) or written_terminal not in TERMINAL_NAMES:
+            raise self.fail("mpc.terminal", f"unknown terminal cost {written_terminal!r} "
+                            f"(allowed: {', '.join(TERMINAL_NAMES)}; an LQR cost computed in "
+                            "the C at every step is not built, see docs/model-file.md)")
+        lqr = TERMINAL_NAMES[written_terminal]
         formulation = section.get("formulation", "auto")
         if not isinstance(formulation, str) or formulation not in ("auto", *FORMULATION_KINDS):
             raise self.fail("mpc.formulation", f"unknown formulation {formulation!r} (allowed: "
@@ -858,9 +876,9 @@ class _Validator:
                             "(only slmpc): use formulation condensed, or mode slmpc")
         if formulation == "auto":  # chosen at build time, unless a backend decides it
             return MpcSettings(ts, horizon, q, r, mode, terminal, inputs, "condensed",
-                               auto_formulation=True)
+                               terminal=lqr, auto_formulation=True)
         return MpcSettings(ts, horizon, q, r, mode, terminal, inputs,
-                           cast(FormulationKind, formulation))
+                           cast(FormulationKind, formulation), terminal=lqr)
 
     def solver(self, value: Any, formulation: FormulationKind = "condensed",
                written: bool = False) -> SolverSettings:

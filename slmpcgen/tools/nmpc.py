@@ -51,8 +51,11 @@ import numpy as np
 
 from slmpcgen.arrays import Array
 from slmpcgen.errors import SimulationError
+from slmpcgen.formulations.condensed import discretize, linearize, terminal_at
 from slmpcgen.formulations.layout import make_layout
+from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.spec import ModelSpec
+from slmpcgen.model.symbolic import build_symbolic
 from slmpcgen.tools.casadi_model import RK4_SUBSTEPS, CasadiModel, build_casadi, import_casadi
 
 #: IPOPT's tolerance on its (scaled) KKT error. IPOPT's error is absolute, and on this problem
@@ -160,7 +163,9 @@ class NmpcController:
                  ipopt_options: Mapping[str, Any] | None = None) -> None:
         self.spec = spec
         self.model = model if model is not None else build_casadi(spec, substeps)
-        self.layout = make_layout(spec)
+        #: With ``mpc.terminal: lqr``: the numpy model its terminal term is linearized with.
+        self._numeric = NumericModel(build_symbolic(spec)) if spec.mpc.terminal else None
+        self.layout = make_layout(spec, self._numeric)
         self.warm_start_multipliers = warm_start_multipliers
         self.u_lower = np.asarray(self.layout.u_lower)
         self.u_upper = np.asarray(self.layout.u_upper)
@@ -197,6 +202,8 @@ class NmpcController:
         x0 = ca.SX.sym("x0", nx)
         u_prev = ca.SX.sym("u_prev", nu)
         ref = ca.SX.sym("r", lay.nr, n)  # the outputs' references, then the inputs' (if weighted)
+        nz = nx + nu if lay.terminal_cost is not None else 0
+        h_terminal = ca.SX.sym("h", nz)  # the LQR terminal term's gradient (empty without it)
         q = ca.DM(lay.output_weights)
         r = ca.DM(lay.input_rate_weights)
         qt = None if lay.terminal_weights is None else ca.DM(lay.terminal_weights)
@@ -217,8 +224,12 @@ class NmpcController:
                 cost += 0.5 * ca.dot(w * eu, eu)
             g_rows.append(model.constraints(xs[:, i], u))
             state = xs[:, i]
+        if lay.terminal_cost is not None:  # the QP's LQR terminal term on z_N, the same H, h
+            z_n = ca.vertcat(xs[:, n - 1], us[:, n - 1])
+            cost += 0.5 * ca.dot(z_n, ca.mtimes(ca.DM(lay.terminal_cost.hessian), z_n)) \
+                + ca.dot(h_terminal, z_n)
         nlp = {"x": ca.vertcat(ca.vec(du), ca.vec(us), ca.vec(xs)),
-               "p": ca.vertcat(x0, u_prev, ca.vec(ref)),
+               "p": ca.vertcat(x0, u_prev, ca.vec(ref), h_terminal),
                "f": cost, "g": ca.vertcat(*continuity, *lifting, *g_rows)}
         free_u, free_x = np.full(n * nu, np.inf), np.full(n * nx, np.inf)
         lbx = np.concatenate([-free_u, np.tile(lay.u_lower, n), -free_x])
@@ -263,7 +274,8 @@ class NmpcController:
         args: dict[str, Any] = {
             "x0": np.concatenate([guess.du.reshape(-1), inputs.reshape(-1),
                                   guess.states.reshape(-1)]),
-            "p": np.concatenate([x, up, preview.reshape(-1)]),
+            "p": np.concatenate([x, up, preview.reshape(-1), self._terminal_gradient(x, up,
+                                                                                     preview)]),
             "lbx": self._lbx, "ubx": self._ubx, "lbg": self._lbg, "ubg": self._ubg,
         }
         solver = self._cold
@@ -288,6 +300,17 @@ class NmpcController:
                         lam_g=np.asarray(sol["lam_g"], dtype=float).reshape(-1),
                         lam_x=np.asarray(sol["lam_x"], dtype=float).reshape(-1),
                         solve_seconds=elapsed)
+
+    def _terminal_gradient(self, x: Array, up: Array, preview: Array) -> Array:
+        """``h`` of the LQR terminal term about ``(x, u_prev)``, as the SLMPC QP has it (empty
+        without ``mpc.terminal``)."""
+        if self._numeric is None:
+            return np.zeros(0)
+        lin = linearize(self._numeric, x, up)
+        terms = terminal_at(self.layout, lin, discretize(lin, self.layout.sample_time), preview,
+                            np.concatenate([x, up]))
+        assert terms is not None  # the layout has the terminal cost
+        return terms[1]
 
     def step(self, x: Array, preview: Array) -> NmpcStep:
         """One control step from the shifted previous solution (cold on the first step and

@@ -37,7 +37,7 @@ class Subject:
         self.spec = spec
         self.c = controller
         self.model = model if model is not None else NumericModel(build_symbolic(spec))
-        self.layout: QpLayout = make_layout(spec)
+        self.layout: QpLayout = make_layout(spec, self.model)
         self.p_mask = self.layout.p_pattern()
         self.a_mask = self.layout.a_pattern()
         self.reference = ReferenceController(spec, model=self.model)
