@@ -6,7 +6,10 @@ folder, compiles it and adds one test item per stage and class of points, named
 :mod:`slmpcgen.tools.validate` that ``slmpcgen validate`` runs, at the tolerances of the model's
 precision (``codegen.precision``: a float32 model is judged at the float tolerances).
 ``--slmpcgen-points``, ``--slmpcgen-seed`` and ``--slmpcgen-tol STAGE=VALUE`` (repeatable) are
-those of the command.
+those of the command. A model with runtime parameters is checked in the rounds of the command:
+``<stage>[<class>]`` at the model file's values, ``<stage>[<class>-p1]``, ``-p2`` at the seeded
+draws in their ranges (the C given the values by ``set_parameters``, the reference by
+``NumericModel.with_parameters``).
 
 ``--slmpcgen-generated DIR`` (repeatable, one per ``--slmpcgen``, in the same order) checks the
 folder ``DIR`` instead of a fresh build: the very folder that will be flashed, as
@@ -124,13 +127,35 @@ class ModelFile(pytest.File):
     def collect(self) -> Iterable[pytest.Item]:
         from slmpcgen.tools.validate import POINT_CLASSES, STAGES
 
-        for stage in STAGES:
-            for point_class in POINT_CLASSES:
-                yield CheckItem.from_parent(self, name=f"{stage}[{point_class}]", stage=stage,
-                                            point_class=point_class)
+        for index in range(self._parameter_rounds()):
+            suffix = "" if index == 0 else f"-p{index}"
+            for stage in STAGES:
+                for point_class in POINT_CLASSES:
+                    yield CheckItem.from_parent(self, name=f"{stage}[{point_class}{suffix}]",
+                                                stage=stage, point_class=point_class,
+                                                parameters=index)
 
-    def subject(self) -> Subject:
-        """The compiled controller of this model (built once per session)."""
+    def _parameter_rounds(self) -> int:
+        """The rounds of checks, as ``slmpcgen validate`` runs them: the model file's values of
+        the runtime parameters, then each seeded draw in their ranges (one round without
+        runtime parameters, or when the file does not load: its items report why)."""
+        from slmpcgen.errors import SlmpcgenError
+        from slmpcgen.model.spec import load_spec
+        from slmpcgen.tools.validate.report import parameter_sets
+
+        settings = self.config.stash[_SETTINGS]
+        try:
+            spec = load_spec(settings.models[self.path.resolve()])
+        except SlmpcgenError:
+            return 1
+        return len(parameter_sets(spec, settings.seed))
+
+    def subject(self, parameters: int = 0) -> Subject:
+        """The compiled controller of this model (built once per session) with the runtime
+        parameters of round ``parameters`` set, and the reference at the same values."""
+        from slmpcgen.tools.validate import Subject
+        from slmpcgen.tools.validate.report import parameter_sets
+
         settings = self.config.stash[_SETTINGS]
         key = self.path.resolve()
         if key not in settings.subjects:
@@ -141,7 +166,15 @@ class ModelFile(pytest.File):
         found = settings.subjects[key]
         if isinstance(found, Exception):
             raise found
-        return found
+        values = parameter_sets(found.spec, settings.seed)[parameters]
+        if not values:
+            return found
+        import numpy as np
+
+        status = found.c.set_parameters(np.array(values))
+        if status != "ok":
+            raise RuntimeError(f"set_parameters refused the drawn values {values}: {status}")
+        return Subject(found.spec, found.c, found.model.with_parameters(np.array(values)))
 
     def _build(self) -> Subject:
         from slmpcgen.codegen.emit import generate
@@ -180,17 +213,19 @@ class CheckFailed(Exception):
 class CheckItem(pytest.Item):
     """One stage of one model at one class of points."""
 
-    def __init__(self, *, stage: str, point_class: str, **kwargs: Any) -> None:
+    def __init__(self, *, stage: str, point_class: str, parameters: int = 0,
+                 **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self.stage = stage
         self.point_class = point_class
+        self.parameters = parameters  # the round of runtime parameters (0: the file's values)
 
     def runtest(self) -> None:
         from slmpcgen.tools.validate import run_check, tolerances
 
         assert isinstance(self.parent, ModelFile)
         settings = self.config.stash[_SETTINGS]
-        subject = self.parent.subject()
+        subject = self.parent.subject(self.parameters)
         check = run_check(subject, self.stage, self.point_class, settings.points,
                           settings.seed, tolerances(settings.tolerances, subject.real)[self.stage])
         if check.skipped:

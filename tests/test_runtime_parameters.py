@@ -59,6 +59,7 @@ simulation:
   initial_input: [-0.3*sin(0.5)]
 """
 REFERENCE = "t,x\n0,0.5\n0.5,1.5\n4,1.5\n"
+pytest_plugins = ["pytester"]
 TIGHT = SolverSettings(max_iter=200_000, eps_abs=1e-10, eps_rel=1e-10)
 
 
@@ -202,3 +203,19 @@ def test_simulate_param_sets_controller_and_plant(tmp_path: Path) -> None:
                           ("m=nan", "must be finite")):
         bad = CliRunner().invoke(main, ["simulate", spec.file, "--param", item])
         assert bad.exit_code == 2 and message in bad.output, bad.output
+
+
+def test_pytest_plugin_checks_the_drawn_parameters(pytester: pytest.Pytester) -> None:
+    """``pytest --slmpcgen`` runs validate's rounds: the model file's values, then each seeded
+    draw in the ranges (items ``<stage>[<class>-p1]``, ``-p2``), 30 items in all; a tolerance
+    no draw can meet fails the draws' items too (they are checked, not skipped)."""
+    (pytester.path / "rp.yaml").write_text(MODEL)
+    result = pytester.runpytest("--slmpcgen", "rp.yaml", "--slmpcgen-points", "3", "-v")
+    result.assert_outcomes(passed=30)
+    out = result.stdout.str()
+    for suffix in ("", "-p1", "-p2"):
+        assert f"rp.yaml::qp[near{suffix}] PASSED" in out
+        assert f"rp.yaml::solver[box{suffix}] PASSED" in out
+    strict = pytester.runpytest("--slmpcgen", "rp.yaml", "--slmpcgen-points", "3",
+                                "--slmpcgen-tol", "qp=1e-30", "-k", "qp")
+    strict.assert_outcomes(failed=6, deselected=24)
