@@ -311,6 +311,12 @@ def summary(spec: ModelSpec, symbolic: SymbolicModel | None = None) -> str:
     if layout.terminal_cost is not None:
         lines.append(f"  terminal    LQR cost-to-go of the linearization at the initial state "
                      f"(its closed loop contracts by {layout.terminal_cost.radius:.3g} per step)")
+    if spec.mpc.scaling is not None:
+        named_scales = [f"{n} / {f:g}" for n, f in zip(
+            (*spec.states, *spec.inputs), (*spec.mpc.scaling.states, *spec.mpc.scaling.inputs))
+            if f != 1.0]
+        lines.append(f"  scaling     the QP's variables {', '.join(named_scales) or '(all 1)'} "
+                     "(the API in physical units)")
     runtime = []
     if spec.runtime_parameters:
         runtime.append(f"parameters {', '.join(r.name for r in spec.runtime_parameters)}")

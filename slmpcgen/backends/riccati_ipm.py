@@ -89,7 +89,10 @@ class RiccatiIpmBackend(SolverBackend):
         nx, nu, n = layout.nx, layout.nu, layout.horizon
         nz, m = nx + nu, max(layout.stage_rows, 1)  # <P>_IPM_M: one masked row at least
         rows = n * m
+        scaled = [("rs", nu, "sparse, mpc.scaling: the scaled R, s_u^2 R")] \
+            if layout.input_scales is not None else []
         return reals(prefix, [
+            *scaled,
             ("az", nz * nz, "sparse: Az = [[A_d, B_d], [0, I]]"),
             ("bz", nz * nu, "sparse: Bz = [B_d; I]"),
             ("bzc", nz, "sparse: bz = [K_d; 0]"),

@@ -72,6 +72,10 @@ class EmissionContext:
     terminal_hessian: str  # its H, T - I and E (NZ x NZ, row-major) as C literals, or ""
     terminal_on_gradient: str
     terminal_on_drift: str
+    scaling: bool  # mpc.scaling is written: the QP in scaled variables
+    state_scales: str  # its factors as C literals ("" without it)
+    input_scales: str
+    r_stage: str  # where the sparse solver reads R: "ws->rs" (scaled) or the weights
     r_columns: str  # the macro of the columns of a row of r: <NAME>_NY, or <NAME>_NR
     np: int  # runtime parameters (arguments of the model functions, ws->p)
     runtime_parameters: tuple[str, ...]  # their names, in order

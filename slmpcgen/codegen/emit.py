@@ -262,6 +262,13 @@ def emission_context(spec: ModelSpec, model: SymbolicModel, layout: QpLayout,
         terminal_hessian=_terminal_constants(spec, terminal, "hessian", real),
         terminal_on_gradient=_terminal_constants(spec, terminal, "on_gradient", real),
         terminal_on_drift=_terminal_constants(spec, terminal, "on_drift", real),
+        scaling=layout.input_scales is not None,
+        state_scales="" if layout.state_scales is None else _constants(
+            spec, "mpc.scaling", layout.state_scales, real, spec.states),
+        input_scales="" if layout.input_scales is None else _constants(
+            spec, "mpc.scaling", layout.input_scales, real, spec.inputs),
+        r_stage="ws->rs" if layout.input_scales is not None else (
+            "ws->r_weight" if "weights" in spec.codegen.runtime else f"{p}_r_weight"),
         r_columns=f"{p.upper()}_NR" if layout.input_weights is not None else f"{p.upper()}_NY",
         np=len(spec.runtime_parameters),
         runtime_parameters=tuple(r.name for r in spec.runtime_parameters),

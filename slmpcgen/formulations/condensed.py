@@ -30,6 +30,7 @@ import scipy.sparse as sparse
 from slmpcgen.arrays import Array, Mask
 from slmpcgen.errors import SimulationError
 from slmpcgen.formulations.layout import QpLayout, make_layout
+from slmpcgen.formulations.scaling import physical_increments, scale_condensed
 from slmpcgen.formulations.stages import CondensedQP, Discretization, Linearization, Prediction
 from slmpcgen.formulations.terminal import condensed_terms, terminal_terms
 from slmpcgen.model.numeric import NumericModel
@@ -153,7 +154,7 @@ def condense(layout: QpLayout, pred: Prediction, preview: Array, u_prev: Array,
     A = np.vstack([pred.Sg, cumulative[rows]])
     qp = CondensedQP(P=0.5 * (P + P.T), q=q, A=A, l=np.concatenate([g_low, u_low]),
                      u=np.concatenate([g_up, u_up]))
-    return soften(layout, qp) if layout.n_soft else qp
+    return scale_condensed(layout, soften(layout, qp) if layout.n_soft else qp)
 
 
 def terminal_at(layout: QpLayout, lin: Linearization, disc: Discretization, preview: Array,
@@ -309,6 +310,7 @@ class ReferenceController:
         check_qp_finite(qp, "at the measured state (the model is undefined there)")
         start = time.perf_counter()
         du, status, iterations = self.solve_qp(qp)
+        du = physical_increments(self.layout, du)  # mpc.scaling: the QP's du_hat
         elapsed = time.perf_counter() - start
         u = np.clip(self.u_prev + du[: self.layout.nu], self.u_lower, self.u_upper)
         self.u_prev = u

@@ -163,6 +163,7 @@ from slmpcgen.formulations.condensed import (
     terminal_at,
 )
 from slmpcgen.formulations.layout import QpLayout, make_layout
+from slmpcgen.formulations.scaling import physical_increments, scale_condensed
 from slmpcgen.formulations.stages import CondensedQP, Discretization, Linearization, Prediction
 from slmpcgen.formulations.terminal import condensed_terms
 from slmpcgen.model.numeric import NumericModel
@@ -338,7 +339,7 @@ def condense_ltv(layout: QpLayout, pred: LtvPrediction, preview: Array,
     u_up = np.tile(np.asarray(layout.u_upper)[bounded] - u_prev[bounded], n)
     qp = CondensedQP(P=P, q=q, A=np.vstack([a_g, a_u]), l=np.concatenate([g_low, u_low]),
                      u=np.concatenate([g_up, u_up]))
-    return soften(layout, qp) if layout.n_soft else qp
+    return scale_condensed(layout, soften(layout, qp) if layout.n_soft else qp)
 
 
 def plan_from(du: Array, u_prev: Array, u_lower: Array, u_upper: Array) -> Plan:
@@ -411,6 +412,7 @@ class LtvReferenceController:
         check_qp_finite(qp, "(the model is undefined at an operating point of the horizon)")
         start = time.perf_counter()
         du, status, iterations = self._qp_solver.solve_qp(qp)
+        du = physical_increments(self.layout, du)  # mpc.scaling: the QP's du_hat
         elapsed = time.perf_counter() - start
         u = np.clip(self.u_prev + du[: self.layout.nu], self.u_lower, self.u_upper)
         plan = plan_from(du[: self.layout.n_du], self.u_prev, self.u_lower, self.u_upper) \

@@ -67,6 +67,10 @@ class QpLayout:
     terminal_weights: tuple[float, ...] | None = None
     #: Weights on ``u_{k+i} - u_ref_i`` (None: no input cost, no input references in ``r``).
     input_weights: tuple[float, ...] | None = None
+    #: ``mpc.scaling``: the typical magnitudes of the states and the inputs; the QP's variables
+    #: are the physical ones divided by them (None: not written, the QP in physical units).
+    state_scales: tuple[float, ...] | None = None
+    input_scales: tuple[float, ...] | None = None
     #: ``mpc.terminal: lqr``: the LQR terminal cost's constants (None: no such term).
     terminal_cost: TerminalCost | None = field(default=None, compare=False)
 
@@ -173,5 +177,7 @@ def make_layout(spec: ModelSpec, model: NumericModel | None = None, *,
         soft_linear=tuple(c.soft.linear for c in spec.constraints if c.soft is not None),
         soft_quadratic=tuple(c.soft.quadratic for c in spec.constraints if c.soft is not None),
         terminal_weights=spec.mpc.terminal_weights, input_weights=spec.mpc.input_weights,
+        state_scales=None if spec.mpc.scaling is None else spec.mpc.scaling.states,
+        input_scales=None if spec.mpc.scaling is None else spec.mpc.scaling.inputs,
         terminal_cost=terminal_cost,
     )

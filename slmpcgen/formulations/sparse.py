@@ -30,6 +30,7 @@ from slmpcgen.backends.ipm import USABLE, IpmResult, IpmSettings, solve_stage_qp
 from slmpcgen.errors import SimulationError
 from slmpcgen.formulations.condensed import check_step_inputs, discretize, linearize, terminal_at
 from slmpcgen.formulations.layout import QpLayout, make_layout
+from slmpcgen.formulations.scaling import scale_stage_qp, stage_scales
 from slmpcgen.formulations.stages import Discretization, Linearization, StageQP
 from slmpcgen.formulations.terminal import augmented
 from slmpcgen.model.numeric import NumericModel
@@ -86,9 +87,9 @@ def stage_qp(layout: QpLayout, lin: Linearization, disc: Discretization, x0: Arr
         Q[n] += terminal[0]
         q[n] += terminal[1]
     R = np.tile(np.diag(np.asarray(layout.input_rate_weights, dtype=float)), (n, 1, 1))
-    return StageQP(z0=np.concatenate([x0, u_prev]), A=np.tile(a, (n, 1, 1)),
-                   B=np.tile(b, (n, 1, 1)), b=np.tile(c, (n, 1)), Q=Q, q=q, R=R, D=D,
-                   lo=low, hi=up)
+    return scale_stage_qp(layout, StageQP(
+        z0=np.concatenate([x0, u_prev]), A=np.tile(a, (n, 1, 1)), B=np.tile(b, (n, 1, 1)),
+        b=np.tile(c, (n, 1)), Q=Q, q=q, R=R, D=D, lo=low, hi=up))
 
 
 def stacked_rows(qp: StageQP) -> tuple[Array, Array, Array]:
@@ -173,7 +174,8 @@ class SparseReferenceController:
         result = solve_stage_qp(qp, self.settings)
         elapsed = time.perf_counter() - start
         usable = result.status in USABLE and np.all(np.isfinite(result.v))
-        du = result.v.reshape(-1) if usable else np.zeros(self.layout.n_du)
+        _, su = stage_scales(self.layout)  # mpc.scaling: the QP's v_hat
+        du = (result.v * su).reshape(-1) if usable else np.zeros(self.layout.n_du)
         u = np.clip(self.u_prev + du[: self.layout.nu], self.u_lower, self.u_upper)
         self.u_prev = u
         return SparseStepResult(lin, disc, qp, result, du, result.status, result.iterations,

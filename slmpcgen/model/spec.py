@@ -68,7 +68,11 @@ TOP_KEYS = ("name", "description", "parameters", "states", "inputs", "definition
             "codegen", "simulation", "units", "display", "plant")
 REQUIRED_TOP = ("name", "states", "inputs", "dynamics", "outputs", "mpc")
 MPC_KEYS = ("sample_time", "horizon", "output_weights", "input_rate_weights")
-MPC_OPTIONAL_KEYS = ("mode", "formulation", "terminal", "terminal_weights", "input_weights")
+MPC_OPTIONAL_KEYS = ("mode", "formulation", "terminal", "terminal_weights", "input_weights",
+                     "scaling")
+#: ``mpc.scaling`` factors lie in this range: their squares scale the QP's Hessian, and must stay
+#: far inside float's range (3e38) whatever the weights.
+SCALE_RANGE = (1e-9, 1e9)
 #: How the horizon is linearized: once at the measured state (the paper's SLMPC) or at every
 #: interval along the shifted previous plan (slmpcgen/formulations/condensed_ltv.py).
 Mode = Literal["slmpc", "ltv"]
@@ -141,6 +145,15 @@ class Constraint:
 
 
 @dataclass(frozen=True)
+class Scaling:
+    """``mpc.scaling``: the typical magnitude of each state and input (1 where not written).
+    The QP's variables are the physical ones divided by them; the API stays physical."""
+
+    states: tuple[float, ...]
+    inputs: tuple[float, ...]
+
+
+@dataclass(frozen=True)
 class MpcSettings:
     """Sampling, horizon and the diagonal weights of the cost."""
 
@@ -157,6 +170,8 @@ class MpcSettings:
     formulation: FormulationKind = "condensed"
     #: ``mpc.terminal``: None (not written or ``none``), or the LQR terminal cost.
     terminal: Terminal | None = None
+    #: ``mpc.scaling`` (None: not written, the QP in physical units).
+    scaling: Scaling | None = None
     #: ``mpc.formulation: auto`` (the default) with no ``solver.backend``: the formulation is
     #: chosen when the controller is built (slmpcgen/formulations/choice.py), ``formulation``
     #: and the backend are the condensed defaults until then.
@@ -480,6 +495,8 @@ class _Validator:
                                        {n for n, _ in definitions}, (*outputs, *untracked))
         input_bounds = self.input_bounds(top.get("input_bounds"), inputs)
         mpc = self.mpc(top["mpc"], len(outputs), len(inputs), bool(untracked))
+        if isinstance(top["mpc"], Mapping) and top["mpc"].get("scaling") is not None:
+            mpc = replace(mpc, scaling=self.scaling(top["mpc"]["scaling"], states, inputs))
         solver = self.solver(top.get("solver"), mpc.formulation, not mpc.auto_formulation)
         backend_written = isinstance(top.get("solver"), dict) and "backend" in top["solver"]
         if mpc.auto_formulation and backend_written:  # the backend's kind of QP decides
@@ -879,6 +896,23 @@ class _Validator:
                                terminal=lqr, auto_formulation=True)
         return MpcSettings(ts, horizon, q, r, mode, terminal, inputs,
                            cast(FormulationKind, formulation), terminal=lqr)
+
+    def scaling(self, value: Any, states: tuple[str, ...], inputs: tuple[str, ...]) -> Scaling:
+        """``mpc.scaling``: a mapping from state and input names to their typical magnitude."""
+        section = self.mapping(value, "mpc.scaling")
+        scales = dict.fromkeys((*states, *inputs), 1.0)
+        low, high = SCALE_RANGE
+        for name, raw in section.items():
+            key = f"mpc.scaling.{name}"
+            if name not in scales:
+                raise self.fail(key, f"{name!r} is not a state or an input (states: "
+                                f"{', '.join(states)}; inputs: {', '.join(inputs)})")
+            factor = self.positive(raw, key)
+            if not low <= factor <= high:
+                raise self.fail(key, f"a scale factor must lie in [{low:g}, {high:g}] (the "
+                                f"typical magnitude of {name}), got {raw!r}")
+            scales[name] = factor
+        return Scaling(tuple(scales[n] for n in states), tuple(scales[n] for n in inputs))
 
     def solver(self, value: Any, formulation: FormulationKind = "condensed",
                written: bool = False) -> SolverSettings:

@@ -244,8 +244,17 @@ class GeneratedController:
         P.T[p_mask.T] = self._ws("P_x", int(p_mask.sum()))
         P = P + np.triu(P, 1).T
         A = self.constraint_matrix(a_mask)
-        return CondensedQP(P=P, q=self._ws("q", self.n_var), A=A,
-                           l=self._ws("l", self.n_con), u=self._ws("u", self.n_con))
+        # an absent side is +-INFTY of the C's type (1e17 in float: 9.99999984e16 as a float),
+        # given as the double build's (OSQP_INFTY, 1e30) whatever the type
+        absent = float(np.float32(INFINITY["float"])) if self.real == "float" else \
+            INFINITY["double"]
+
+        def side(name: str) -> Array:
+            value = self._ws(name, self.n_con)
+            return np.where(value <= -absent, -INFINITY["double"],
+                            np.where(value >= absent, INFINITY["double"], value))
+
+        return CondensedQP(P=P, q=self._ws("q", self.n_var), A=A, l=side("l"), u=side("u"))
 
     def stage_qp(self, x: Array, preview: Array, rate_weights: Array) -> StageQP:
         """``<name>_condense`` of the sparse formulation after linearize and discretize: the
@@ -276,8 +285,12 @@ class GeneratedController:
         D[1:] = rows
         lo, hi = np.zeros((n + 1, m)), np.zeros((n + 1, m))
         lo[1:], hi[1:] = bound("dlo"), bound("dhi")
-        runtime = "r_weight" in dir(self.ws)
-        r = np.diag(self._ws("r_weight", nu) if runtime else np.asarray(rate_weights, float))
+        members = dir(self.ws)
+        if "rs" in members:  # mpc.scaling: the solver reads the scaled R
+            r = np.diag(self._ws("rs", nu))
+        else:
+            r = np.diag(self._ws("r_weight", nu) if "r_weight" in members
+                        else np.asarray(rate_weights, float))
         return StageQP(
             z0=self._ws("z0", nz), A=np.tile(self._ws("az", nz * nz, (nz, nz)), (n, 1, 1)),
             B=np.tile(self._ws("bz", nz * nu, (nz, nu)), (n, 1, 1)),

@@ -24,6 +24,12 @@ from slmpcgen.formulations.condensed import (
     output_weight_diagonal,
 )
 from slmpcgen.formulations.layout import QpLayout
+from slmpcgen.formulations.scaling import (
+    input_row_scales,
+    physical_increments,
+    stage_scales,
+    variable_scales,
+)
 from slmpcgen.formulations.sparse import stacked_rows
 from slmpcgen.formulations.stages import CondensedQP, Discretization, StageQP
 from slmpcgen.model.numeric import initial_conditions
@@ -406,6 +412,12 @@ def _qp_terms(subject: Subject, p: Point) -> tuple[CondensedQP, dict[str, tuple[
         w = np.tile(np.asarray(layout.input_weights, dtype=float), n)
         tracking = tracking + cumulative.T @ (w * np.tile(p.u, n))
         wanted = wanted + cumulative.T @ (w * p.preview[:, layout.ny:].reshape(-1))
+    if layout.input_scales is not None:  # the QP in scaled units (formulations/scaling.py)
+        s = variable_scales(layout)[: layout.n_du]
+        tracking, wanted = s * tracking, s * wanted
+        rows = np.ones(len(taken))
+        rows[layout.n_g_rows:layout.n_g_rows + layout.n_u_rows] = input_row_scales(layout)
+        taken = taken / rows
     return qp, {
         "q": (np.concatenate([tracking, layout.soft_linear]),
               np.concatenate([wanted, slack_zeros])),
@@ -599,7 +611,9 @@ def check_solver(subject: Subject, points: Sequence[Point], tolerance: float | N
         if wanted == "err_solver" or du is None:
             expected = np.clip(p.u, u_lower, u_upper)  # nothing usable: the previous input
         else:
-            expected = np.clip(p.u + du[: layout.nu], u_lower, u_upper)
+            # the QP's solution is in scaled units with mpc.scaling
+            expected = np.clip(p.u + physical_increments(layout, du)[: layout.nu], u_lower,
+                               u_upper)
         width = np.maximum(np.abs(expected), 1.0)
         if subject.real == "float":  # in units of u cond(P) (TOLERANCES_FLOAT["solver"])
             width = width * FLOAT_UNIT_ROUNDOFF * float(np.linalg.cond(qp.P))
@@ -698,7 +712,8 @@ def check_stage_solver(subject: Subject, points: Sequence[Point], tolerance: flo
         if found.status == "err_solver" or found.du is None:
             expected = np.clip(p.u, u_lower, u_upper)
         else:
-            expected = np.clip(p.u + found.du[: layout.nu], u_lower, u_upper)
+            _, su = stage_scales(layout)  # the QP's v_hat = v / s_u with mpc.scaling
+            expected = np.clip(p.u + su * found.du[: layout.nu], u_lower, u_upper)
         worst.entrywise(p.index, "u_k", ours.u, expected, np.maximum(np.abs(expected), 1.0))
     return draws.result(worst, wanted_count, margin)
 
