@@ -28,6 +28,7 @@ from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.plant import MAX_SEED, initial_state, with_options
 from slmpcgen.model.spec import (
     FORMULATION_KINDS,
+    MAX_SQP_ITERATIONS,
     MODES,
     Backend,
     FormulationKind,
@@ -616,11 +617,14 @@ def validate_command(model: str, points: int, seed: int, generated: str | None,
               help="Write the table as Markdown.")
 @click.option("--no-nmpc", is_flag=True, default=False,
               help="Leave out the NMPC baseline (it needs CasADi: slmpcgen[nmpc]).")
+@click.option("--sqp-iterations", "sqp_iterations", default=None, metavar="K[,K...]",
+              help="The SQP rows' iteration bounds, one row each (1,2,3); default: the model "
+                   "file's mpc.sqp_iterations in mode sqp, else 3.")
 @_allow_failures_option
 def compare_command(model: str, reference_csv: str | None, duration: float | None,
                     hold_last: bool, figure_out: str | None, markdown_out: str | None,
-                    no_nmpc: bool, allow_failures: bool) -> None:
-    """Closed loops of the generated SLMPC, the LTV controller and the NMPC baseline.
+                    no_nmpc: bool, sqp_iterations: str | None, allow_failures: bool) -> None:
+    """Closed loops of the generated SLMPC, LTV and SQP controllers and the NMPC baseline.
 
     Exit status 1 when a closed loop has steps that did not solve, after the table and the
     files (the rule of simulate; --allow-failures keeps 0).
@@ -629,6 +633,17 @@ def compare_command(model: str, reference_csv: str | None, duration: float | Non
     from slmpcgen.tools.casadi_model import NmpcUnavailableError
 
     controllers = tuple(c for c in compare.CONTROLLERS if not (no_nmpc and c == "nmpc"))
+    bounds: tuple[int, ...] = ()
+    if sqp_iterations is not None:
+        try:
+            bounds = tuple(int(k) for k in sqp_iterations.split(","))
+        except ValueError:
+            bounds = ()
+        if not bounds or any(not 1 <= k <= MAX_SQP_ITERATIONS for k in bounds) \
+                or len(set(bounds)) != len(bounds):
+            raise click.BadParameter(f"{sqp_iterations!r}: expected distinct integers in "
+                                     f"[1, {MAX_SQP_ITERATIONS}] separated by commas",
+                                     param_hint="--sqp-iterations")
 
     def work() -> compare.CompareResult:
         if figure_out is not None:
@@ -639,7 +654,7 @@ def compare_command(model: str, reference_csv: str | None, duration: float | Non
         try:
             return compare.run_compare(model, reference_csv, duration, controllers,
                                        progress=progress if _progress_wanted() else None,
-                                       hold_last=hold_last)
+                                       hold_last=hold_last, sqp_iterations=bounds)
         except NmpcUnavailableError as exc:
             raise NmpcUnavailableError(f"{exc} (or leave the baseline out: --no-nmpc)") \
                 from None

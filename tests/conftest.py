@@ -107,8 +107,8 @@ VSA_COMPARISON_GROUP = "vsa_comparison"
 @cache
 def vsa_comparison() -> Any:
     """``run_compare`` of the VSA example on its whole 16 s reference: the generated SLMPC, the
-    generated LTV controller and the NMPC baseline (run once per worker; its users are in the
-    xdist group :data:`VSA_COMPARISON_GROUP`)."""
+    generated LTV and SQP (K = 3) controllers and the NMPC baseline (run once per worker; its
+    users are in the xdist group :data:`VSA_COMPARISON_GROUP`)."""
     from slmpcgen.tools.compare import run_compare
 
     return run_compare(EXAMPLES / "vsa_reaction_wheel.yaml", EXAMPLES / "vsa_reference_16s.csv")

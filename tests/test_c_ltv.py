@@ -157,7 +157,8 @@ def test_mode_from_the_model_file_and_the_command_line(tmp_path: Path) -> None:
     bad.write_text(text.replace("\nmpc:\n", "\nmpc:\n  mode: nmpc\n", 1))
     result = runner.invoke(main, ["check", str(bad)])
     assert result.exit_code == 2
-    assert result.output.strip().endswith("mpc.mode: unknown mode 'nmpc' (allowed: slmpc, ltv)")
+    assert result.output.strip().endswith(
+        "mpc.mode: unknown mode 'nmpc' (allowed: slmpc, ltv, sqp)")
 
 
 class _Recorder:

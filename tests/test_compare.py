@@ -40,7 +40,8 @@ VSA = "vsa_reaction_wheel"
 VSA_YAML = EXAMPLES / f"{VSA}.yaml"
 VSA_REF = EXAMPLES / "vsa_reference_16s.csv"
 LTV_LABEL = "LTV (generated C)"
-LABELS = ("SLMPC (generated C)", LTV_LABEL, "NMPC (CasADi + IPOPT)")
+SQP_LABEL = "SQP, K = 3 (generated C)"
+LABELS = ("SLMPC (generated C)", LTV_LABEL, SQP_LABEL, "NMPC (CasADi + IPOPT)")
 #: The panels of the VSA figure (simulate's, one line per controller): the outputs, the inputs,
 #: every constraint's margin, the solver status.
 CONSTRAINTS = ("dzeta", "dth1", "dth2", "delta1", "delta2")
@@ -66,13 +67,13 @@ pytestmark = pytest.mark.xdist_group(VSA_COMPARISON_GROUP)
 
 @pytest.fixture(scope="module")
 def full() -> CompareResult:
-    """The three controllers on the whole 16 s reference (run once per session: the NMPC takes
+    """The four controllers on the whole 16 s reference (run once per session: the NMPC takes
     a minute; tests/test_nmpc.py judges the same NMPC closed loop)."""
     if not _has("casadi"):
         pytest.skip("casadi (slmpcgen[nmpc]) missing")
     start = time.perf_counter()
     result: CompareResult = vsa_comparison()
-    print(f"\n{format_table(result)}\ncompare (16 s, three controllers) took "
+    print(f"\n{format_table(result)}\ncompare (16 s, four controllers) took "
           f"{time.perf_counter() - start:.1f} s")
     return result
 
@@ -88,7 +89,7 @@ def test_runs_share_the_plant_reference_and_initial_condition(full: CompareResul
     spec, _ = example(VSA)
     reference = load_reference(VSA_REF, spec, None)
     x0, _u0 = initial_conditions(spec)
-    assert [run.key for run in full.runs] == ["slmpc", "ltv", "nmpc"]
+    assert [run.key for run in full.runs] == ["slmpc", "ltv", "sqp3", "nmpc"]
     assert [run.label for run in full.runs] == list(LABELS)
     for run in full.runs:
         r = run.result
@@ -114,7 +115,8 @@ def test_slmpc_row_is_the_generated_controllers_own_closed_loop(
 
 
 def test_psi_rmse_orders_ltv_below_slmpc_and_nmpc_below_both(full: CompareResult) -> None:
-    """Measured (16 s): NMPC 1.6951 deg < LTV 1.7485 deg <= SLMPC 1.7508 deg. The RMSE is
+    """Measured (16 s): NMPC 1.6951 deg < SQP (K = 3) 1.6981 deg < LTV 1.7485 deg <= SLMPC
+    1.7508 deg, the SQP within 0.005 deg of the NMPC (issue 15's target). The RMSE is
     recomputed here with numpy from the plant's psi (the state; the output psi is the state)
     against the reference, to 1e-12 relative (summation order only)."""
     spec, _ = example(VSA)
@@ -125,10 +127,12 @@ def test_psi_rmse_orders_ltv_below_slmpc_and_nmpc_below_both(full: CompareResult
         assert r.metrics.rmse[0] == pytest.approx(own, rel=1e-12)
         worst = np.abs(r.x[:, psi] - r.r[:, 0]).max()
         assert r.metrics.max_abs_error[0] == pytest.approx(worst, rel=1e-12)
-    slmpc, ltv, nmpc = (psi_rmse_deg(full, k) for k in ("slmpc", "ltv", "nmpc"))
-    print(f"\npsi RMSE [deg]: SLMPC {slmpc:.4f}, LTV {ltv:.4f}, NMPC {nmpc:.4f}")
+    slmpc, ltv, sqp, nmpc = (psi_rmse_deg(full, k) for k in ("slmpc", "ltv", "sqp3", "nmpc"))
+    print(f"\npsi RMSE [deg]: SLMPC {slmpc:.4f}, LTV {ltv:.4f}, SQP {sqp:.4f}, NMPC "
+          f"{nmpc:.4f}")
     assert ltv <= slmpc
     assert nmpc < ltv and nmpc < slmpc
+    assert sqp < ltv and abs(sqp - nmpc) <= 0.005
 
 
 def test_generated_slmpc_step_is_50x_faster_than_the_nmpc(full: CompareResult) -> None:
@@ -213,7 +217,7 @@ def test_markdown_has_one_row_per_controller_with_the_runs_numbers(full: Compare
     assert set(cells[1]) <= {"---", "---:"}
     body = cells[2:]
     assert [c[0].strip() for c in body] == list(LABELS)
-    for key, row in zip(("slmpc", "ltv", "nmpc"), body):
+    for key, row in zip(("slmpc", "ltv", "sqp3", "nmpc"), body):
         expected = expected_row(full, key)
         assert header[1:] == list(expected), header
         for name, cell in zip(header[1:], row[1:]):

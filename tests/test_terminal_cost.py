@@ -21,6 +21,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from test_cost_terms import MODEL as COST_TERMS_MODEL
+from test_cost_terms import REFERENCE
 
 from slmpcgen.cli import main
 from slmpcgen.codegen.emit import generate
@@ -36,36 +38,10 @@ from slmpcgen.tools.simulate import initial_conditions, load_reference, simulate
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
-MODEL = """\
-name: dint
-parameters:
-  m: 2.0
-  c: 0.1
-  k: {stiffness}
-states: [x, v]
-inputs: [f, g]
-dynamics:
-  x: v
-  v: (f + 0.5*g - c*v)/m + k*sin(x)
-outputs:
-  x: x
-  v: v
-constraints:
-  v: [-1, 1]
-input_bounds:
-  f: [-5, 5]
-mpc:
-  sample_time: 0.1
-  horizon: 12
-  output_weights: [10.0, 0.1]
-  input_rate_weights: [0.01, 0.02]
-  input_weights: [0.5, 0.2]
-  terminal: lqr
-simulation:
-  initial_state: [0.5, 0]
-  initial_input: [0, 0]
-"""
-REFERENCE = "t,x,v,f_ref,g_ref\n0,0.5,0,0,0\n0.5,1.5,0,0.2,-0.1\n4,1.5,0,0.2,-0.1\n"
+#: test_cost_terms.py's plant (two inputs, a speed limit, input weights), with the LQR terminal
+#: cost instead of its terminal weights.
+MODEL = COST_TERMS_MODEL.replace("  terminal_weights: [50.0, 2.0]\n", "  terminal: lqr\n")
+assert "terminal: lqr" in MODEL
 
 
 def _model(tmp_path: Path, stiffness: float = 0.1, text: str = MODEL

@@ -111,6 +111,9 @@ class EmissionContext:
     # -- the formulation
     mode: str
     ltv: bool  # linearized along the plan (the formulation's capability)
+    iterates: bool  # the along-plan QP iterated per step (mode sqp)
+    sqp_iterations: int  # mpc.sqp_iterations
+    sqp_tolerance: str  # mpc.sqp_tolerance as a C literal
     sparse: bool  # the stage-wise QP (mpc.formulation: sparse)
     stage_rows: int  # its rows per stage, NG + the bounded inputs (at least 1)
     # -- the backend, as the controller's own files speak of it

@@ -40,6 +40,9 @@ class Formulation:
     reference: Callable[[ModelSpec, NumericModel], Controller]
     #: ``mpc.formulation``: the QP its backends solve (a backend's ``serves``).
     kind: FormulationKind = "condensed"
+    #: Each step iterates the along-plan QP at the same measurement (mode sqp: Gauss-Newton
+    #: SQP, up to ``mpc.sqp_iterations``).
+    iterates: bool = False
 
     def blocks(self, horizon: int) -> int:
         """Output and constraint blocks in ``ybl`` and ``gbl``: one per lag (Toeplitz), or one
@@ -78,4 +81,7 @@ class Formulation:
             ("gamma", n * nx * nu, "LTV: one block row of d x / d du"),
             ("xfree", n * nx, "LTV: free response x_{k+1..k+N}"),
             ("tmp", nx * nu, "LTV: one block"),
-        ]) + ints([("plan_warm", 1, "LTV: 1 when plan_u holds a plan")])
+        ]) + ints([("plan_warm", 1, "LTV: 1 when plan_u holds a plan")]) + (ints([
+            ("plan_shift", 1, "SQP: 1 when the plan is the previous step's (shift it)"),
+            ("sqp_iterations", 1, "SQP: the iterations the last step ran")])
+            if self.iterates else ())

@@ -358,6 +358,14 @@ def build_ltv_qp(layout: QpLayout, model: NumericModel, x: Array, u_prev: Array,
         inputs, warm = np.tile(np.asarray(u_prev, dtype=float), (layout.horizon, 1)), False
     else:
         inputs, warm = shift_inputs(plan), True
+    return build_ltv_qp_at(layout, model, x, u_prev, preview, inputs, warm)
+
+
+def build_ltv_qp_at(layout: QpLayout, model: NumericModel, x: Array, u_prev: Array,
+                    preview: Array, inputs: Array, warm: bool
+                    ) -> tuple[OperatingPoints, tuple[Linearization, ...],
+                               tuple[Discretization, ...], LtvPrediction, CondensedQP]:
+    """Stages 1-4 at the measured state ``x``, the intervals linearized at ``inputs``."""
     points, lins, discs = rollout_intervals(model, layout.sample_time, x, inputs, warm)
     pred = predict_ltv(layout, lins, discs, x, u_prev)
     # the terminal term about the plan's last operating point, with its interval's linearization

@@ -5,6 +5,7 @@ from __future__ import annotations
 from slmpcgen.formulations.base import Formulation
 from slmpcgen.formulations.condensed import ReferenceController
 from slmpcgen.formulations.condensed_ltv import LtvReferenceController
+from slmpcgen.formulations.condensed_sqp import SqpReferenceController
 from slmpcgen.formulations.sparse import SparseReferenceController
 from slmpcgen.model.spec import FormulationKind, Mode
 
@@ -14,6 +15,9 @@ FORMULATIONS: dict[str, Formulation] = {f.name: f for f in (
                 reference=lambda spec, model: ReferenceController(spec, model=model)),
     Formulation("condensed_ltv", "ltv", "condensed_ltv.c.j2", along_plan=True,
                 reference=lambda spec, model: LtvReferenceController(spec, model=model)),
+    Formulation("condensed_sqp", "sqp", "condensed_ltv.c.j2", along_plan=True,
+                reference=lambda spec, model: SqpReferenceController(spec, model=model),
+                iterates=True),
     Formulation("sparse", "slmpc", "sparse.c.j2", along_plan=False,
                 reference=lambda spec, model: SparseReferenceController(spec, model=model),
                 kind="sparse"),

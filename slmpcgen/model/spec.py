@@ -69,17 +69,20 @@ TOP_KEYS = ("name", "description", "parameters", "states", "inputs", "definition
 REQUIRED_TOP = ("name", "states", "inputs", "dynamics", "outputs", "mpc")
 MPC_KEYS = ("sample_time", "horizon", "output_weights", "input_rate_weights")
 MPC_OPTIONAL_KEYS = ("mode", "formulation", "terminal", "terminal_weights", "input_weights",
-                     "scaling")
+                     "scaling", "sqp_iterations", "sqp_tolerance")
+#: ``mpc.sqp_iterations``: the bound on the SQP iterations of one step (mode sqp).
+MAX_SQP_ITERATIONS = 50
 #: ``mpc.scaling`` factors lie in this range: their squares scale the QP's Hessian, and must stay
 #: far inside float's range (3e38) whatever the weights.
 SCALE_RANGE = (1e-9, 1e9)
 #: How the horizon is linearized: once at the measured state (the paper's SLMPC) or at every
 #: interval along the shifted previous plan (slmpcgen/formulations/condensed_ltv.py).
-Mode = Literal["slmpc", "ltv"]
+#: Or as ltv, then iterated: Gauss-Newton SQP along the current plan (mode sqp).
+Mode = Literal["slmpc", "ltv", "sqp"]
 #: ``mpc.formulation``: the dense QP in increments, or the stage-wise one.
 FormulationKind = Literal["condensed", "sparse"]
 FORMULATION_KINDS: tuple[FormulationKind, ...] = ("condensed", "sparse")
-MODES: tuple[Mode, ...] = ("slmpc", "ltv")
+MODES: tuple[Mode, ...] = ("slmpc", "ltv", "sqp")
 #: ``mpc.terminal``: the LQR cost-to-go of the linearization at the simulation's initial state,
 #: designed when the controller is built (slmpcgen/formulations/terminal.py). ``lqr`` is
 #: written as a synonym; ``none`` (the default) adds no terminal cost.
@@ -172,6 +175,10 @@ class MpcSettings:
     terminal: Terminal | None = None
     #: ``mpc.scaling`` (None: not written, the QP in physical units).
     scaling: Scaling | None = None
+    #: Mode sqp: at most this many SQP iterations per step, and the early stop on the largest
+    #: change of a planned input relative to ``1 + |u|`` (slmpcgen/formulations/condensed_sqp.py).
+    sqp_iterations: int = 1
+    sqp_tolerance: float = 1e-8
     #: ``mpc.formulation: auto`` (the default) with no ``solver.backend``: the formulation is
     #: chosen when the controller is built (slmpcgen/formulations/choice.py), ``formulation``
     #: and the backend are the condensed defaults until then.
@@ -878,6 +885,15 @@ class _Validator:
             "tracked output" if untracked else "output", False)
         inputs = None if section.get("input_weights") is None else self.weights(
             section["input_weights"], "mpc.input_weights", nu, "input", False)
+        sqp: dict[str, Any] = {}
+        for key in ("sqp_iterations", "sqp_tolerance"):
+            if key in section and mode != "sqp":
+                raise self.fail(f"mpc.{key}", f"only with mode sqp (the mode is {mode!r})")
+        if "sqp_iterations" in section:
+            sqp["sqp_iterations"] = self.integer(section["sqp_iterations"],
+                                                 "mpc.sqp_iterations", 1, MAX_SQP_ITERATIONS)
+        if "sqp_tolerance" in section:
+            sqp["sqp_tolerance"] = self.positive(section["sqp_tolerance"], "mpc.sqp_tolerance")
         written_terminal = section.get("terminal", "none")
         if not isinstance(written_terminal, str) or written_terminal not in TERMINAL_NAMES:
             raise self.fail("mpc.terminal", f"unknown terminal cost {written_terminal!r} "
@@ -893,9 +909,9 @@ class _Validator:
                             "(only slmpc): use formulation condensed, or mode slmpc")
         if formulation == "auto":  # chosen at build time, unless a backend decides it
             return MpcSettings(ts, horizon, q, r, mode, terminal, inputs, "condensed",
-                               terminal=lqr, auto_formulation=True)
+                               terminal=lqr, auto_formulation=True, **sqp)
         return MpcSettings(ts, horizon, q, r, mode, terminal, inputs,
-                           cast(FormulationKind, formulation), terminal=lqr)
+                           cast(FormulationKind, formulation), terminal=lqr, **sqp)
 
     def scaling(self, value: Any, states: tuple[str, ...], inputs: tuple[str, ...]) -> Scaling:
         """``mpc.scaling``: a mapping from state and input names to their typical magnitude."""

@@ -355,16 +355,27 @@ class GeneratedController:
         """The block of step ``i = 1..N`` and increment ``l < i`` (``<NAME>_BLOCK_OF``)."""
         return self.formulation.block_of(i, l)
 
-    def set_plan(self, plan_u: Array | None) -> None:
-        """LTV: the plan the next condense shifts (``None``: no plan, a cold start)."""
+    def set_plan(self, plan_u: Array | None, shift: bool = True) -> None:
+        """LTV: the plan the next condense shifts (``None``: no plan, a cold start); mode sqp
+        with ``shift=False``: the plan of a later SQP iteration, linearized along as it is."""
         if not self.ltv:
             raise ValueError("set_plan: not an LTV controller")
+        if not shift and not self.formulation.iterates:
+            raise ValueError("set_plan: only mode sqp linearizes along an unshifted plan")
+        if self.formulation.iterates:
+            self.ws.plan_shift[0] = 1 if shift else 0
         self.ws.plan_warm[0] = 0 if plan_u is None else 1
         if plan_u is not None:
             values = np.ascontiguousarray(plan_u, dtype=self.dtype).reshape(-1)
             if values.size != self.horizon * self.nu:
                 raise ValueError(f"expected {self.horizon * self.nu} plan values")
             self.c.ffi.memmove(self.ws.plan_u, self.c.ffi.from_buffer(values), values.nbytes)
+
+    def sqp_iterations(self) -> int:
+        """Mode sqp: the SQP iterations the last step ran (0 after a failure at the first)."""
+        if not self.formulation.iterates:
+            raise ValueError("sqp_iterations: not an SQP controller")
+        return int(self.ws.sqp_iterations[0])
 
     def plan(self) -> Array | None:
         """LTV: the plan the last step left (``None`` when it left none)."""

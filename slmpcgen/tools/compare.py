@@ -28,7 +28,7 @@ from __future__ import annotations
 import tempfile
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import cast
 
@@ -54,16 +54,29 @@ from slmpcgen.tools.simulate import (
 )
 
 #: The controllers :func:`run_compare` knows, in the order of the table.
-CONTROLLERS: tuple[str, ...] = ("slmpc", "ltv", "nmpc")
-#: Row labels.
+CONTROLLERS: tuple[str, ...] = ("slmpc", "ltv", "sqp", "nmpc")
+#: Row labels (the SQP rows: one per iteration bound K, :func:`sqp_label`).
 LABELS: dict[str, str] = {"slmpc": "SLMPC (generated C)", "ltv": "LTV (generated C)",
                           "nmpc": "NMPC (CasADi + IPOPT)"}
 #: What the step time of each row measures.
 TIMED: dict[str, str] = {
     "slmpc": "cffi call of <name>_step (argument conversion included)",
     "ltv": "cffi call of <name>_step (argument conversion included)",
+    "sqp": "cffi call of <name>_step (argument conversion included)",
     "nmpc": "Python step (IPOPT via CasADi, warm-start shift included)",
 }
+#: The SQP row's iteration bound when the model file's mode is not sqp (the file's
+#: mpc.sqp_iterations otherwise).
+SQP_ITERATIONS = 3
+
+
+def sqp_label(iterations: int) -> str:
+    return f"SQP, K = {iterations} (generated C)"
+
+
+def default_sqp_iterations(spec: ModelSpec) -> int:
+    """The SQP row's K: the model file's ``mpc.sqp_iterations`` in mode sqp, else 3."""
+    return spec.mpc.sqp_iterations if spec.mpc.mode == "sqp" else SQP_ITERATIONS
 Progress = Callable[[str, Iterable[int]], Iterator[int]]
 
 
@@ -114,12 +127,15 @@ class CompareResult:
 def run_compare(spec_path: str | Path, reference_csv: str | Path | None,
                 duration: float | None = None,
                 controllers: Sequence[str] = CONTROLLERS,
-                progress: Progress | None = None, hold_last: bool = False) -> CompareResult:
+                progress: Progress | None = None, hold_last: bool = False,
+                sqp_iterations: Sequence[int] = ()) -> CompareResult:
     """Run each of ``controllers`` (a subset of :data:`CONTROLLERS`, in that order) in closed
     loop on the model of ``spec_path`` and the reference of ``reference_csv`` up to
     ``duration`` seconds (default: the whole reference).
 
     ``progress(label, steps)``, when given, wraps each closed loop's steps (a progress bar).
+    ``sqp_iterations``: one SQP row per iteration bound K (default: one row,
+    :func:`default_sqp_iterations`), keys ``sqp<K>``.
 
     Raises
     ------
@@ -139,16 +155,24 @@ def run_compare(spec_path: str | Path, reference_csv: str | Path | None,
     reference_path = find_reference(spec_path, spec, reference_csv)
     reference = load_reference(reference_path, spec, duration, hold_last)
     x0, u0 = initial_conditions(spec)
+    rows: list[tuple[str, str, str, ModelSpec]] = []  # key, label, timed, the spec it builds
+    for kind in (c for c in CONTROLLERS if c in controllers):
+        if kind != "sqp":
+            rows.append((kind, LABELS[kind], TIMED[kind], spec))
+            continue
+        for k in sqp_iterations or (default_sqp_iterations(spec),):
+            rows.append((f"sqp{k}", sqp_label(k), TIMED["sqp"],
+                         replace(spec, mpc=replace(spec.mpc, mode="sqp", sqp_iterations=k))))
     runs: list[ControllerRun] = []
     with tempfile.TemporaryDirectory(prefix="slmpcgen-compare-") as tmp:
-        for key in (c for c in CONTROLLERS if c in controllers):
+        for key, label, timed, built in rows:
             start = time.perf_counter()
-            controller = _make(key, spec, Path(tmp))
+            controller = _make(key, built, Path(tmp))
             made = time.perf_counter()
             wrap = None if progress is None else \
-                (lambda steps, label=LABELS[key]: progress(label, steps))
+                (lambda steps, label=label: progress(label, steps))
             result = simulate(spec, model, controller, reference, x0, u0, progress=wrap)
-            runs.append(ControllerRun(key=key, label=LABELS[key], timed=TIMED[key],
+            runs.append(ControllerRun(key=key, label=label, timed=timed,
                                       result=result, setup_seconds=made - start,
                                       loop_seconds=time.perf_counter() - made))
     return CompareResult(spec=spec, reference_file=str(reference_path), runs=tuple(runs))
@@ -156,13 +180,14 @@ def run_compare(spec_path: str | Path, reference_csv: str | Path | None,
 
 def _make(key: str, spec: ModelSpec, tmp: Path) -> Controller:
     """The controller ``key``: the NMPC baseline, or the generated C of that mode (given
-    explicitly, so that a model file's own ``mpc.mode`` does not turn the SLMPC row into LTV)."""
+    explicitly, so that a model file's own ``mpc.mode`` does not turn the SLMPC row into LTV;
+    an SQP row's ``spec`` carries its iteration bound)."""
     if key == "nmpc":
         from slmpcgen.tools.nmpc import NmpcController
 
         return NmpcController(spec)
     folder = tmp / key / spec.name
-    generate(spec, folder, mode=cast(Mode, key))
+    generate(spec, folder, mode=cast(Mode, "sqp" if key.startswith("sqp") else key))
     return GeneratedController(folder, tmp / key / "build")
 
 

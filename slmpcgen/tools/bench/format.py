@@ -17,7 +17,8 @@ def reference_class(result: BenchResult) -> str:
     """The reference controller the bench timed."""
     if sparse(result):
         return "SparseReferenceController"
-    return "LtvReferenceController" if result.mode == "ltv" else "ReferenceController"
+    return {"ltv": "LtvReferenceController", "sqp": "SqpReferenceController"}.get(
+        result.mode, "ReferenceController")
 
 
 def format_table(result: BenchResult) -> str:
@@ -42,7 +43,9 @@ def format_table(result: BenchResult) -> str:
         f"controller: backend {result.backend}, {result.precision}, mode {result.mode}"
         + ("  (ltv: C condense includes the N interval linearizations and discretizations; "
            "C linearize/discretize are the single-point stages, not part of the step)"
-           if result.mode == "ltv" else ""),
+           if result.mode == "ltv" else
+           "  (sqp: C step runs up to the SQP iterations, each an LTV condense and solve; the "
+           "stage rows are those of one iteration)" if result.mode == "sqp" else ""),
         f"QP: {result.n_var} variables, {result.n_con} constraint rows; static RAM: workspace "
         f"{result.workspace_bytes} B + solver data {result.solver_bytes} B = {ram} B "
         f"({ram / 1024:.1f} KiB)",
