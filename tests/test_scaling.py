@@ -235,3 +235,22 @@ def test_bad_scaling_is_refused(tmp_path: Path, entry: str, reason: str) -> None
     assert result.exit_code != 0
     assert reason in result.output, result.output
     assert "Traceback" not in result.output
+
+
+@pytest.mark.parametrize("backend", ["active_set", "osqp"])
+def test_scaled_soft_constraint_validates(tmp_path: Path, backend: str) -> None:
+    """The soft constraints' slacks keep their scale (1): validate passes a scaled build with
+    the temperature limit soft (the slack columns and the soft upper rows of the QP)."""
+    text = MODEL.format(scaling=SCALING).replace(
+        "  T: [null, 29.5]\n", "  T: {bounds: [null, 29.5], soft: {linear: 100, quadratic: 1}}\n")
+    path = tmp_path / "heat.yaml"
+    path.write_text(text)
+    (tmp_path / "heat_reference.csv").write_text(REFERENCE)
+    spec = load_spec(path)
+    assert spec.constraints[0].soft is not None and spec.mpc.scaling is not None
+    folder = tmp_path / "gen"
+    generate(spec, folder, backend=backend)
+    checked = CliRunner().invoke(main, ["validate", str(path), "--points", "4", "--generated",
+                                        str(folder)])
+    assert checked.exit_code == 0, checked.output
+    assert "all 10 checks passed" in checked.output

@@ -204,3 +204,30 @@ def test_sqp_keys_and_their_mode(tmp_path: Path) -> None:
     built = CliRunner().invoke(main, ["build", str(good), "-o", str(tmp_path / "out")])
     assert built.exit_code == 0, built.output
     assert "#define CARTPOLE_SQP_ITERATIONS 4 " in (tmp_path / "out" / "cartpole.h").read_text()
+
+
+def test_validate_checks_along_plan_builds(tmp_path: Path) -> None:
+    """validate compares an ltv or sqp build with the LTV reference from the cold start a reset
+    leaves: every stage passes for ltv; for sqp with K > 1 the solver stage (one QP) is skipped
+    with the reason, so the report says NOT VALIDATED and exits 1."""
+    from test_cost_terms import MODEL as COST_TERMS_MODEL
+    from test_cost_terms import REFERENCE as COST_TERMS_REFERENCE
+
+    for mode, extra, last in (
+            ("ltv", "  mode: ltv\n", "all 10 checks passed"),
+            ("sqp", "  mode: sqp\n  sqp_iterations: 3\n",
+             "NOT VALIDATED: 2 of 10 checks skipped")):
+        folder = tmp_path / mode
+        folder.mkdir()
+        path = folder / "dint.yaml"
+        path.write_text(COST_TERMS_MODEL.format(stiffness=0.1).replace(
+            "  input_weights:", extra + "  input_weights:"))
+        (folder / "dint_reference.csv").write_text(COST_TERMS_REFERENCE)
+        built = CliRunner().invoke(main, ["build", str(path), "-o", str(folder / "gen")])
+        assert built.exit_code == 0, built.output
+        checked = CliRunner().invoke(main, ["validate", str(path), "--points", "4",
+                                            "--generated", str(folder / "gen")])
+        assert last in checked.output, checked.output
+        assert checked.exit_code == (0 if mode == "ltv" else 1)
+        assert "qp              near        4" in checked.output and " FAIL " not in \
+            checked.output

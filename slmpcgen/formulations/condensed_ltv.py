@@ -406,6 +406,16 @@ class LtvReferenceController:
         self.u_prev = np.array(u_prev, dtype=float)
         self.plan = None
 
+    def build_qp(self, x: Array, preview: Array) -> tuple[Linearization, Discretization,
+                                                          Prediction, CondensedQP]:
+        """Stages 1-4 at ``x`` along the stored plan (none after :meth:`reset`: the cold
+        start), shaped as :meth:`ReferenceController.build_qp`'s: the first interval's
+        linearization and discretization, the prediction stacked, the QP (for validate)."""
+        _, lins, discs, pred, qp = build_ltv_qp(self.layout, self.model, np.asarray(x, float),
+                                                self.u_prev, np.asarray(preview, float),
+                                                self.plan)
+        return lins[0], discs[0], pred.dense(), qp
+
     def step(self, x: Array, preview: Array) -> LtvStepResult:
         """One control step: ``preview`` holds the references at ``k+1..k+N`` (N x n_y)."""
         x = np.asarray(x, dtype=float)

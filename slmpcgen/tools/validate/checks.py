@@ -568,6 +568,11 @@ def check_solver(subject: Subject, points: Sequence[Point], tolerance: float | N
     worst = _start(subject, "solver", tolerance, point_class)
     backend = backend_of(subject.c.backend)
     own = solvers.reference_solver(subject)
+    if subject.iterates and subject.spec.mpc.sqp_iterations > 1:
+        return StageCheck("solver", point_class, 0, 0.0, 0.0, worst.tolerance, False, -1, "",
+                          skipped="mode sqp: a step solves up to "
+                          f"{subject.spec.mpc.sqp_iterations} QPs, this stage compares one "
+                          "(tests/test_sqp.py checks every iteration against the reference)")
     if own is None:
         return StageCheck("solver", point_class, 0, 0.0, 0.0, worst.tolerance, False, -1, "",
                           skipped=f"the {backend.name!r} backend has no reference solver")

@@ -10,6 +10,7 @@ from slmpcgen.codegen.creal import Real
 from slmpcgen.codegen.manifest import Mismatch, mismatch
 from slmpcgen.codegen.output import OutputError
 from slmpcgen.formulations.condensed import ReferenceController
+from slmpcgen.formulations.condensed_ltv import LtvReferenceController
 from slmpcgen.formulations.layout import QpLayout, make_layout
 from slmpcgen.formulations.sparse import SparseReferenceController
 from slmpcgen.model.numeric import NumericModel
@@ -40,7 +41,13 @@ class Subject:
         self.layout: QpLayout = make_layout(spec, self.model)
         self.p_mask = self.layout.p_pattern()
         self.a_mask = self.layout.a_pattern()
-        self.reference = ReferenceController(spec, model=self.model)
+        #: The condensed reference of the build's formulation: along a plan (modes ltv and
+        #: sqp) its QP is the LTV one, from the cold start a reset leaves.
+        self.along_plan = controller.formulation.along_plan
+        self.iterates = controller.formulation.iterates
+        self.reference: ReferenceController | LtvReferenceController = (
+            LtvReferenceController(spec, model=self.model) if self.along_plan
+            else ReferenceController(spec, model=self.model))
         #: The sparse formulation (its qp and solver stages are the stage-wise ones).
         self.sparse = controller.formulation.kind == "sparse"
         self.sparse_reference = SparseReferenceController(spec, model=self.model)
