@@ -94,7 +94,8 @@ def test_compare_exits_1_when_a_closed_loop_has_failed_steps(
     result = _invoke(*args)
     assert result.exit_code == 1, result.output
     failed = {run.label: run.result.metrics.failures for run in runs[0].runs}
-    assert set(failed) == {compare.LABELS["slmpc"], compare.LABELS["ltv"]}
+    assert set(failed) == {compare.LABELS["slmpc"], compare.LABELS["ltv"],
+                           compare.sqp_label(compare.SQP_ITERATIONS)}
     assert all(n > 0 for n in failed.values()), failed
     text = "; ".join(f"{label} {n} of 6" for label, n in failed.items())
     assert (f"FAILED: steps not solved (an error or not-solved status): {text}; exit status 1 "
