@@ -170,8 +170,8 @@ def test_scaled_c_validates(tmp_path: Path, backend: str, precision: str, mode: 
 
 
 def test_scaled_ltv_c_is_its_reference(tmp_path: Path) -> None:
-    """Mode ltv (validate compares the SLMPC reference): the C's scaled QP against
-    build_ltv_qp's, cold and with a plan, to 1e-10 of each array's scale."""
+    """Mode ltv: the C's scaled QP against build_ltv_qp's, cold and with a plan (validate sees
+    the cold start only), to 1e-10 of each array's scale."""
     _, scaled, numeric = _specs(tmp_path)
     layout = make_layout(scaled)
     c = GeneratedController(generate(scaled, tmp_path / "ltv" / "heat", mode="ltv").folder,
