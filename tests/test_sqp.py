@@ -133,7 +133,7 @@ def test_c_step_is_the_reference_step(recorded: tuple[ModelSpec, NumericModel, _
         np.testing.assert_allclose(out.u, result.u, rtol=0, atol=1e-6 * 3.1)
         assert c.sqp_iterations() == result.sqp_iterations
         counts.append(result.sqp_iterations)
-    assert max(counts) == 3 and min(counts) <= 3
+    assert max(counts) == 3 and min(counts) < 3  # the bound binds, and the early stop acts
 
 
 def test_converged_sqp_is_the_nmpc(recorded: tuple[ModelSpec, NumericModel, _Recorder]) -> None:

@@ -219,6 +219,7 @@ def emission_context(spec: ModelSpec, model: SymbolicModel, layout: QpLayout,
         raise _model_constant_error(spec, model, real, exc) from None
     soft = [spec.constraints[c] for c in layout.soft]
     soft_keys = [f"constraints.{c.name}.soft" for c in soft]
+    weights_at = "ws->" if "weights" in spec.codegen.runtime else f"{p}_"
     terminal = layout.terminal_cost
     if spec.mpc.terminal is not None and terminal is None:
         raise ValueError("mpc.terminal needs the layout's designed terminal cost: "
@@ -267,8 +268,7 @@ def emission_context(spec: ModelSpec, model: SymbolicModel, layout: QpLayout,
             spec, "mpc.scaling", layout.state_scales, real, spec.states),
         input_scales="" if layout.input_scales is None else _constants(
             spec, "mpc.scaling", layout.input_scales, real, spec.inputs),
-        r_stage="ws->rs" if layout.input_scales is not None else (
-            "ws->r_weight" if "weights" in spec.codegen.runtime else f"{p}_r_weight"),
+        r_stage="ws->rs" if layout.input_scales is not None else f"{weights_at}r_weight",
         r_columns=f"{p.upper()}_NR" if layout.input_weights is not None else f"{p.upper()}_NY",
         np=len(spec.runtime_parameters),
         runtime_parameters=tuple(r.name for r in spec.runtime_parameters),
@@ -277,7 +277,7 @@ def emission_context(spec: ModelSpec, model: SymbolicModel, layout: QpLayout,
         p_arg=", p" if spec.runtime_parameters else "",
         runtime_weights="weights" in spec.codegen.runtime,
         runtime_bounds="bounds" in spec.codegen.runtime,
-        weights_at="ws->" if "weights" in spec.codegen.runtime else f"{p}_",
+        weights_at=weights_at,
         bounds_at="ws->" if "bounds" in spec.codegen.runtime else f"{p}_",
         # rounded inward: an input clipped to them never leaves the model file's bounds
         u_lower=", ".join(literal(v, real) for v in bounds["u_lower"]),

@@ -31,17 +31,20 @@ from slmpcgen.formulations.layout import QpLayout
 from slmpcgen.formulations.stages import CondensedQP, StageQP
 
 
+def _scales(written: tuple[float, ...] | None, count: int) -> Array:
+    """The written scales, or ones without ``mpc.scaling``."""
+    return np.ones(count) if written is None else np.asarray(written, dtype=float)
+
+
 def variable_scales(layout: QpLayout) -> Array:
     """The scale of each condensed QP variable: the input scales per step, 1 for the slacks."""
-    inputs = np.ones(layout.nu) if layout.input_scales is None else \
-        np.asarray(layout.input_scales, dtype=float)
+    inputs = _scales(layout.input_scales, layout.nu)
     return np.concatenate([np.tile(inputs, layout.horizon), np.ones(layout.n_soft)])
 
 
 def input_row_scales(layout: QpLayout) -> Array:
     """The scale of each input-bound row of the condensed QP (its input's)."""
-    inputs = np.ones(layout.nu) if layout.input_scales is None else \
-        np.asarray(layout.input_scales, dtype=float)
+    inputs = _scales(layout.input_scales, layout.nu)
     return np.tile(inputs[list(layout.bounded_inputs)], layout.horizon)
 
 
@@ -66,11 +69,8 @@ def physical_increments(layout: QpLayout, solution: Array) -> Array:
 
 def stage_scales(layout: QpLayout) -> tuple[Array, Array]:
     """``S_z`` and ``S_u`` of the sparse formulation (ones without ``mpc.scaling``)."""
-    states = np.ones(layout.nx) if layout.state_scales is None else \
-        np.asarray(layout.state_scales, dtype=float)
-    inputs = np.ones(layout.nu) if layout.input_scales is None else \
-        np.asarray(layout.input_scales, dtype=float)
-    return np.concatenate([states, inputs]), inputs
+    inputs = _scales(layout.input_scales, layout.nu)
+    return np.concatenate([_scales(layout.state_scales, layout.nx), inputs]), inputs
 
 
 def scale_stage_qp(layout: QpLayout, qp: StageQP) -> StageQP:

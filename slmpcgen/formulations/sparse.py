@@ -32,7 +32,7 @@ from slmpcgen.formulations.condensed import check_step_inputs, discretize, linea
 from slmpcgen.formulations.layout import QpLayout, make_layout
 from slmpcgen.formulations.scaling import scale_stage_qp, stage_scales
 from slmpcgen.formulations.stages import Discretization, Linearization, StageQP
-from slmpcgen.formulations.terminal import augmented
+from slmpcgen.formulations.terminal import augmented, stage_hessian
 from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.spec import ModelSpec
 from slmpcgen.model.symbolic import build_symbolic
@@ -75,12 +75,10 @@ def stage_qp(layout: QpLayout, lin: Linearization, disc: Discretization, x0: Arr
     for i in range(1, n + 1):
         w = w_out + (np.asarray(layout.terminal_weights) if (
             i == n and layout.terminal_weights is not None) else 0.0)
-        Q[i] = cz.T @ (w[:, None] * cz)
+        Q[i] = stage_hessian(lin, w, layout.input_weights)
         q[i] = cz.T @ (w * (lin.y_c - preview[i - 1, :ny]))
         if layout.input_weights is not None:
-            wu = np.asarray(layout.input_weights, dtype=float)
-            Q[i, nx:, nx:] += np.diag(wu)
-            q[i, nx:] -= wu * preview[i - 1, ny:]
+            q[i, nx:] -= np.asarray(layout.input_weights, dtype=float) * preview[i - 1, ny:]
         D[i], low[i], up[i] = rows, lo, hi
     terminal = terminal_at(layout, lin, disc, preview, np.concatenate([x0, u_prev]))
     if terminal is not None:  # the LQR cost-to-go beyond the horizon, on z_N

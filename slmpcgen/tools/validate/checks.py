@@ -568,7 +568,7 @@ def check_solver(subject: Subject, points: Sequence[Point], tolerance: float | N
     worst = _start(subject, "solver", tolerance, point_class)
     backend = backend_of(subject.c.backend)
     own = solvers.reference_solver(subject)
-    if subject.iterates and subject.spec.mpc.sqp_iterations > 1:
+    if subject.c.formulation.iterates and subject.spec.mpc.sqp_iterations > 1:
         return StageCheck("solver", point_class, 0, 0.0, 0.0, worst.tolerance, False, -1, "",
                           skipped="mode sqp: a step solves up to "
                           f"{subject.spec.mpc.sqp_iterations} QPs, this stage compares one "

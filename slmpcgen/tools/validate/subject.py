@@ -43,10 +43,9 @@ class Subject:
         self.a_mask = self.layout.a_pattern()
         #: The condensed reference of the build's formulation: along a plan (modes ltv and
         #: sqp) its QP is the LTV one, from the cold start a reset leaves.
-        self.along_plan = controller.formulation.along_plan
-        self.iterates = controller.formulation.iterates
         self.reference: ReferenceController | LtvReferenceController = (
-            LtvReferenceController(spec, model=self.model) if self.along_plan
+            LtvReferenceController(spec, model=self.model)
+            if controller.formulation.along_plan
             else ReferenceController(spec, model=self.model))
         #: The sparse formulation (its qp and solver stages are the stage-wise ones).
         self.sparse = controller.formulation.kind == "sparse"
