@@ -19,6 +19,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from test_c_ltv import RTOL as LTV_RTOL
+from test_c_ltv import _rel
 
 from slmpcgen.cli import main
 from slmpcgen.codegen.emit import generate
@@ -187,10 +189,7 @@ def test_scaled_ltv_c_is_its_reference(tmp_path: Path) -> None:
         c.set_plan(None if plan is None else plan.u)
         ours = c.condense(x, preview, layout.p_pattern(), layout.a_pattern())
         for field in ("P", "q", "A", "l", "u"):
-            ref = np.clip(getattr(qp, field), -1e30, 1e30)
-            scale = np.abs(ref[np.abs(ref) < 1e30]).max()
-            assert np.abs(np.clip(getattr(ours, field), -1e30, 1e30) - ref).max() <= \
-                1e-10 * scale, field
+            assert _rel(getattr(ours, field), getattr(qp, field)) <= LTV_RTOL, field
 
 
 def test_float32_follows_double_closer_when_scaled(tmp_path: Path) -> None:

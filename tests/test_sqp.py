@@ -23,6 +23,8 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 from conftest import EXAMPLES, example
+from test_c_ltv import RTOL as LTV_RTOL
+from test_c_ltv import _q_terms, _rel
 
 from slmpcgen.cli import main
 from slmpcgen.codegen.emit import generate
@@ -104,16 +106,10 @@ def test_every_iteration_qp_of_the_c_is_the_reference(
             ours = c.condense(x, preview, layout.p_pattern(), layout.a_pattern())
             np.testing.assert_allclose(c._ws("ubar", layout.n_du), it.points.u.reshape(-1),
                                        rtol=0, atol=1e-12)
-            dense = it.prediction.dense()  # q is Y'Q yf - Y'Q r: judged against its terms
-            weights = np.tile(layout.output_weights, layout.horizon)
-            terms = (dense.Sy.T @ (weights * dense.y_free),
-                     dense.Sy.T @ (weights * preview.reshape(-1)))
-            for name in ("P", "q", "A", "l", "u"):
-                ref = np.clip(getattr(it.qp, name), -1e30, 1e30)
-                scale = max([np.abs(ref[np.abs(ref) < 1e30]).max(),
-                             *(np.abs(t).max() for t in (terms if name == "q" else ()))])
-                err = np.abs(np.clip(getattr(ours, name), -1e30, 1e30) - ref).max()
-                assert err <= 1e-10 * scale, (name, j, err / scale)
+            for name in ("P", "q", "A", "l", "u"):  # q judged against its terms Y'Q yf, Y'Q r
+                terms = _q_terms(layout, it.prediction, preview) if name == "q" else ()
+                err = _rel(getattr(ours, name), getattr(it.qp, name), *terms)
+                assert err <= LTV_RTOL, (name, j, err)
             compared += 1
     assert later >= 10 and compared >= 30
 

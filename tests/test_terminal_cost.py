@@ -21,6 +21,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from test_c_ltv import RTOL as LTV_RTOL
+from test_c_ltv import _rel
 from test_cost_terms import MODEL as COST_TERMS_MODEL
 from test_cost_terms import REFERENCE
 
@@ -194,8 +196,7 @@ def test_generated_ltv_qp_has_the_terminal_term(tmp_path: Path) -> None:
         c.set_plan(None if plan is None else plan.u)
         ours = c.condense(x, preview, layout.p_pattern(), layout.a_pattern())
         for field in ("P", "q"):
-            ref = getattr(qp, field)
-            assert np.abs(getattr(ours, field) - ref).max() <= 1e-10 * np.abs(ref).max(), field
+            assert _rel(getattr(ours, field), getattr(qp, field)) <= LTV_RTOL, field
         without = build_ltv_qp(make_layout(replace(spec, mpc=replace(spec.mpc, terminal=None))),
                                numeric, x, u, preview, plan)[-1]
         assert np.abs(without.q - qp.q).max() > 1e-3 * np.abs(qp.q).max()
