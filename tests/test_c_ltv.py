@@ -80,10 +80,12 @@ def test_ltv_stages_match_the_reference(built: tuple[str, GeneratedController]) 
         if k % 2:
             steps = rng.normal(size=(n, nu)) * 0.02 * (1 + np.abs(u))
             lower, upper = np.asarray(layout.u_lower), np.asarray(layout.u_upper)
-            plan = Plan(u=np.clip(u + np.cumsum(steps, axis=0), lower, upper))
+            # a predicted state off the measurement: the intervals start there, x_free at x
+            plan = Plan(u=np.clip(u + np.cumsum(steps, axis=0), lower, upper),
+                        x_next=x + 0.01 * (1 + np.abs(x)) * rng.normal(size=nx))
         points, _, _, pred, qp = build_ltv_qp(layout, model, x, u, preview, plan)
         c.reset(u)
-        c.set_plan(None if plan is None else plan.u)
+        c.set_plan(plan)
         ours = c.condense(x, preview, layout.p_pattern(), layout.a_pattern())
         checks = {
             "xbar": (c._ws("xbar", n * nx, (n, nx)), points.x),
@@ -116,11 +118,16 @@ def test_the_plan_a_step_leaves(built: tuple[str, GeneratedController]) -> None:
     out = c.step(x, preview)
     assert out.status == "solved"
     du = c._ws("du", layout.n_var)[: layout.n_du]
-    expected = plan_from(du, u, np.asarray(layout.u_lower), np.asarray(layout.u_upper))
+    first = build_ltv_qp(layout, model, x, u, preview, None)[2][0]  # the cold interval 0
+    expected = plan_from(du, u, np.asarray(layout.u_lower), np.asarray(layout.u_upper), x,
+                         first)
     plan = c.plan()
     assert plan is not None
-    np.testing.assert_allclose(plan, expected.u, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(out.u, plan[0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(plan.u, expected.u, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out.u, plan.u[0], rtol=0, atol=1e-12)
+    # the state it predicts at k+1, where the next step's intervals start (1e-10 of its scale)
+    np.testing.assert_allclose(plan.x_next, expected.x_next, rtol=0,
+                               atol=RTOL * max(1.0, float(np.max(np.abs(expected.x_next)))))
 
 
 def test_ltv_closed_loop_tracks_like_its_reference_and_beats_slmpc(tmp_path: Path) -> None:
@@ -192,7 +199,7 @@ def test_ltv_qp_at_recorded_closed_loop_states(tmp_path: Path) -> None:
     worst, warm = 0.0, 0
     for x, preview, u_prev, plan, qp in recorder.seen[::10]:
         c.reset(u_prev)
-        c.set_plan(None if plan is None else plan.u)
+        c.set_plan(plan)
         warm += plan is not None
         ours = c.condense(x, preview, layout.p_pattern(), layout.a_pattern())
         pred = build_ltv_qp(layout, model, x, u_prev, preview, plan)[3]

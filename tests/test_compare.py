@@ -192,7 +192,23 @@ def expected_row(full: CompareResult, key: str) -> dict[str, float]:
     row["step median [us]"] = m.step_seconds_median * 1e6
     row["step p90 [us]"] = m.step_seconds_p90 * 1e6
     row["step max [us]"] = m.step_seconds_max * 1e6
+    run = full.run(key)  # the C's feedback calls; the NMPC's latency is its whole step
+    latency = run.result.step_seconds if key == "nmpc" else run.feedback_seconds
+    row["feedback median [us]"] = float(np.median(latency)) * 1e6
     return row
+
+
+def test_feedback_latency_is_part_of_each_c_step(full: CompareResult) -> None:
+    """Every generated-C row timed one feedback per step, each shorter than the step that
+    holds it (prepare + feedback); the NMPC's latency is its whole step."""
+    for run in full.runs:
+        steps = run.result.step_seconds
+        if run.key == "nmpc":
+            assert run.feedback_seconds == ()
+            assert run.feedback_median == float(np.median(steps))
+            continue
+        feedback = np.asarray(run.feedback_seconds)
+        assert feedback.shape == steps.shape and np.all(feedback < steps), run.key
 
 
 def close_to_printed(text: str, value: float, header: str) -> bool:

@@ -317,7 +317,17 @@ def test_operating_points_cold_start_shift_and_reset() -> None:
     np.testing.assert_array_equal(warm.points.u[:-1], cold.plan.u[1:])
     np.testing.assert_array_equal(warm.points.u[-1], cold.plan.u[-1])
     np.testing.assert_array_equal(warm.points.u, shift_inputs(cold.plan))
-    np.testing.assert_array_equal(warm.points.x[0], x_next)
+    # the first operating state is the one the plan predicted (interval 0 of the cold step
+    # from x under the applied input), not the new measurement; the free response starts at it
+    d0 = cold.discretizations[0]
+    np.testing.assert_allclose(cold.plan.x_next, d0.A_d @ x + d0.B_d @ cold.u + d0.K_d,
+                               rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(warm.points.x[0], cold.plan.x_next)
+    assert np.abs(warm.points.x[0] - x_next).max() > 1e-3  # the test can tell them apart
+    d0 = warm.discretizations[0]
+    np.testing.assert_allclose(warm.prediction.x_free[0],
+                               d0.A_d @ x_next + d0.B_d @ cold.u + d0.K_d,
+                               rtol=0, atol=1e-10)
     for i in range(n - 1):
         d = warm.discretizations[i]
         np.testing.assert_allclose(warm.points.x[i + 1], d.A_d @ warm.points.x[i]
@@ -368,7 +378,14 @@ def test_vsa_ltv_tracks_at_least_as_well_as_slmpc(
     # (1.7485 vs 1.7511 deg), so it is the model's, not the solver tolerance's; the choices of
     # operating points tried moved the LTV value by at most 1e-3 deg (ltv.py's docstring)
     assert ours.rmse[0] <= slmpc.rmse[0], (np.degrees(ours.rmse[0]), np.degrees(slmpc.rmse[0]))
-    assert dict(ours.status_counts) == {"solved": 1601}
+    # Every QP usable, and OSQP (eps 1e-5, max_iter 4000, warm-started) solved all but at
+    # most one: at step 606 its warm start needs more than 4000 iterations (2975 from cold,
+    # the solution 3e-4 A from the hit iterate) where the first operating state, the plan's
+    # predicted one, differs from the measurement by at most 6e-7. Before the RTI split
+    # (operating states from the measurement) all 1601 ended "solved"; the generated C's
+    # exact active set solves every step of both (tests/test_c_ltv.py).
+    counts = dict(ours.status_counts)
+    assert counts.get("solved", 0) >= 1600 and set(counts) <= {"solved", "solved inaccurate"}
     # exact on any CPU: the controller clips its input to the bounds before it is applied
     assert max(ours.max_input_violation) == 0.0
     # the same bound as the SLMPC test (tests/test_closed_loop.py): the plant is nonlinear.

@@ -801,7 +801,8 @@ def test_every_global_symbol_is_prefixed(tmp_path: Path) -> None:
     obj = tmp_path / "qp.o"
     subprocess.run(["cc", *DEFAULT_COMPILE_ARGS, "-c", str(tmp_path / "tqp_qp_dense.c"),
                     "-o", str(obj)], check=True)
-    assert defined_symbols(obj) == ["tqp_qp_multipliers", "tqp_qp_solve"]
+    assert defined_symbols(obj) == ["tqp_qp_multipliers", "tqp_qp_prepare", "tqp_qp_solve",
+                                    "tqp_qp_solve_factored"]
 
 
 def test_rendering_is_deterministic_and_typed() -> None:

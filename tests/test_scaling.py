@@ -183,10 +183,11 @@ def test_scaled_ltv_c_is_its_reference(tmp_path: Path) -> None:
         plan = None
         if k % 2:
             steps = rng.normal(size=(layout.horizon, 2)) * [1.0, 100.0]
-            plan = Plan(u=np.clip(u + np.cumsum(steps, axis=0), layout.u_lower, layout.u_upper))
+            plan = Plan(u=np.clip(u + np.cumsum(steps, axis=0), layout.u_lower, layout.u_upper),
+                        x_next=x + 0.01 * (1 + np.abs(x)) * rng.normal(size=x.size))
         qp = build_ltv_qp(layout, numeric, x, u, preview, plan)[-1]
         c.reset(u)
-        c.set_plan(None if plan is None else plan.u)
+        c.set_plan(plan)
         ours = c.condense(x, preview, layout.p_pattern(), layout.a_pattern())
         for field in ("P", "q", "A", "l", "u"):
             assert _rel(getattr(ours, field), getattr(qp, field)) <= LTV_RTOL, field

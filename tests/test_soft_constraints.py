@@ -231,10 +231,11 @@ def test_soft_constraints_in_ltv_mode(tmp_path: Path, backend: Backend) -> None:
         preview = rng.normal(size=(spec.mpc.horizon, spec.ny)) * 0.1
         plan = Plan(u=np.clip(u0 + np.cumsum(rng.normal(size=(spec.mpc.horizon, spec.nu))
                                              * 0.02, axis=0),
-                              np.asarray(layout.u_lower), np.asarray(layout.u_upper)))
+                              np.asarray(layout.u_lower), np.asarray(layout.u_upper)),
+                    x_next=x + 0.01 * (1 + np.abs(x)) * rng.normal(size=spec.nx))
         *_, expected = build_ltv_qp(layout, model, x, u0, preview, plan)
         c.reset(u0)
-        c.set_plan(plan.u)
+        c.set_plan(plan)
         ours = c.condense(x, preview, layout.p_pattern(), layout.a_pattern())
         for name in ("P", "q", "A", "l", "u"):
             a = getattr(ours, name)

@@ -8,8 +8,9 @@ The independent references:
   returned, unshifted) equals the reference's to 1e-10, and a C step from a recorded state and
   plan gives the reference's input and iteration count;
 * converged, the SQP solves the horizon NLP: its first input equals the NMPC baseline's (CasADi
-  + IPOPT on the same cost and constraints, RK4 instead of the exponential Euler step) to the
-  two integrators' difference;
+  + IPOPT on the same cost and constraints) to the two integrators' difference with the
+  exponential Euler step, and to IPOPT's tolerance with the NMPC's own RK4
+  (mpc.integrator: rk4, 20 steps);
 * the closed loop on the paper's 16 s VSA reference: K = 2 tracks within 0.005 deg of the NMPC
   (psi RMSE <= 1.700 deg) and better than LTV (1.7484 deg).
 """
@@ -99,9 +100,9 @@ def test_every_iteration_qp_of_the_c_is_the_reference(
         for j, it in enumerate(result.iterates):
             c.reset(u_prev)
             if j == 0:
-                c.set_plan(None if plan is None else plan.u)  # type: ignore[attr-defined]
+                c.set_plan(plan)  # type: ignore[attr-defined]
             else:
-                c.set_plan(result.iterates[j - 1].plan.u, shift=False)  # type: ignore[union-attr]
+                c.set_plan(result.iterates[j - 1].plan, shift=False)  # type: ignore[union-attr]
                 later += 1
             ours = c.condense(x, preview, layout.p_pattern(), layout.a_pattern())
             np.testing.assert_allclose(c._ws("ubar", layout.n_du), it.points.u.reshape(-1),
@@ -123,7 +124,7 @@ def test_c_step_is_the_reference_step(recorded: tuple[ModelSpec, NumericModel, _
     counts = []
     for x, preview, u_prev, plan, result in recorder.seen[::7]:
         c.reset(u_prev)
-        c.set_plan(None if plan is None else plan.u)  # type: ignore[attr-defined]
+        c.set_plan(plan)  # type: ignore[attr-defined]
         out = c.step(x, preview)
         assert out.status == "solved"
         np.testing.assert_allclose(out.u, result.u, rtol=0, atol=1e-6 * 3.1)
@@ -161,6 +162,34 @@ def test_converged_sqp_is_the_nmpc(recorded: tuple[ModelSpec, NumericModel, _Rec
         assert gap <= 2e-3 * 3.1
         if ours.sqp_iterations > 1:
             assert gap < np.abs(first - theirs.u).max()
+
+
+def test_converged_sqp_with_the_nmpcs_integrator_is_the_nmpc(
+        recorded: tuple[ModelSpec, NumericModel, _Recorder]) -> None:
+    """With mpc.integrator: rk4 and the NMPC's own RK4 (RK4_SUBSTEPS = 20 steps per sample),
+    the converged SQP and IPOPT solve the same NLP: the same first input to 1e-6 of the bound
+    (IPOPT's tolerance; measured at most 3e-9 A, against 2.5e-3 A with the exponential Euler
+    step and 2.4e-6 A with one RK4 step per sample)."""
+    pytest.importorskip("casadi")
+    from slmpcgen.tools.casadi_model import RK4_SUBSTEPS
+    from slmpcgen.tools.nmpc import NmpcController
+
+    spec, model, recorder = recorded
+    converged = _sqp(spec, 30, 1e-12)
+    same = replace(converged, mpc=replace(converged.mpc, integrator="rk4",
+                                          rk4_steps=RK4_SUBSTEPS))
+    nmpc = NmpcController(converged)
+    iterated = 0
+    for x, preview, u_prev, _plan, _result in recorder.seen[20::40]:
+        sqp = SqpReferenceController(same, model=model, solver=TIGHT)
+        sqp.reset(u_prev)
+        ours = sqp.step(x, preview)
+        nmpc.reset(u_prev)
+        theirs = nmpc.solve(x, preview)
+        assert theirs.status == "solved"
+        assert np.abs(ours.u - theirs.u).max() <= 1e-6 * 3.1
+        iterated += ours.sqp_iterations > 1
+    assert iterated >= 2  # points where one iteration is not the answer
 
 
 def test_sqp_tracks_like_the_nmpc(tmp_path: Path) -> None:

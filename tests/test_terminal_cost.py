@@ -190,10 +190,11 @@ def test_generated_ltv_qp_has_the_terminal_term(tmp_path: Path) -> None:
         plan = None
         if k % 2:
             plan = Plan(u=np.clip(u + np.cumsum(0.05 * rng.normal(size=(n, nu)), axis=0),
-                                  np.asarray(layout.u_lower), np.asarray(layout.u_upper)))
+                                  np.asarray(layout.u_lower), np.asarray(layout.u_upper)),
+                        x_next=x + 0.01 * (1 + np.abs(x)) * rng.normal(size=x.size))
         qp = build_ltv_qp(layout, numeric, x, u, preview, plan)[-1]
         c.reset(u)
-        c.set_plan(None if plan is None else plan.u)
+        c.set_plan(plan)
         ours = c.condense(x, preview, layout.p_pattern(), layout.a_pattern())
         for field in ("P", "q"):
             assert _rel(getattr(ours, field), getattr(qp, field)) <= LTV_RTOL, field

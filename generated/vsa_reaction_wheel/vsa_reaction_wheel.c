@@ -99,30 +99,31 @@ static void vsa_reaction_wheel_affine(const vsa_reaction_wheel_real *jac, int ro
     }
 }
 
-int vsa_reaction_wheel_linearize(vsa_reaction_wheel_workspace *ws, const vsa_reaction_wheel_real *x)
+/* F(x, u) into f (NX) and jac = [dF/dx, dF/du] (NX x NZ, row-major), the mass-matrix rows
+ * solved: F_S = M^-1 f_S and dF_S/dz = M^-1 (df_S/dz - d(M v)/dz at v = F_S), one LU. */
+static int vsa_reaction_wheel_f_jac(const vsa_reaction_wheel_workspace *ws, const vsa_reaction_wheel_real *x,
+                             const vsa_reaction_wheel_real *u, vsa_reaction_wheel_real *f,
+                             vsa_reaction_wheel_real *jac)
 {
-    const vsa_reaction_wheel_real *u = ws->u_prev;
-    vsa_reaction_wheel_real *jac = ws->jac;
-    int i;
-    vsa_reaction_wheel_model_f(x, u, ws->xdot);
+    (void)ws;
+    vsa_reaction_wheel_model_f(x, u, f);
     vsa_reaction_wheel_model_f_jac(x, u, jac);
     {
-        /* F_S = M^-1 f_S and dF_S/dz = M^-1 (df_S/dz - d(M v)/dz at v = F_S): one LU. */
         vsa_reaction_wheel_real m[VSA_REACTION_WHEEL_NS * VSA_REACTION_WHEEL_NS];
         vsa_reaction_wheel_real v[VSA_REACTION_WHEEL_NS];
         vsa_reaction_wheel_real mvj[VSA_REACTION_WHEEL_NS * VSA_REACTION_WHEEL_NZ];
         int piv[VSA_REACTION_WHEEL_NS];
-        int j;
+        int i, j;
         vsa_reaction_wheel_model_mass(x, u, m);
         if (vsa_reaction_wheel_lu_factor(VSA_REACTION_WHEEL_NS, m, piv) != VSA_REACTION_WHEEL_LINALG_OK) {
             return VSA_REACTION_WHEEL_ERR_SINGULAR_MASS;
         }
         for (i = 0; i < VSA_REACTION_WHEEL_NS; ++i) {
-            v[i] = ws->xdot[vsa_reaction_wheel_mass_rows[i]];
+            v[i] = f[vsa_reaction_wheel_mass_rows[i]];
         }
         vsa_reaction_wheel_lu_solve(VSA_REACTION_WHEEL_NS, m, piv, v, 1);
         for (i = 0; i < VSA_REACTION_WHEEL_NS; ++i) {
-            ws->xdot[vsa_reaction_wheel_mass_rows[i]] = v[i];
+            f[vsa_reaction_wheel_mass_rows[i]] = v[i];
         }
         vsa_reaction_wheel_model_mv_jac(x, u, v, mvj);
         for (i = 0; i < VSA_REACTION_WHEEL_NS; ++i) {
@@ -137,6 +138,18 @@ int vsa_reaction_wheel_linearize(vsa_reaction_wheel_workspace *ws, const vsa_rea
                 jac[vsa_reaction_wheel_mass_rows[i] * VSA_REACTION_WHEEL_NZ + j] = mvj[i * VSA_REACTION_WHEEL_NZ + j];
             }
         }
+    }
+    return VSA_REACTION_WHEEL_OK;
+}
+
+int vsa_reaction_wheel_linearize(vsa_reaction_wheel_workspace *ws, const vsa_reaction_wheel_real *x)
+{
+    const vsa_reaction_wheel_real *u = ws->u_prev;
+    vsa_reaction_wheel_real *jac = ws->jac;
+    int i, status;
+    status = vsa_reaction_wheel_f_jac(ws, x, u, ws->xdot, jac);
+    if (status != VSA_REACTION_WHEEL_OK) {
+        return status;
     }
     for (i = 0; i < VSA_REACTION_WHEEL_NX; ++i) {
         ws->K_c[i] = ws->xdot[i];
@@ -207,8 +220,14 @@ int vsa_reaction_wheel_init(vsa_reaction_wheel_workspace *ws, const vsa_reaction
     return vsa_reaction_wheel_solver_reset(ws);
 }
 
-int vsa_reaction_wheel_step(vsa_reaction_wheel_workspace *ws, const vsa_reaction_wheel_real *x,
-                     const vsa_reaction_wheel_real *r, vsa_reaction_wheel_real *u)
+int vsa_reaction_wheel_prepare(vsa_reaction_wheel_workspace *ws)
+{
+    (void)ws;  /* mode slmpc linearizes at the measured state: everything is feedback */
+    return VSA_REACTION_WHEEL_OK;
+}
+
+int vsa_reaction_wheel_feedback(vsa_reaction_wheel_workspace *ws, const vsa_reaction_wheel_real *x,
+                         const vsa_reaction_wheel_real *r, vsa_reaction_wheel_real *u)
 {
     int status = VSA_REACTION_WHEEL_ERR_NONFINITE;
     int i;
@@ -239,4 +258,11 @@ int vsa_reaction_wheel_step(vsa_reaction_wheel_workspace *ws, const vsa_reaction
         ws->u_prev[i] = u[i];
     }
     return status;
+}
+
+int vsa_reaction_wheel_step(vsa_reaction_wheel_workspace *ws, const vsa_reaction_wheel_real *x,
+                     const vsa_reaction_wheel_real *r, vsa_reaction_wheel_real *u)
+{
+    (void)vsa_reaction_wheel_prepare(ws);  /* its status reaches feedback through the workspace */
+    return vsa_reaction_wheel_feedback(ws, x, r, u);
 }

@@ -94,6 +94,7 @@ typedef struct {
     vsa_reaction_wheel_real P_x[3600]; /* QP Hessian: packed upper triangle from the condensing, then the solver's n x n array */
     int active[60]; /* warm start: the previous active set */
     int n_active[1]; /* its size */
+    int factor_status[1]; /* the Cholesky factorization's status (solver_prepare) */
     /* slmpcgen:opaque-begin: scratch of one stage each, sharing their memory */
     union {
         struct {
@@ -120,12 +121,26 @@ extern const int vsa_reaction_wheel_bounded_index[3];
 int vsa_reaction_wheel_init(vsa_reaction_wheel_workspace *ws, const vsa_reaction_wheel_real *u_prev);
 
 /*
- * One control step. Returns VSA_REACTION_WHEEL_OK, VSA_REACTION_WHEEL_WARN_NOT_SOLVED (the solver stopped
- * without "solved": its iterate is used) or a negative error; on an error u receives the previous
- * input. u is always clipped to the input bounds.
+ * One control step: vsa_reaction_wheel_prepare, then vsa_reaction_wheel_feedback. Returns VSA_REACTION_WHEEL_OK,
+ * VSA_REACTION_WHEEL_WARN_NOT_SOLVED (the solver stopped without "solved": its iterate is used) or a
+ * negative error; on an error u receives the previous input. u is always clipped to the input
+ * bounds.
  */
 int vsa_reaction_wheel_step(vsa_reaction_wheel_workspace *ws, const vsa_reaction_wheel_real *x,
                      const vsa_reaction_wheel_real *r, vsa_reaction_wheel_real *u);
+
+/*
+ * The same step in two phases (real-time iteration): call vsa_reaction_wheel_prepare after applying an
+ * input, while waiting for the next measurement, and vsa_reaction_wheel_feedback when it arrives; the
+ * latency between measurement and input is the feedback's alone. What each phase holds:
+ *     prepare: nothing (this mode linearizes at the measured state);
+ *     feedback: the whole step: linearize and discretize at x, condense, solve.
+ * vsa_reaction_wheel_prepare returns the status its work will give the feedback (which returns it
+ * again, with the held input); a feedback without a prepare since the last one prepares itself.
+ */
+int vsa_reaction_wheel_prepare(vsa_reaction_wheel_workspace *ws);
+int vsa_reaction_wheel_feedback(vsa_reaction_wheel_workspace *ws, const vsa_reaction_wheel_real *x,
+                         const vsa_reaction_wheel_real *r, vsa_reaction_wheel_real *u);
 
 /* Stages of vsa_reaction_wheel_step, exposed so that each can be tested alone. */
 

@@ -44,5 +44,9 @@ static const int vsa_reaction_wheel_mass_rows[2] = { 1, 2 };
 
 /* The solver backend's reset (cold start), called by vsa_reaction_wheel_init. */
 int vsa_reaction_wheel_solver_reset(vsa_reaction_wheel_workspace *ws);
+/* A solve in two parts, vsa_reaction_wheel_solve being both: what needs only P (the factorization),
+ * then the rest, once per solver_prepare. */
+int vsa_reaction_wheel_solver_prepare(vsa_reaction_wheel_workspace *ws);
+int vsa_reaction_wheel_solve_prepared(vsa_reaction_wheel_workspace *ws);
 
 #endif /* VSA_REACTION_WHEEL_DATA_H */

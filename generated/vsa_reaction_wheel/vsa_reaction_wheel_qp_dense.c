@@ -638,10 +638,42 @@ static int vsa_reaction_wheel_qp_hot(vsa_reaction_wheel_qp_state *st, const int 
     }
 }
 
+int vsa_reaction_wheel_qp_prepare(int n, double *H)
+{
+    if (n < 1 || n > VSA_REACTION_WHEEL_QP_MAX_N) {
+        return VSA_REACTION_WHEEL_QP_ERR_SIZE;
+    }
+    return vsa_reaction_wheel_qp_cholesky(n, H) != 0 ? VSA_REACTION_WHEEL_QP_NOT_CONVEX : VSA_REACTION_WHEEL_QP_OK;
+}
+
 int vsa_reaction_wheel_qp_solve(int n, int m, double *H, const double *g,
                           const vsa_reaction_wheel_qp_rows *A, const double *lb,
                           const double *ub, double *x, int *active, int *n_active,
                           int max_iter, vsa_reaction_wheel_qp_work *w, int *iterations)
+{
+    *iterations = 0;
+    if (n < 1 || n > VSA_REACTION_WHEEL_QP_MAX_N || m < 0 || m > VSA_REACTION_WHEEL_QP_MAX_M || max_iter < 0 ||
+        *n_active < 0 || *n_active > n) {
+        return VSA_REACTION_WHEEL_QP_ERR_SIZE;
+    }
+    for (int k = 0; k < *n_active; ++k) {
+        if (vsa_reaction_wheel_qp_row_of(active[k]) >= m) {
+            return VSA_REACTION_WHEEL_QP_ERR_SIZE;
+        }
+    }
+    const int factored = vsa_reaction_wheel_qp_prepare(n, H);
+    if (factored != VSA_REACTION_WHEEL_QP_OK) {
+        return factored;
+    }
+    return vsa_reaction_wheel_qp_solve_factored(n, m, H, g, A, lb, ub, x, active, n_active, max_iter, w,
+                                          iterations);
+}
+
+int vsa_reaction_wheel_qp_solve_factored(int n, int m, double *H, const double *g,
+                                   const vsa_reaction_wheel_qp_rows *A, const double *lb,
+                                   const double *ub, double *x, int *active,
+                                   int *n_active, int max_iter, vsa_reaction_wheel_qp_work *w,
+                                   int *iterations)
 {
     *iterations = 0;
     if (n < 1 || n > VSA_REACTION_WHEEL_QP_MAX_N || m < 0 || m > VSA_REACTION_WHEEL_QP_MAX_M || max_iter < 0 ||
@@ -653,9 +685,6 @@ int vsa_reaction_wheel_qp_solve(int n, int m, double *H, const double *g,
         if (vsa_reaction_wheel_qp_row_of(active[k]) >= m) {
             return VSA_REACTION_WHEEL_QP_ERR_SIZE;
         }
-    }
-    if (vsa_reaction_wheel_qp_cholesky(n, H) != 0) {
-        return VSA_REACTION_WHEEL_QP_NOT_CONVEX;
     }
     /* The unconstrained minimum x = -H^-1 g = -J J'g: J'g = V^-T g by back substitution over
      * the rows of V (column-oriented), then x = -V^-1 J'g by forward substitution. */

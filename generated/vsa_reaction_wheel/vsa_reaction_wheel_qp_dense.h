@@ -115,6 +115,20 @@ int vsa_reaction_wheel_qp_solve(int n, int m, double *H, const double *g,
                           int max_iter, vsa_reaction_wheel_qp_work *w, int *iterations);
 
 /*
+ * The same in two parts: vsa_reaction_wheel_qp_prepare overwrites H (as above) with its Cholesky factor and
+ * returns VSA_REACTION_WHEEL_QP_OK, VSA_REACTION_WHEEL_QP_NOT_CONVEX or VSA_REACTION_WHEEL_QP_ERR_SIZE; after an OK,
+ * vsa_reaction_wheel_qp_solve_factored solves with that H (any g, bounds and hot start; once: it works
+ * in H) exactly as vsa_reaction_wheel_qp_solve would. The factorization needs only H, so a controller can
+ * do it before the measurement arrives.
+ */
+int vsa_reaction_wheel_qp_prepare(int n, double *H);
+int vsa_reaction_wheel_qp_solve_factored(int n, int m, double *H, const double *g,
+                                   const vsa_reaction_wheel_qp_rows *A, const double *lb,
+                                   const double *ub, double *x, int *active,
+                                   int *n_active, int max_iter, vsa_reaction_wheel_qp_work *w,
+                                   int *iterations);
+
+/*
  * y[0..m-1] = the multipliers of the last solve on w in OSQP's convention, Hx + g + A'y = 0:
  * y_i > 0 on an active upper bound, y_i < 0 on an active lower bound, 0 on an inactive row.
  */

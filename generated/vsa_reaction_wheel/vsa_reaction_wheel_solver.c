@@ -115,25 +115,41 @@ int vsa_reaction_wheel_solver_reset(vsa_reaction_wheel_workspace *ws)
     return VSA_REACTION_WHEEL_OK;
 }
 
-int vsa_reaction_wheel_solve(vsa_reaction_wheel_workspace *ws)
+int vsa_reaction_wheel_solver_prepare(vsa_reaction_wheel_workspace *ws)
 {
-    vsa_reaction_wheel_qp_rows rows;
-    int c, r, status, iterations = 0;
+    int c, r;
     /* P arrives packed (upper triangle, column-major); the solver reads the lower triangle of a
      * row-major n x n array: expand in place from the last entry down (each entry moves to an
-     * index at least as large, past every entry not yet moved). */
+     * index at least as large, past every entry not yet moved). Then its Cholesky factor, in
+     * place: the part of a solve that needs neither q nor the bounds. */
     for (c = VSA_REACTION_WHEEL_NVAR - 1; c >= 0; --c) {
         for (r = c; r >= 0; --r) {
             ws->P_x[c * VSA_REACTION_WHEEL_NVAR + r] = ws->P_x[c * (c + 1) / 2 + r];
         }
     }
+    ws->factor_status[0] = vsa_reaction_wheel_qp_prepare(VSA_REACTION_WHEEL_NVAR, ws->P_x);
+    return VSA_REACTION_WHEEL_OK;
+}
+
+int vsa_reaction_wheel_solve(vsa_reaction_wheel_workspace *ws)
+{
+    vsa_reaction_wheel_solver_prepare(ws);
+    return vsa_reaction_wheel_solve_prepared(ws);
+}
+
+int vsa_reaction_wheel_solve_prepared(vsa_reaction_wheel_workspace *ws)
+{
+    vsa_reaction_wheel_qp_rows rows;
+    int c, status, iterations = 0;
     vsa_reaction_wheel_shift_active(ws);
     rows.row = vsa_reaction_wheel_row;
     rows.product = vsa_reaction_wheel_product;
     rows.ctx = ws;
-    status = vsa_reaction_wheel_qp_solve(VSA_REACTION_WHEEL_NVAR, VSA_REACTION_WHEEL_NCON, ws->P_x, ws->q, &rows, ws->l,
-                                   ws->u, ws->du, ws->active, ws->n_active, 4000,
-                                   &ws->scratch.qp, &iterations);
+    status = ws->factor_status[0] != VSA_REACTION_WHEEL_QP_OK ? ws->factor_status[0]
+             : vsa_reaction_wheel_qp_solve_factored(VSA_REACTION_WHEEL_NVAR, VSA_REACTION_WHEEL_NCON, ws->P_x, ws->q,
+                                              &rows, ws->l, ws->u, ws->du, ws->active,
+                                              ws->n_active, 4000, &ws->scratch.qp,
+                                              &iterations);
     ws->solver_status = status;
     ws->iterations = iterations;
     if (status == VSA_REACTION_WHEEL_QP_OK) {

@@ -113,7 +113,8 @@ class ActiveSetBackend(SolverBackend):
         return reals(prefix, [("P_x", layout.n_var**2, "QP Hessian: packed upper triangle "
                                "from the condensing, then the solver's n x n array")]) + ints([
             ("active", layout.n_var, "warm start: the previous active set"),
-            ("n_active", 1, "its size")])
+            ("n_active", 1, "its size"),
+            ("factor_status", 1, "the Cholesky factorization's status (solver_prepare)")])
 
     def context(self, build: BackendBuild) -> Mapping[str, object]:
         layout = build.layout
@@ -155,4 +156,5 @@ ACTIVE_SET = ActiveSetBackend(
     iterations_comment="active-set iterations (additions and drops) of the last solve",
     constraint_access=ConstraintAccess.OPERATOR,
     header_template="active_set_api.h.j2",
+    prepares=True,
 )

@@ -141,6 +141,10 @@ class SolverBackend(ABC):
     #: The kind of formulation whose QP it solves (``mpc.formulation``): ``condensed`` (the
     #: dense QP in increments) or ``sparse`` (the stage-wise QP).
     serves: FormulationKind = "condensed"
+    #: Its C has ``<p>_solver_prepare(ws)``, the part of a solve that needs only ``P`` (run by
+    #: ``<p>_prepare`` along a plan), and ``<p>_solve_prepared(ws)``, the rest; ``<p>_solve`` is
+    #: the two. Without it ``<p>_solve`` is all of a solve, in the feedback.
+    prepares: bool = False
 
     @abstractmethod
     def members(self, prefix: str, layout: QpLayout) -> tuple[Member, ...]:

@@ -114,6 +114,12 @@ class EmissionContext:
     iterates: bool  # the along-plan QP iterated per step (mode sqp)
     sqp_iterations: int  # mpc.sqp_iterations
     sqp_tolerance: str  # mpc.sqp_tolerance as a C literal
+    integrator: str  # mpc.integrator (along a plan)
+    rk4: bool  # along a plan with mpc.integrator: rk4
+    rk4_steps: int  # mpc.rk4_steps
+    solver_prepares: bool  # the backend factors P in <p>_solver_prepare (base.SolverBackend)
+    solve_prepared: str  # the C function the feedback solves with
+    phase_lines: tuple[str, ...]  # the header's lines on what prepare and feedback hold
     sparse: bool  # the stage-wise QP (mpc.formulation: sparse)
     stage_rows: int  # its rows per stage, NG + the bounded inputs (at least 1)
     # -- the backend, as the controller's own files speak of it

@@ -304,6 +304,12 @@ def emission_context(spec: ModelSpec, model: SymbolicModel, layout: QpLayout,
         mode=formulation.mode, ltv=formulation.along_plan,
         iterates=formulation.iterates, sqp_iterations=spec.mpc.sqp_iterations,
         sqp_tolerance=literal(spec.mpc.sqp_tolerance, real),
+        integrator=layout.integrator,
+        rk4=formulation.along_plan and layout.integrator == "rk4",
+        rk4_steps=layout.rk4_steps,
+        solver_prepares=chosen.prepares,
+        solve_prepared=f"{p}_solve_prepared" if chosen.prepares else f"{p}_solve",
+        phase_lines=phase_lines(formulation, chosen, spec.mpc.sqp_iterations),
         sparse=formulation.kind == "sparse",
         stage_rows=max(layout.stage_rows, 1),
         backend=chosen.name, backend_summary=chosen.summary,
@@ -319,6 +325,25 @@ def emission_context(spec: ModelSpec, model: SymbolicModel, layout: QpLayout,
                                  for v in vendor if v.flags),
         solver=chosen.context(BackendBuild(spec, model, layout, real)),
     )
+
+
+def phase_lines(formulation: Formulation, backend: SolverBackend,
+                sqp_iterations: int) -> tuple[str, ...]:
+    """The header's account of what ``<p>_prepare`` and ``<p>_feedback`` do in this build
+    (``docs/method.md``, the real-time-iteration split)."""
+    if not formulation.along_plan:
+        return ("prepare: nothing (this mode linearizes at the measured state);",
+                "feedback: the whole step: linearize and discretize at x, condense, solve.")
+    factor = (" and the solver's Cholesky factorization of P" if backend.prepares else "")
+    lines = ["prepare: every interval linearized and discretized along the shifted plan from",
+             "    the state it predicted, the blocks of the prediction and P" + factor + ";",
+             "feedback: the free response from x, q and the bounds, the solve"
+             + ("" if backend.prepares else " (with its factorization)") + ", the plan;"]
+    if formulation.iterates and sqp_iterations > 1:
+        lines.append(f"    then up to {sqp_iterations - 1} more SQP iterations, each a "
+                     "prepare and a feedback at x;")
+    lines.append("without a plan (the first step, after an error) feedback does it all at x.")
+    return tuple(lines)
 
 
 def stamp(spec: ModelSpec) -> str:

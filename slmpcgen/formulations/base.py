@@ -65,23 +65,47 @@ class Formulation:
         t = f"{prefix}_real"
         if self.kind == "sparse":  # its stage data are the backend's members
             return ()
+        nz = nx + nu
+        rk4 = (("rk4", (Member(t, "state", nx, "RK4: the state"),
+                        Member(t, "point", nx, "RK4: a stage's point"),
+                        Member(t, "k", nx, "RK4: a stage's slope"),
+                        Member(t, "acc", nx, "RK4: the weighted slopes"),
+                        Member(t, "sens", nx * nz, "RK4: d state / d [x0; u]"),
+                        Member(t, "dpoint", nx * nz, "RK4: d point / d [x0; u]"),
+                        Member(t, "dk", nx * nz, "RK4: d slope / d [x0; u]"),
+                        Member(t, "dacc", nx * nz, "RK4: their weighted sum"))),) \
+            if self.along_plan and layout.integrator == "rk4" else ()
         return (("condense", (Member(t, "gamma", n * nx * nu,
                                      "step responses Gamma_j, j = 0..N-1"),
-                              Member(t, "xfree", n * nx, "free response x_{k+1..k+N}"))),)
+                              Member(t, "xfree", n * nx, "free response x_{k+1..k+N}"))),
+                *rk4)
 
     def members(self, prefix: str, layout: QpLayout) -> tuple[Member, ...]:
         """Its own arrays of the workspace (reals, then ints)."""
         if not self.along_plan:
             return ()
         nx, nu, n = layout.nx, layout.nu, layout.horizon
+        ny, ng = layout.ny, layout.ng
         return reals(prefix, [
             ("plan_u", n * nu, "LTV: the last solution's inputs u_k .. u_{k+N-1}"),
+            ("plan_x", nx, "LTV: the state they predict at k+1 (the next first operating state)"),
             ("xbar", n * nx, "LTV: the intervals' operating states"),
             ("ubar", n * nu, "LTV: the intervals' operating inputs"),
             ("gamma", n * nx * nu, "LTV: one block row of d x / d du"),
             ("xfree", n * nx, "LTV: free response x_{k+1..k+N}"),
             ("tmp", nx * nu, "LTV: one block"),
-        ]) + ints([("plan_warm", 1, "LTV: 1 when plan_u holds a plan")]) + (ints([
+            ("ad", n * nx * nx, "LTV: every interval's A_d, for the feedback"),
+            ("bd", n * nx * nu, "LTV: every interval's B_d"),
+            ("kd", n * nx, "LTV: every interval's K_d"),
+            ("cy", n * ny * nx, "LTV: every interval's C_c"),
+            ("dy", n * ny * nu, "LTV: every interval's D_c"),
+            ("yc", n * ny, "LTV: every interval's y_c"),
+            ("cg", n * ng * nx, "LTV: every interval's G_c"),
+            ("hg", n * ng * nu, "LTV: every interval's H_c"),
+            ("gc", n * ng, "LTV: every interval's g_c"),
+        ]) + ints([("plan_warm", 1, "LTV: 1 when plan_u holds a plan"),
+                   ("prepared", 1, "LTV: 1 when prepare left this step's QP parts, < 0 its "
+                    "error, 0 none")]) + (ints([
             ("plan_shift", 1, "SQP: 1 when the plan is the previous step's (shift it)"),
             ("sqp_iterations", 1, "SQP: the iterations the last step ran")])
             if self.iterates else ())

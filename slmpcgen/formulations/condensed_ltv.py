@@ -27,22 +27,35 @@ violations, as for the applied input). At the next step it is shifted by one sam
 * inputs: ``ubar_i = plan.u[i+1]``, the input the plan meant to apply over that same interval
   (``u_{k+1+i}``), ``i = 0..N-2``, and ``ubar_{N-1} = plan.u[N-1]``, the last one repeated
   (the plan has no input beyond its horizon);
-* states: the response to these inputs from the *measured* state, computed interval by interval
-  with the models themselves: ``xbar_0 = x_k``, then for ``i = 0..N-2`` linearize and
-  discretize interval ``i`` at ``(xbar_i, ubar_i)`` (stage 2) and set
-  ``xbar_{i+1} = A_d,i xbar_i + B_d,i ubar_i + K_d,i``.
+* states: the response to these inputs from the state the plan predicted for ``t_k``,
+  ``xbar_0 = plan.x_next = A_d,0 x_{k-1} + B_d,0 u_{k-1} + K_d,0`` (interval 0 of the step that
+  made the plan, from its measurement under the input it applied), computed interval by
+  interval with the models themselves: for ``i = 0..N-2`` linearize and discretize interval
+  ``i`` at ``(xbar_i, ubar_i)`` (stage 2) and set ``xbar_{i+1} = A_d,i xbar_i + B_d,i ubar_i +
+  K_d,i``.
+
+None of this needs the new measurement ``x_k``: it is the real-time-iteration split. The
+generated C's ``<name>_prepare`` computes the operating points, every interval's matrices, the
+blocks of 3 and ``P`` of 4 (and the active-set solver's factorization of ``P``) between two
+samples; ``<name>_feedback`` only what ``x_k`` and the references enter: the free response of
+3 from ``x_k``, ``q`` and the bounds, the solve and the plan. The prediction itself still starts
+at the measurement: ``x_k`` enters the QP exactly, only the points the model is linearized at
+come from one sample earlier. They differ from the measured trajectory by the one-step
+prediction error (on the VSA 16 s run, ``|plan.x_next - x_k|`` at most 6e-7 in the rates, the
+closed-loop psi RMSE 1.74842 deg against 1.74842 deg from ``xbar_0 = x_k``).
 
 Each such state step is the exact solution of the ODE linearized at its own start (an
-exponential Rosenbrock-Euler step, local error ``O(T_s^3)``), so it needs no ODE integrator in C
-and no linearization besides the ``N`` the prediction needs anyway: it costs ``N - 1``
-matrix-vector products. The states are consistent with the measurement (no jump between
-``x_k`` and a state predicted one sample earlier) and, along the points, the time-varying
-prediction of 3 is exact: at the increments that reproduce ``ubar`` it returns ``xbar``.
+exponential Rosenbrock-Euler step, local error ``O(T_s^3)``; with ``mpc.integrator: rk4`` the
+RK4 map of :mod:`slmpcgen.formulations.integrators` instead), so it needs no linearization
+besides the ``N`` the prediction needs anyway: it costs ``N - 1`` matrix-vector products.
+Along the points the time-varying prediction of 3 is exact: from ``xbar_0`` at the increments
+that reproduce ``ubar`` it returns ``xbar``.
 
 Cold start (first step, after :meth:`LtvReferenceController.reset`, and after a solve whose
 status was not usable): there is no plan, every interval uses the held input
-``ubar_i = u_prev`` and the same loop gives its free response. Interval 0 is then exactly
-SLMPC's, and the free response of 3 equals the operating states.
+``ubar_i = u_prev`` from ``xbar_0 = x_k`` (so the C's feedback does it all, there is nothing to
+prepare) and the same loop gives its free response. Interval 0 is then exactly SLMPC's, and
+the free response of 3 equals the operating states.
 
 Why the input of the same interval (``u_{k+1+i}``) and not the one before it (``u_{k+i}``,
 which would put interval 0 at SLMPC's ``u_prev``): if the new solution follows the shifted plan,
@@ -51,17 +64,18 @@ vanishes; with the input of the previous interval each interval is off by its ow
 and the states are simulated under inputs one sample late: the VSA psi RMSE becomes 1.7590 deg,
 worse than SLMPC's 1.7509 (1.7485 with the same interval's input).
 
-Why the states are re-simulated rather than taken from the previous step's linear prediction
-(the plain RTI shift, ``xbar_i = x_{k+i|k-1}``): both cost the same ``N`` linearizations, but
-the plan then needs only the ``N n_u`` inputs, warm and cold start are one loop, and the points
-are closer to the nonlinear trajectory of the planned inputs. Measured on the VSA 16 s run
-(``examples/vsa_reaction_wheel.yaml``, OSQP at the file's settings, every 10th step): the
-largest error of the points against a DOP853 simulation of the same inputs from ``x_k``,
-relative to each state's largest magnitude in the run, has median 2.6e-6 and worst 1.0e-3
-re-simulated, 2.9e-6 and 0.27 with the shifted linear prediction (SLMPC's single model: 1.2e-3
-and 0.38). The closed-loop psi RMSE is the same to 1e-4 deg either way (1.7485 and 1.7484 deg,
-SLMPC 1.7509 deg), but with the shifted linear prediction two QPs end ``solved inaccurate`` at
-``max_iter``, none re-simulated.
+Why the states are re-simulated rather than all taken from the previous step's linear
+prediction (the plain RTI shift, ``xbar_i = x_{k+i|k-1}``): both cost the same ``N``
+linearizations, but the plan then needs only the ``N n_u`` inputs and one state, warm and cold
+start are one loop, and the points are closer to the nonlinear trajectory of the planned
+inputs. (The measurements below were taken with ``xbar_0 = x_k``, before the split.) Measured
+on the VSA 16 s run (``examples/vsa_reaction_wheel.yaml``, OSQP at the file's settings, every
+10th step): the largest error of the points against a DOP853 simulation of the same inputs from
+``x_k``, relative to each state's largest magnitude in the run, has median 2.6e-6 and worst
+1.0e-3 re-simulated, 2.9e-6 and 0.27 with the shifted linear prediction (SLMPC's single model:
+1.2e-3 and 0.38). The closed-loop psi RMSE is the same to 1e-4 deg either way (1.7485 and
+1.7484 deg, SLMPC 1.7509 deg), but with the shifted linear prediction two QPs end ``solved
+inaccurate`` at ``max_iter``, none re-simulated.
 
 Outputs and constraint functions at step ``k+i`` (``i = 1..N``) are ``h(x_{k+i}, u_{k+i-1})``
 (:mod:`slmpcgen.formulations.layout`): they are linearized at the operating point of the interval
@@ -133,10 +147,10 @@ Solved exactly as the SLMPC reference solves its QP (OSQP, same set-up, warm sta
 ``du = 0``); ``u_k = clip(u_prev + du_0, u_min, u_max)``. What is kept for the next step is the
 input sequence of the solution (:class:`Plan`), i.e. the inputs of the linear prediction the QP
 optimized, the standard real-time-iteration / LTV choice, and cheap: ``N n_u`` numbers, a
-running sum of ``du``. Its states are not stored but re-simulated from the next measurement
-(1), which gives a trajectory consistent with the nonlinear model to the accuracy of the
-exponential step at no extra linearization; a truly nonlinear-consistent one would need an ODE
-integrator in the generated C. When the solver's status is not usable the held input is
+running sum of ``du``, and the state it predicts at the next sample (``n_x`` numbers, 1). Its
+other states are not stored but re-simulated from that one (1), which gives a trajectory
+consistent with the model to the accuracy of the interval's integrator at no extra
+linearization. When the solver's status is not usable the held input is
 applied and no plan is stored, so the next step starts cold: a failed QP may come from a bad
 plan, and the cold start is the fallback closest to SLMPC.
 """
@@ -162,12 +176,13 @@ from slmpcgen.formulations.condensed import (
     soften,
     terminal_at,
 )
+from slmpcgen.formulations.integrators import rk4_discretize
 from slmpcgen.formulations.layout import QpLayout, make_layout
 from slmpcgen.formulations.scaling import physical_increments, scale_condensed
 from slmpcgen.formulations.stages import CondensedQP, Discretization, Linearization, Prediction
 from slmpcgen.formulations.terminal import condensed_terms
 from slmpcgen.model.numeric import NumericModel
-from slmpcgen.model.spec import ModelSpec, SolverSettings
+from slmpcgen.model.spec import Integrator, ModelSpec, SolverSettings
 from slmpcgen.model.symbolic import build_symbolic
 
 
@@ -185,6 +200,9 @@ class Plan:
     """What a step leaves for the next: its solution's inputs ``u_k .. u_{k+N-1}``."""
 
     u: Array  # (N, n_u): u[j] = clip(u_prev + du_0 + ... + du_j); u[0] is the applied input
+    #: The state it predicts at the next sample, ``A_d,0 x_k + B_d,0 u[0] + K_d,0`` (interval
+    #: 0's discretization of the step that made it): the next step's first operating state.
+    x_next: Array
 
 
 @dataclass(frozen=True)
@@ -238,30 +256,47 @@ def shift_inputs(plan: Plan) -> Array:
     return np.vstack([plan.u[1:], plan.u[-1:]])
 
 
+def interval(model: NumericModel, sample_time: float, x: Array, u: Array,
+             integrator: Integrator = "exact", rk4_steps: int = 1
+             ) -> tuple[Linearization, Discretization, Array]:
+    """One interval at its operating point ``(x, u)``: the linearization (outputs and
+    constraint functions at the point), the interval's discretization by ``integrator``
+    (:mod:`slmpcgen.formulations.integrators`) and the next operating state."""
+    lin = linearize(model, x, u)
+    if integrator == "rk4":
+        disc, following = rk4_discretize(model, x, u, sample_time, rk4_steps)
+        return lin, disc, following
+    disc = discretize(lin, sample_time)
+    return lin, disc, disc.A_d @ x + disc.B_d @ u + disc.K_d
+
+
 def rollout_intervals(model: NumericModel, sample_time: float, x: Array, inputs: Array,
-                      warm: bool) -> tuple[OperatingPoints, tuple[Linearization, ...],
-                                           tuple[Discretization, ...]]:
+                      warm: bool, integrator: Integrator = "exact", rk4_steps: int = 1
+                      ) -> tuple[OperatingPoints, tuple[Linearization, ...],
+                                 tuple[Discretization, ...]]:
     """Linearize and discretize interval ``i`` at ``(xbar_i, inputs[i])``, with ``xbar_0 = x``
-    and ``xbar_{i+1} = A_d,i xbar_i + B_d,i inputs[i] + K_d,i`` (module docstring, 1)."""
+    and ``xbar_{i+1}`` the interval's step from there (``A_d,i xbar_i + B_d,i inputs[i] +
+    K_d,i``: exponential Euler, or the RK4 map; module docstring, 1)."""
     xs = [np.array(x, dtype=float)]
     lins: list[Linearization] = []
     discs: list[Discretization] = []
     for i, u in enumerate(inputs):
-        lin = linearize(model, xs[i], u)
-        disc = discretize(lin, sample_time)
+        lin, disc, following = interval(model, sample_time, xs[i], u, integrator, rk4_steps)
         lins.append(lin)
         discs.append(disc)
         if i + 1 < len(inputs):
-            xs.append(disc.A_d @ xs[i] + disc.B_d @ u + disc.K_d)
+            xs.append(following)
     points = OperatingPoints(x=np.array(xs), u=np.array(inputs, dtype=float), warm=warm)
     return points, tuple(lins), tuple(discs)
 
 
-def linearize_intervals(model: NumericModel, sample_time: float, points: OperatingPoints
+def linearize_intervals(model: NumericModel, sample_time: float, points: OperatingPoints,
+                        integrator: Integrator = "exact", rk4_steps: int = 1
                         ) -> tuple[tuple[Linearization, ...], tuple[Discretization, ...]]:
     """Linearize and discretize every interval at given operating points (stage 2 alone)."""
-    lins = tuple(linearize(model, x, u) for x, u in zip(points.x, points.u))
-    return lins, tuple(discretize(lin, sample_time) for lin in lins)
+    done = [interval(model, sample_time, x, u, integrator, rk4_steps)
+            for x, u in zip(points.x, points.u)]
+    return tuple(d[0] for d in done), tuple(d[1] for d in done)
 
 
 def predict_ltv(layout: QpLayout, lins: tuple[Linearization, ...],
@@ -342,31 +377,37 @@ def condense_ltv(layout: QpLayout, pred: LtvPrediction, preview: Array,
     return scale_condensed(layout, soften(layout, qp) if layout.n_soft else qp)
 
 
-def plan_from(du: Array, u_prev: Array, u_lower: Array, u_upper: Array) -> Plan:
-    """The inputs of a solution, ``u_{k+i} = clip(u_prev + du_0 + ... + du_i)``."""
+def plan_from(du: Array, u_prev: Array, u_lower: Array, u_upper: Array, x: Array,
+              first: Discretization) -> Plan:
+    """The inputs of a solution, ``u_{k+i} = clip(u_prev + du_0 + ... + du_i)``, and the state
+    they predict at the next sample from ``x`` by interval 0's discretization ``first``."""
     steps = du.reshape(-1, len(u_prev))
-    return Plan(u=np.clip(u_prev + np.cumsum(steps, axis=0), u_lower, u_upper))
+    inputs = np.clip(u_prev + np.cumsum(steps, axis=0), u_lower, u_upper)
+    return Plan(u=inputs, x_next=first.A_d @ x + first.B_d @ inputs[0] + first.K_d)
 
 
 def build_ltv_qp(layout: QpLayout, model: NumericModel, x: Array, u_prev: Array,
                  preview: Array, plan: Plan | None
                  ) -> tuple[OperatingPoints, tuple[Linearization, ...],
                             tuple[Discretization, ...], LtvPrediction, CondensedQP]:
-    """Stages 1-4 at the measured state ``x``: inputs from ``plan`` shifted, or the held
-    input ``u_prev`` without one (cold start)."""
+    """Stages 1-4 at the measured state ``x``: along ``plan`` shifted, from its predicted
+    state, or at the held input ``u_prev`` from ``x`` without one (cold start)."""
     if plan is None:
-        inputs, warm = np.tile(np.asarray(u_prev, dtype=float), (layout.horizon, 1)), False
-    else:
-        inputs, warm = shift_inputs(plan), True
-    return build_ltv_qp_at(layout, model, x, u_prev, preview, inputs, warm)
+        inputs = np.tile(np.asarray(u_prev, dtype=float), (layout.horizon, 1))
+        return build_ltv_qp_at(layout, model, x, u_prev, preview, inputs, False)
+    return build_ltv_qp_at(layout, model, x, u_prev, preview, shift_inputs(plan), True,
+                           start=plan.x_next)
 
 
 def build_ltv_qp_at(layout: QpLayout, model: NumericModel, x: Array, u_prev: Array,
-                    preview: Array, inputs: Array, warm: bool
+                    preview: Array, inputs: Array, warm: bool, start: Array | None = None
                     ) -> tuple[OperatingPoints, tuple[Linearization, ...],
                                tuple[Discretization, ...], LtvPrediction, CondensedQP]:
-    """Stages 1-4 at the measured state ``x``, the intervals linearized at ``inputs``."""
-    points, lins, discs = rollout_intervals(model, layout.sample_time, x, inputs, warm)
+    """Stages 1-4 at the measured state ``x``, the intervals linearized at ``inputs`` from the
+    operating state ``start`` (default ``x``)."""
+    points, lins, discs = rollout_intervals(
+        model, layout.sample_time, x if start is None else np.asarray(start, dtype=float),
+        inputs, warm, layout.integrator, layout.rk4_steps)
     pred = predict_ltv(layout, lins, discs, x, u_prev)
     # the terminal term about the plan's last operating point, with its interval's linearization
     terminal = terminal_at(layout, lins[-1], discs[-1], preview,
@@ -433,8 +474,8 @@ class LtvReferenceController:
         du = physical_increments(self.layout, du)  # mpc.scaling: the QP's du_hat
         elapsed = time.perf_counter() - start
         u = np.clip(self.u_prev + du[: self.layout.nu], self.u_lower, self.u_upper)
-        plan = plan_from(du[: self.layout.n_du], self.u_prev, self.u_lower, self.u_upper) \
-            if status in USABLE else None
+        plan = plan_from(du[: self.layout.n_du], self.u_prev, self.u_lower, self.u_upper, x,
+                         discs[0]) if status in USABLE else None
         self.u_prev, self.plan = u, plan
         return LtvStepResult(points, lins, discs, pred, qp, du, status, iterations, u.copy(),
                              plan, elapsed)

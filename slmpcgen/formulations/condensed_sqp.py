@@ -9,10 +9,16 @@ step), condenses, solves, and takes the solution's inputs as the new plan, with 
 and its solution is the new iterate). It stops after ``mpc.sqp_iterations`` iterations, or
 earlier when the plan moved by at most ``mpc.sqp_tolerance``: the largest change of a planned
 input, ``|u_new - u_old| / (1 + |u_old|)``. A zero change is the Gauss-Newton KKT condition:
-the plan is then a stationary point of the horizon problem whose dynamics are the exponential
-Rosenbrock-Euler steps of the LTV mode (each interval's exact discretization of its own
-linearization, local error ``O(T_s^3)``), so at convergence this is the NMPC's solution to that
-integrator's accuracy.
+the plan is then a stationary point of the horizon problem whose dynamics are the intervals'
+steps of the LTV mode (``mpc.integrator``: the exponential Rosenbrock-Euler step, each
+interval's exact discretization of its own linearization, local error ``O(T_s^3)``; or the RK4
+map, whose sensitivities are its exact derivatives), so at convergence this is the NMPC's
+solution to that integrator's accuracy: with RK4 at the NMPC baseline's 20 steps per sample,
+its solution (``tests/test_sqp.py``: within 3e-9 A of IPOPT's on VSA).
+
+Iteration 0 starts from the previous plan's predicted state (the real-time-iteration split of
+:mod:`slmpcgen.formulations.condensed_ltv`, what the C's ``<name>_prepare`` computes); the later
+ones linearize along the new plan from the measured state, in the feedback.
 
 A failed QP at iteration 0 is the LTV mode's failure (the held input, no plan); at a later
 iteration the previous iteration's plan is kept and its first input applied (the status is
@@ -90,10 +96,11 @@ class SqpReferenceController(LtvReferenceController):
         preview = np.asarray(preview, dtype=float)
         check_step_inputs(self.layout, x, preview)
         layout, n = self.layout, self.layout.horizon
+        origin: Array | None = None  # iteration 0 from the plan's predicted state, then x
         if self.plan is None:
             inputs, warm = np.tile(self.u_prev, (n, 1)), False
         else:
-            inputs, warm = shift_inputs(self.plan), True
+            inputs, warm, origin = shift_inputs(self.plan), True, self.plan.x_next
         results: list[LtvStepResult] = []
         changes: list[float] = []
         plan: Plan | None = None
@@ -102,7 +109,7 @@ class SqpReferenceController(LtvReferenceController):
         for _ in range(self.max_iterations):
             try:
                 points, lins, discs, pred, qp = build_ltv_qp_at(
-                    layout, self.model, x, self.u_prev, preview, inputs, warm)
+                    layout, self.model, x, self.u_prev, preview, inputs, warm, origin)
             except np.linalg.LinAlgError:
                 raise SimulationError("the mass matrix is singular at an operating point of "
                                       "the horizon") from None
@@ -118,13 +125,14 @@ class SqpReferenceController(LtvReferenceController):
                     results.append(LtvStepResult(points, lins, discs, pred, qp, du, solved,
                                                  iterations, u.copy(), None, elapsed))
                 break  # a later failure keeps the previous iteration's plan and input
-            plan = plan_from(du[: layout.n_du], self.u_prev, self.u_lower, self.u_upper)
+            plan = plan_from(du[: layout.n_du], self.u_prev, self.u_lower, self.u_upper, x,
+                             discs[0])
             u = np.clip(self.u_prev + du[: layout.nu], self.u_lower, self.u_upper)
             status = solved
             results.append(LtvStepResult(points, lins, discs, pred, qp, du, solved, iterations,
                                          u.copy(), plan, elapsed))
             changes.append(plan_change(plan.u, inputs))
-            inputs, warm = plan.u, True
+            inputs, warm, origin = plan.u, True, None
             if changes[-1] <= self.tolerance:
                 break
         self.u_prev, self.plan = u, plan

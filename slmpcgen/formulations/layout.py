@@ -36,7 +36,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from slmpcgen.arrays import Mask
-from slmpcgen.model.spec import ModelSpec
+from slmpcgen.model.spec import Integrator, ModelSpec
 
 if TYPE_CHECKING:
     from slmpcgen.formulations.terminal import TerminalCost
@@ -73,6 +73,10 @@ class QpLayout:
     input_scales: tuple[float, ...] | None = None
     #: ``mpc.terminal: lqr``: the LQR terminal cost's constants (None: no such term).
     terminal_cost: TerminalCost | None = field(default=None, compare=False)
+    #: Along a plan (modes ltv, sqp): how an interval is discretized at its operating point
+    #: (``mpc.integrator``), and the RK4 steps per interval.
+    integrator: Integrator = "exact"
+    rk4_steps: int = 1
 
     @property
     def nr(self) -> int:
@@ -180,4 +184,5 @@ def make_layout(spec: ModelSpec, model: NumericModel | None = None, *,
         state_scales=None if spec.mpc.scaling is None else spec.mpc.scaling.states,
         input_scales=None if spec.mpc.scaling is None else spec.mpc.scaling.inputs,
         terminal_cost=terminal_cost,
+        integrator=spec.mpc.integrator, rk4_steps=spec.mpc.rk4_steps,
     )

@@ -69,9 +69,17 @@ TOP_KEYS = ("name", "description", "parameters", "states", "inputs", "definition
 REQUIRED_TOP = ("name", "states", "inputs", "dynamics", "outputs", "mpc")
 MPC_KEYS = ("sample_time", "horizon", "output_weights", "input_rate_weights")
 MPC_OPTIONAL_KEYS = ("mode", "formulation", "terminal", "terminal_weights", "input_weights",
-                     "scaling", "sqp_iterations", "sqp_tolerance")
+                     "scaling", "sqp_iterations", "sqp_tolerance", "integrator", "rk4_steps")
 #: ``mpc.sqp_iterations``: the bound on the SQP iterations of one step (mode sqp).
 MAX_SQP_ITERATIONS = 50
+#: How modes ltv and sqp discretize each interval of the horizon at its operating point: the
+#: exact zero-order hold of the interval's linearization (the matrix exponential, as the paper
+#: does once), or ``mpc.rk4_steps`` explicit RK4 steps of the nonlinear model with their
+#: sensitivities (slmpcgen/formulations/integrators.py).
+Integrator = Literal["exact", "rk4"]
+INTEGRATORS: tuple[Integrator, ...] = ("exact", "rk4")
+#: ``mpc.rk4_steps``: RK4 steps per sample interval.
+MAX_RK4_STEPS = 100
 #: ``mpc.scaling`` factors lie in this range: their squares scale the QP's Hessian, and must stay
 #: far inside float's range (3e38) whatever the weights.
 SCALE_RANGE = (1e-9, 1e9)
@@ -179,6 +187,10 @@ class MpcSettings:
     #: change of a planned input relative to ``1 + |u|`` (slmpcgen/formulations/condensed_sqp.py).
     sqp_iterations: int = 1
     sqp_tolerance: float = 1e-8
+    #: Modes ltv and sqp: how an interval is discretized at its operating point, and the RK4
+    #: steps per interval with ``rk4``.
+    integrator: Integrator = "exact"
+    rk4_steps: int = 1
     #: ``mpc.formulation: auto`` (the default) with no ``solver.backend``: the formulation is
     #: chosen when the controller is built (slmpcgen/formulations/choice.py), ``formulation``
     #: and the backend are the condensed defaults until then.
@@ -894,6 +906,20 @@ class _Validator:
                                                  "mpc.sqp_iterations", 1, MAX_SQP_ITERATIONS)
         if "sqp_tolerance" in section:
             sqp["sqp_tolerance"] = self.positive(section["sqp_tolerance"], "mpc.sqp_tolerance")
+        if "integrator" in section:
+            integrator = section["integrator"]
+            if mode == "slmpc":
+                raise self.fail("mpc.integrator", "only with modes ltv and sqp (mode slmpc "
+                                "discretizes one linearization exactly, as the paper does)")
+            if not isinstance(integrator, str) or integrator not in INTEGRATORS:
+                raise self.fail("mpc.integrator", f"unknown integrator {integrator!r} "
+                                f"(allowed: {', '.join(INTEGRATORS)})")
+            sqp["integrator"] = integrator
+        if "rk4_steps" in section:
+            if sqp.get("integrator") != "rk4":
+                raise self.fail("mpc.rk4_steps", "only with mpc.integrator: rk4")
+            sqp["rk4_steps"] = self.integer(section["rk4_steps"], "mpc.rk4_steps", 1,
+                                            MAX_RK4_STEPS)
         written_terminal = section.get("terminal", "none")
         if not isinstance(written_terminal, str) or written_terminal not in TERMINAL_NAMES:
             raise self.fail("mpc.terminal", f"unknown terminal cost {written_terminal!r} "

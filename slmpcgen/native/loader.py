@@ -21,6 +21,7 @@ from slmpcgen.backends.registry import backend as backend_of
 from slmpcgen.codegen.creal import INFINITY, Real
 from slmpcgen.codegen.manifest import read_build
 from slmpcgen.errors import BuildError
+from slmpcgen.formulations.condensed_ltv import Plan
 from slmpcgen.formulations.registry import named as named_formulation
 from slmpcgen.formulations.stages import CondensedQP, Discretization, Linearization, StageQP
 from slmpcgen.limits import MAX_GENERATED_FILE_BYTES
@@ -188,10 +189,23 @@ class GeneratedController:
 
     def step(self, x: Array, preview: Array) -> StepOutput:
         """``<name>_step`` with the references at ``k+1..k+N`` (``N x n_y``)."""
+        return self._apply("step", x, preview)
+
+    def prepare(self) -> str:
+        """``<name>_prepare``: the part of the next step that needs no measurement; the C's
+        status name (the one its feedback will return on an error)."""
+        code = int(self._fn("prepare")(self.ws))
+        return "solved" if code == 0 else self.codes.get(code, str(code))
+
+    def feedback(self, x: Array, preview: Array) -> StepOutput:
+        """``<name>_feedback``: the rest of the step at the measured ``x``, as :meth:`step`."""
+        return self._apply("feedback", x, preview)
+
+    def _apply(self, name: str, x: Array, preview: Array) -> StepOutput:
         xb, _ = self._in(x, self.nx)
         rb, _ = self._in(preview, self.horizon * self.nr)
         ub, u = self._out(self.nu)
-        code = self._fn("step")(self.ws, xb, rb, ub)
+        code = self._fn(name)(self.ws, xb, rb, ub)
         status = "solved" if code == 0 else self.codes.get(code, str(code))
         du = self._ws("du", self.n_var)
         return StepOutput(u.astype(np.float64), status, int(code), int(self.ws.iterations),
@@ -355,21 +369,26 @@ class GeneratedController:
         """The block of step ``i = 1..N`` and increment ``l < i`` (``<NAME>_BLOCK_OF``)."""
         return self.formulation.block_of(i, l)
 
-    def set_plan(self, plan_u: Array | None, shift: bool = True) -> None:
-        """LTV: the plan the next condense shifts (``None``: no plan, a cold start); mode sqp
-        with ``shift=False``: the plan of a later SQP iteration, linearized along as it is."""
+    def set_plan(self, plan: Plan | None, shift: bool = True) -> None:
+        """LTV: the plan the next condense or step shifts, from its predicted state (``None``:
+        no plan, a cold start); mode sqp with ``shift=False``: the plan of a later SQP
+        iteration, linearized along as it is from the measured state."""
         if not self.ltv:
             raise ValueError("set_plan: not an LTV controller")
         if not shift and not self.formulation.iterates:
             raise ValueError("set_plan: only mode sqp linearizes along an unshifted plan")
         if self.formulation.iterates:
             self.ws.plan_shift[0] = 1 if shift else 0
-        self.ws.plan_warm[0] = 0 if plan_u is None else 1
-        if plan_u is not None:
-            values = np.ascontiguousarray(plan_u, dtype=self.dtype).reshape(-1)
-            if values.size != self.horizon * self.nu:
-                raise ValueError(f"expected {self.horizon * self.nu} plan values")
-            self.c.ffi.memmove(self.ws.plan_u, self.c.ffi.from_buffer(values), values.nbytes)
+        self.ws.plan_warm[0] = 0 if plan is None else 1
+        self.ws.prepared[0] = 0
+        if plan is not None:
+            for name, values, n in (("plan_u", plan.u, self.horizon * self.nu),
+                                    ("plan_x", plan.x_next, self.nx)):
+                array = np.ascontiguousarray(values, dtype=self.dtype).reshape(-1)
+                if array.size != n:
+                    raise ValueError(f"expected {n} values for {name}, got {array.size}")
+                self.c.ffi.memmove(getattr(self.ws, name), self.c.ffi.from_buffer(array),
+                                   array.nbytes)
 
     def sqp_iterations(self) -> int:
         """Mode sqp: the SQP iterations the last step ran (0 after a failure at the first)."""
@@ -377,8 +396,9 @@ class GeneratedController:
             raise ValueError("sqp_iterations: not an SQP controller")
         return int(self.ws.sqp_iterations[0])
 
-    def plan(self) -> Array | None:
+    def plan(self) -> Plan | None:
         """LTV: the plan the last step left (``None`` when it left none)."""
         if not self.ltv or not self.ws.plan_warm[0]:
             return None
-        return self._ws("plan_u", self.horizon * self.nu, (self.horizon, self.nu))
+        return Plan(u=self._ws("plan_u", self.horizon * self.nu, (self.horizon, self.nu)),
+                    x_next=self._ws("plan_x", self.nx))

@@ -13,9 +13,12 @@ reference, so the rows of the table differ only by the controller:
 
 The step time of each row is what :func:`~slmpcgen.tools.simulate.simulate` measures around
 ``controller.step``, i.e. what a Python user of that controller waits for: for the generated C
-the cffi call (argument conversion included, so it is an upper bound of the C step itself, which
-``slmpcgen bench`` times without Python); for the NMPC the IPOPT call plus CasADi's
-evaluations and the warm-start shift. :data:`TIMED` says which.
+the cffi calls of its two phases, ``<name>_prepare`` and ``<name>_feedback`` (what
+``<name>_step`` calls; argument conversion included, so it is an upper bound of the C step
+itself, which ``slmpcgen bench`` times without Python); for the NMPC the IPOPT call plus
+CasADi's evaluations and the warm-start shift. :data:`TIMED` says which. The feedback column is
+the latency a robot sees, from the measurement to the input: the C's feedback call alone, the
+NMPC's whole step.
 
 The figure (:func:`write_figure`) is ``simulate``'s (slmpcgen/tools/figures.py) with one line
 per controller: each output with its reference, each input with its bounds, each constraint's
@@ -32,11 +35,14 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import cast
 
+import numpy as np
+
+from slmpcgen.arrays import Array
 from slmpcgen.codegen.emit import OutputError, generate
 from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.spec import Mode, ModelSpec, load_spec
 from slmpcgen.model.symbolic import build_symbolic
-from slmpcgen.native.loader import GeneratedController
+from slmpcgen.native.loader import GeneratedController, StepOutput
 from slmpcgen.tools.casadi_model import import_casadi
 from slmpcgen.tools.figures import FigureData as FigureData  # re-exported, as are the next
 from slmpcgen.tools.figures import FigureUnavailableError as FigureUnavailableError
@@ -58,12 +64,12 @@ CONTROLLERS: tuple[str, ...] = ("slmpc", "ltv", "sqp", "nmpc")
 #: Row labels (the SQP rows: one per iteration bound K, :func:`sqp_label`).
 LABELS: dict[str, str] = {"slmpc": "SLMPC (generated C)", "ltv": "LTV (generated C)",
                           "nmpc": "NMPC (CasADi + IPOPT)"}
-#: What the step time of each row measures.
+#: What the step time of each row measures (the feedback column: its feedback alone).
 TIMED: dict[str, str] = {
-    "slmpc": "cffi call of <name>_step (argument conversion included)",
-    "ltv": "cffi call of <name>_step (argument conversion included)",
-    "sqp": "cffi call of <name>_step (argument conversion included)",
-    "nmpc": "Python step (IPOPT via CasADi, warm-start shift included)",
+    "slmpc": "cffi calls of <name>_prepare and <name>_feedback (argument conversion included)",
+    "ltv": "cffi calls of <name>_prepare and <name>_feedback (argument conversion included)",
+    "sqp": "cffi calls of <name>_prepare and <name>_feedback (argument conversion included)",
+    "nmpc": "Python step (IPOPT via CasADi, warm-start shift included; all of it is feedback)",
 }
 #: The SQP row's iteration bound when the model file's mode is not sqp (the file's
 #: mpc.sqp_iterations otherwise).
@@ -106,6 +112,35 @@ class ControllerRun:
     result: SimulationResult
     setup_seconds: float
     loop_seconds: float
+    #: The latency of each step from the measurement to the input: the generated C's
+    #: ``<name>_feedback`` call (its ``<name>_prepare`` ran before the measurement), the NMPC's
+    #: whole step.
+    feedback_seconds: tuple[float, ...] = ()
+
+    @property
+    def feedback_median(self) -> float:
+        values = self.feedback_seconds or tuple(self.result.step_seconds)
+        return float(np.median(values)) if len(values) else 0.0
+
+
+class _Phases:
+    """A generated controller run as its two phases (what ``<name>_step`` is): prepare, then
+    the timed feedback."""
+
+    def __init__(self, inner: GeneratedController) -> None:
+        self.inner = inner
+        self.seconds: list[float] = []
+
+    def reset(self, u_prev: Array) -> None:
+        self.inner.reset(u_prev)
+        self.seconds.clear()
+
+    def step(self, x: Array, preview: Array) -> StepOutput:
+        self.inner.prepare()
+        start = time.perf_counter()
+        out = self.inner.feedback(x, preview)
+        self.seconds.append(time.perf_counter() - start)
+        return out
 
 
 @dataclass(frozen=True)
@@ -171,10 +206,15 @@ def run_compare(spec_path: str | Path, reference_csv: str | Path | None,
             made = time.perf_counter()
             wrap = None if progress is None else \
                 (lambda steps, label=label: progress(label, steps))
-            result = simulate(spec, model, controller, reference, x0, u0, progress=wrap)
+            phases = _Phases(controller) if isinstance(controller, GeneratedController) \
+                else None
+            result = simulate(spec, model, controller if phases is None else phases,
+                              reference, x0, u0, progress=wrap)
             runs.append(ControllerRun(key=key, label=label, timed=timed,
                                       result=result, setup_seconds=made - start,
-                                      loop_seconds=time.perf_counter() - made))
+                                      loop_seconds=time.perf_counter() - made,
+                                      feedback_seconds=() if phases is None
+                                      else tuple(phases.seconds)))
     return CompareResult(spec=spec, reference_file=str(reference_path), runs=tuple(runs))
 
 
@@ -214,7 +254,7 @@ class Column:
 def columns(spec: ModelSpec) -> tuple[Column, ...]:
     """The table's numbers, in order: per output RMSE and max |error| (display units), per
     constraint and bounded input the largest violation on the plant, the steps not solved, and
-    the step time median, p90 and max [us]."""
+    the step time median, p90 and max and the feedback median [us]."""
     def m(run: ControllerRun) -> Metrics:
         return run.result.metrics
 
@@ -239,6 +279,7 @@ def columns(spec: ModelSpec) -> tuple[Column, ...]:
         Column("step median [us]", lambda r: r.result.metrics.step_seconds_median * 1e6, ".1f"),
         Column("step p90 [us]", lambda r: r.result.metrics.step_seconds_p90 * 1e6, ".1f"),
         Column("step max [us]", lambda r: r.result.metrics.step_seconds_max * 1e6, ".1f"),
+        Column("feedback median [us]", lambda r: r.feedback_median * 1e6, ".1f"),
     ]
     return tuple(cols)
 

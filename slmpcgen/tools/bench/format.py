@@ -30,7 +30,7 @@ def format_table(result: BenchResult) -> str:
     over = f"> {result.sample_time * 1e3:g} ms"
     labels = {"linearize": "C linearize", "discretize": "C discretize",
               "condense": "C condense", "solve": "C solve", "sum of stages": "C sum of stages",
-              "step": "C step", "step, one replay": "C step, 1 replay",
+              "step": "C step", "feedback": "C feedback", "step, one replay": "C step, 1 replay",
               "reference step": "reference step"}
 
     def statuses(counts: tuple[tuple[str, int], ...]) -> str:
@@ -55,7 +55,10 @@ def format_table(result: BenchResult) -> str:
         f"clock_gettime(CLOCK_MONOTONIC), resolution {result.replay.clock_resolution_ns} ns",
         f"reference: {m.python}; time.perf_counter around {reference_class(result)}.step",
         "C stages: one replay timing each stage; C step: a separate replay timing the whole "
-        f"step; every line is the per-step minimum over the {result.repeat} replays, but "
+        "step, prepare then feedback; C feedback: its feedback alone, the latency from the "
+        "measurement to the input (" + ("the whole step in mode slmpc" if result.mode ==
+                                        "slmpc" else "see the header for what each holds")
+        + f"); every line is the per-step minimum over the {result.repeat} replays, but "
         "'C step, 1 replay': the first step replay's raw times (what one run sees)",
         "",
         f"{'time per step [us]':<22}{'median':>10}{'p90':>10}{'p99':>10}{'max':>10}"

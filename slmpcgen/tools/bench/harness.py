@@ -58,7 +58,11 @@ class CReplay:
     stage_ns
         ``(repeat, steps, 4)``: nanoseconds of each stage of :data:`STAGES` (``stages`` mode).
     step_ns
-        ``(repeat, steps)``: nanoseconds of the whole ``<p>_step`` (``step`` mode).
+        ``(repeat, steps)``: nanoseconds of the whole step, ``<p>_prepare`` then
+        ``<p>_feedback`` (what ``<p>_step`` calls; ``step`` mode).
+    feedback_ns
+        ``(repeat, steps)``: nanoseconds of its ``<p>_feedback`` alone, the latency from the
+        measurement to the input.
     iterations
         ``(steps,)``: OSQP iterations of each step (equal in every replay, both modes).
     codes
@@ -73,6 +77,7 @@ class CReplay:
 
     stage_ns: Array
     step_ns: Array
+    feedback_ns: Array
     iterations: Array
     codes: Array
     u: Array
@@ -281,14 +286,14 @@ def replay_c(exe: Path, data: Path, steps: int, nu: int, repeat: int) -> CReplay
         The harness failed, or two replays took different iterations (they must not: every
         replay starts from the same solver state and solves the same QPs).
     """
-    stage_ns, step_ns = [], []
+    stage_ns, step_ns, feedback_ns = [], [], []
     iterations: Array | None = None
     u = codes = np.zeros(0)
     sizeof_ws = resolution = 0
     for _ in range(repeat):
         for mode in ("stages", "step"):
             rows, header = run_harness(exe, data, mode, steps)
-            its = rows[:, 6] if mode == "stages" else rows[:, 3]
+            its = rows[:, 6] if mode == "stages" else rows[:, 4]
             if iterations is None:
                 iterations = its
             elif not np.array_equal(iterations, its):
@@ -298,11 +303,13 @@ def replay_c(exe: Path, data: Path, steps: int, nu: int, repeat: int) -> CReplay
                 stage_ns.append(rows[:, 1:5])
             else:
                 step_ns.append(rows[:, 1])
-                codes, u = rows[:, 2].astype(int), rows[:, 4:4 + nu]
+                feedback_ns.append(rows[:, 2])
+                codes, u = rows[:, 3].astype(int), rows[:, 5:5 + nu]
                 sizeof_ws = _header(header, "sizeof_workspace")
                 resolution = _header(header, "clock_resolution_ns")
     assert iterations is not None
     return CReplay(stage_ns=np.array(stage_ns), step_ns=np.array(step_ns),
+                   feedback_ns=np.array(feedback_ns),
                    iterations=iterations.astype(int), codes=codes, u=u,
                    sizeof_workspace=sizeof_ws, clock_resolution_ns=resolution)
 

@@ -143,6 +143,7 @@ def summarize(spec: ModelSpec, model_file: str, reference_file: str, recording: 
     ts = spec.mpc.sample_time
     rows = (*(TimingRow.of(name, stages[:, i], ts) for i, name in enumerate(STAGES)),
             TimingRow.of("sum of stages", total, ts), TimingRow.of("step", step, ts),
+            TimingRow.of("feedback", replay.feedback_ns.min(axis=0) * 1e-9, ts),
             TimingRow.of("step, one replay", replay.step_ns[0] * 1e-9, ts),
             TimingRow.of("reference step", ref, ts))
     width = np.maximum(np.abs(recording.u), 1.0)
