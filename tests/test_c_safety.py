@@ -24,7 +24,7 @@ import shutil
 import subprocess
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -56,6 +56,8 @@ SANITIZED: tuple[tuple[str, Backend, int], ...] = (
     ("cartpole", "osqp", 100),
     ("vsa_reaction_wheel", "ipm", 300),
     ("cartpole", "ipm", 300),
+    # mode sqp (K = 2) with the RK4 intervals: the along-plan path, prepare and feedback
+    ("vsa_reaction_wheel", "active_set-sqp", 600),
 )
 MODELS = ("vsa_reaction_wheel", "cartpole")
 SEED = 5
@@ -138,7 +140,11 @@ def folders(tmp_path_factory: pytest.TempPathFactory) -> dict[tuple[str, str], P
     for name, backend, _ in SANITIZED:
         spec, _ = example(name)
         folder = tmp_path_factory.mktemp(f"{name}_{backend}") / spec.name
-        generate(spec, folder, backend=backend)
+        solver, _, mode = backend.partition("-")
+        if mode:
+            spec = replace(spec, mpc=replace(spec.mpc, mode=mode, sqp_iterations=2,
+                                             integrator="rk4"))
+        generate(spec, folder, backend=solver)  # type: ignore[arg-type]
         out[name, backend] = folder
     return out
 

@@ -258,9 +258,11 @@ def test_a_setter_between_the_phases_counts_at_once(tmp_path: Path) -> None:
 
 
 def test_a_failed_prepare_and_a_cold_start(tmp_path: Path) -> None:
-    """A plan whose predicted state overflows the model: prepare returns err_nonfinite, the
-    feedback returns it with the held input and drops the plan, and the next step starts cold
-    and solves. Without a plan prepare does nothing (ok, nothing prepared)."""
+    """A plan whose predicted state overflows the model: prepare returns err_nonfinite, and
+    the feedback tries once more cold, from the measurement at the held input: the input of a
+    cold step from there, solved. A measurement the model overflows at fails both ways: the
+    error, the held input, no plan. Without a plan prepare does nothing (ok, nothing
+    prepared)."""
     base, model = example("vsa_reaction_wheel")
     spec = _mode(base)
     c = _controller(spec, tmp_path, "fail")
@@ -272,12 +274,24 @@ def test_a_failed_prepare_and_a_cold_start(tmp_path: Path) -> None:
     assert c.feedback(x, preview).status == "solved"
     plan = c.plan()
     assert plan is not None
+    held = c.u_prev.copy()
+    c.reset(held)
+    cold = c.step(x, preview)  # what a cold step from here gives
+    c.reset(held)
     c.set_plan(Plan(u=plan.u, x_next=np.full(spec.nx, 1e200)))
     assert c.prepare() == "err_nonfinite"
-    held = c.u_prev.copy()
     out = c.feedback(x, preview)
+    assert out.status == "solved"
+    np.testing.assert_array_equal(out.u, cold.u)
+    # overflowing at the measurement too: the error, the held input, no plan
+    c.reset(held)
+    c.set_plan(Plan(u=plan.u, x_next=np.full(spec.nx, 1e200)))
+    c.prepare()
+    far = np.full(spec.nx, 1e200)
+    out = c.feedback(far, preview)
     assert out.status == "err_nonfinite"
-    np.testing.assert_array_equal(out.u, held)
+    layout = make_layout(spec)
+    np.testing.assert_array_equal(out.u, np.clip(held, layout.u_lower, layout.u_upper))
     assert c.plan() is None
     assert c.step(x, preview).status == "solved"
 

@@ -102,6 +102,23 @@ static double vsa_reaction_wheel_qp_dot(int n, const double *a, const double *b)
     return sum;
 }
 
+/* y += a x over n entries of distinct arrays, four at a time: the same operations on each
+ * entry as the plain loop (so the same bits), in a body gcc -O2 vectorizes (it does not
+ * vectorize a loop of unknown length). */
+static void vsa_reaction_wheel_qp_axpy(int n, double a, const double *restrict x, double *restrict y)
+{
+    int i = 0;
+    for (; i + 3 < n; i += 4) {
+        y[i] += a * x[i];
+        y[i + 1] += a * x[i + 1];
+        y[i + 2] += a * x[i + 2];
+        y[i + 3] += a * x[i + 3];
+    }
+    for (; i < n; ++i) {
+        y[i] += a * x[i];
+    }
+}
+
 /* Row of an active-set entry: upper side i is i, lower side -(i + 1) (no overflow at INT_MIN). */
 static int vsa_reaction_wheel_qp_row_of(int code)
 {
@@ -189,12 +206,8 @@ static int vsa_reaction_wheel_qp_cholesky(int n, double *h)
         for (int i = 0; i < j; ++i) {
             vj[i] /= diagonal;
         }
-        for (int i = 0; i < j; ++i) {
-            double *hi = h + i * n;
-            const double vji = vj[i];
-            for (int l = 0; l <= i; ++l) {
-                hi[l] -= vji * vj[l];
-            }
+        for (int i = 0; i < j; ++i) {  /* row i (l <= i) loses vj[i] vj[l]: y - a x = y + (-a) x */
+            vsa_reaction_wheel_qp_axpy(i + 1, -vj[i], vj, h + i * n);
         }
     }
     return 0;
@@ -214,11 +227,7 @@ static void vsa_reaction_wheel_qp_invert(int n, double *h, double *scratch, int 
             scratch[j] = 0;
         }
         for (int k = 0; k < i; ++k) {
-            const double lik = li[k];
-            const double *inv_k = h + k * n;
-            for (int j = 0; j <= k; ++j) {
-                scratch[j] += lik * inv_k[j];
-            }
+            vsa_reaction_wheel_qp_axpy(k + 1, li[k], h + k * n, scratch);
         }
         const double inv = 1 / li[i];
         for (int j = 0; j < i; ++j) {

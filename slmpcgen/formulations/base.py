@@ -93,7 +93,7 @@ class Formulation:
             ("ubar", n * nu, "LTV: the intervals' operating inputs"),
             ("gamma", n * nx * nu, "LTV: one block row of d x / d du"),
             ("xfree", n * nx, "LTV: free response x_{k+1..k+N}"),
-            ("tmp", nx * nu, "LTV: one block"),
+            ("tmp", n * nx * nu, "LTV: the next block row of d x / d du"),
             ("ad", n * nx * nx, "LTV: every interval's A_d, for the feedback"),
             ("bd", n * nx * nu, "LTV: every interval's B_d"),
             ("kd", n * nx, "LTV: every interval's K_d"),

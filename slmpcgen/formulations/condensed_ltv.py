@@ -52,10 +52,14 @@ Along the points the time-varying prediction of 3 is exact: from ``xbar_0`` at t
 that reproduce ``ubar`` it returns ``xbar``.
 
 Cold start (first step, after :meth:`LtvReferenceController.reset`, and after a solve whose
-status was not usable): there is no plan, every interval uses the held input
-``ubar_i = u_prev`` from ``xbar_0 = x_k`` (so the C's feedback does it all, there is nothing to
-prepare) and the same loop gives its free response. Interval 0 is then exactly SLMPC's, and
-the free response of 3 equals the operating states.
+status was not usable): there is no plan, and every interval is linearized at the measured
+state and the held input, ``(xbar_i, ubar_i) = (x_k, u_prev)`` (so the C's feedback does it
+all, there is nothing to prepare, and it linearizes once): the QP is exactly SLMPC's. The
+free response along the held input is not used as operating points: after a hostile step the
+held input can sit far from the equilibrium of ``x_k`` (on VSA ``(-0.48, 2.56, -0.92)`` A at
+rest), its free response then leaves the region where the model was meant to be used, and the
+QP linearized along it was infeasible where SLMPC's is not, at every later step alike (the
+held input does not change on an error; ``tests/test_c_safety.py`` found it).
 
 Why the input of the same interval (``u_{k+1+i}``) and not the one before it (``u_{k+i}``,
 which would put interval 0 at SLMPC's ``u_prev``): if the new solution follows the shifted plan,
@@ -152,7 +156,10 @@ other states are not stored but re-simulated from that one (1), which gives a tr
 consistent with the model to the accuracy of the interval's integrator at no extra
 linearization. When the solver's status is not usable the held input is
 applied and no plan is stored, so the next step starts cold: a failed QP may come from a bad
-plan, and the cold start is the fallback closest to SLMPC.
+plan, and the cold start is the fallback closest to SLMPC. A step along a plan that fails is
+first tried once more cold, at the same measurement: the plan's predicted state is where the
+intervals start, and a measurement that jumped away from it (a disturbance, a re-initialized
+estimator) can make that linearization's QP infeasible where the cold one is not.
 """
 
 from __future__ import annotations
@@ -276,7 +283,15 @@ def rollout_intervals(model: NumericModel, sample_time: float, x: Array, inputs:
                                  tuple[Discretization, ...]]:
     """Linearize and discretize interval ``i`` at ``(xbar_i, inputs[i])``, with ``xbar_0 = x``
     and ``xbar_{i+1}`` the interval's step from there (``A_d,i xbar_i + B_d,i inputs[i] +
-    K_d,i``: exponential Euler, or the RK4 map; module docstring, 1)."""
+    K_d,i``: exponential Euler, or the RK4 map; module docstring, 1). Cold (``warm`` False,
+    the held input everywhere) every interval is at ``(x, inputs[0])``: SLMPC's model."""
+    if not warm:
+        lin, disc, _ = interval(model, sample_time, np.array(x, dtype=float), inputs[0],
+                                integrator, rk4_steps)
+        n = len(inputs)
+        points = OperatingPoints(x=np.tile(np.asarray(x, dtype=float), (n, 1)),
+                                 u=np.array(inputs, dtype=float), warm=False)
+        return points, (lin,) * n, (disc,) * n
     xs = [np.array(x, dtype=float)]
     lins: list[Linearization] = []
     discs: list[Discretization] = []
@@ -458,13 +473,30 @@ class LtvReferenceController:
         return lins[0], discs[0], pred.dense(), qp
 
     def step(self, x: Array, preview: Array) -> LtvStepResult:
-        """One control step: ``preview`` holds the references at ``k+1..k+N`` (N x n_y)."""
+        """One control step: ``preview`` holds the references at ``k+1..k+N`` (N x n_y).
+
+        Along a plan, a step that fails (an error at an operating point, or a QP without a
+        usable solution) is tried once more cold, from ``x`` at the held input, as the
+        generated C's feedback does (module docstring, 5)."""
         x = np.asarray(x, dtype=float)
         preview = np.asarray(preview, dtype=float)
         check_step_inputs(self.layout, x, preview)
+        result = None
+        if self.plan is not None:
+            try:
+                result = self._attempt(x, preview, self.plan)
+            except SimulationError:
+                result = None
+        if result is None or result.status not in USABLE:
+            result = self._attempt(x, preview, None)
+        self.u_prev, self.plan = result.u.copy(), result.plan
+        return result
+
+    def _attempt(self, x: Array, preview: Array, plan: Plan | None) -> LtvStepResult:
+        """Stages 1-5 along ``plan`` (None: cold), without changing the controller's state."""
         try:
             points, lins, discs, pred, qp = build_ltv_qp(self.layout, self.model, x,
-                                                         self.u_prev, preview, self.plan)
+                                                         self.u_prev, preview, plan)
         except np.linalg.LinAlgError:
             raise SimulationError("the mass matrix is singular at an operating point of the "
                                   "horizon") from None
@@ -476,6 +508,5 @@ class LtvReferenceController:
         u = np.clip(self.u_prev + du[: self.layout.nu], self.u_lower, self.u_upper)
         plan = plan_from(du[: self.layout.n_du], self.u_prev, self.u_lower, self.u_upper, x,
                          discs[0]) if status in USABLE else None
-        self.u_prev, self.plan = u, plan
         return LtvStepResult(points, lins, discs, pred, qp, du, status, iterations, u.copy(),
                              plan, elapsed)

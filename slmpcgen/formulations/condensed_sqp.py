@@ -92,15 +92,31 @@ class SqpReferenceController(LtvReferenceController):
         self.tolerance = spec.mpc.sqp_tolerance
 
     def step(self, x: Array, preview: Array) -> SqpStepResult:  # type: ignore[override]
+        """One SQP step; failing at iteration 0 along a plan, it is tried once more cold (the
+        LTV reference's rule)."""
         x = np.asarray(x, dtype=float)
         preview = np.asarray(preview, dtype=float)
         check_step_inputs(self.layout, x, preview)
+        result = None
+        if self.plan is not None:
+            try:
+                result = self._iterate(x, preview, self.plan)
+            except SimulationError:
+                result = None
+        if result is None or result.status not in USABLE:
+            result = self._iterate(x, preview, None)
+        self.u_prev, self.plan = result.u.copy(), result.plan
+        return result
+
+    def _iterate(self, x: Array, preview: Array, previous: Plan | None) -> SqpStepResult:
+        """The iterations along the ``previous`` step's plan (None: cold), without changing the
+        controller's state."""
         layout, n = self.layout, self.layout.horizon
         origin: Array | None = None  # iteration 0 from the plan's predicted state, then x
-        if self.plan is None:
+        if previous is None:
             inputs, warm = np.tile(self.u_prev, (n, 1)), False
         else:
-            inputs, warm, origin = shift_inputs(self.plan), True, self.plan.x_next
+            inputs, warm, origin = shift_inputs(previous), True, previous.x_next
         results: list[LtvStepResult] = []
         changes: list[float] = []
         plan: Plan | None = None
@@ -135,5 +151,4 @@ class SqpReferenceController(LtvReferenceController):
             inputs, warm, origin = plan.u, True, None
             if changes[-1] <= self.tolerance:
                 break
-        self.u_prev, self.plan = u, plan
         return SqpStepResult(tuple(results), tuple(changes), status, u.copy(), plan, elapsed)
