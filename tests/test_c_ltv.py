@@ -25,11 +25,12 @@ from slmpcgen.codegen.emit import generate
 from slmpcgen.formulations.condensed import OSQP_INFTY
 from slmpcgen.formulations.condensed_ltv import (
     LtvReferenceController,
+    LtvStepResult,
     Plan,
     build_ltv_qp,
     plan_from,
 )
-from slmpcgen.formulations.layout import make_layout
+from slmpcgen.formulations.layout import QpLayout, make_layout
 from slmpcgen.model.spec import load_spec
 from slmpcgen.native.loader import GeneratedController
 from slmpcgen.tools.simulate import initial_conditions, load_reference, simulate
@@ -76,13 +77,7 @@ def test_ltv_stages_match_the_reference(built: tuple[str, GeneratedController]) 
     worst = 0.0
     for k, (x, u) in enumerate(random_points(name, 6, seed=18)):
         preview = np.tile(model.outputs(x, u), (n, 1)) + rng.normal(size=(n, spec.ny)) * 0.05
-        plan = None
-        if k % 2:
-            steps = rng.normal(size=(n, nu)) * 0.02 * (1 + np.abs(u))
-            lower, upper = np.asarray(layout.u_lower), np.asarray(layout.u_upper)
-            # a predicted state off the measurement: the intervals start there, x_free at x
-            plan = Plan(u=np.clip(u + np.cumsum(steps, axis=0), lower, upper),
-                        x_next=x + 0.01 * (1 + np.abs(x)) * rng.normal(size=nx))
+        plan = seeded_plan(rng, layout, x, u) if k % 2 else None
         points, _, _, pred, qp = build_ltv_qp(layout, model, x, u, preview, plan)
         c.reset(u)
         c.set_plan(plan)
@@ -105,6 +100,16 @@ def test_ltv_stages_match_the_reference(built: tuple[str, GeneratedController]) 
             worst = max(worst, err)
             assert err <= RTOL, (name, k, what, err)
     print(f"\n{name}: LTV C vs reference, worst relative error {worst:.2e}")
+
+
+def seeded_plan(rng: np.random.Generator, layout: QpLayout, x: np.ndarray,
+                u: np.ndarray) -> Plan:
+    """A plan around ``u`` (random increments of 2 % of ``1 + |u|``, clipped) whose predicted
+    state is off the measurement ``x`` by 1 % of ``1 + |x|``: the intervals start there, the
+    free response at ``x``."""
+    steps = rng.normal(size=(layout.horizon, layout.nu)) * 0.02 * (1 + np.abs(u))
+    return Plan(u=np.clip(u + np.cumsum(steps, axis=0), layout.u_lower, layout.u_upper),
+                x_next=x + 0.01 * (1 + np.abs(x)) * rng.normal(size=layout.nx))
 
 
 def test_the_plan_a_step_leaves(built: tuple[str, GeneratedController]) -> None:
@@ -173,15 +178,16 @@ class _Recorder:
 
     def __init__(self, inner: LtvReferenceController) -> None:
         self.inner = inner
-        self.seen: list[tuple[np.ndarray, np.ndarray, np.ndarray, Plan | None, object]] = []
+        self.seen: list[tuple[np.ndarray, np.ndarray, np.ndarray, Plan | None,
+                              LtvStepResult]] = []
 
     def reset(self, u_prev: np.ndarray) -> None:
         self.inner.reset(u_prev)
 
-    def step(self, x: np.ndarray, preview: np.ndarray) -> object:
+    def step(self, x: np.ndarray, preview: np.ndarray) -> LtvStepResult:
         u_prev, plan = self.inner.u_prev.copy(), self.inner.plan
         result = self.inner.step(x, preview)
-        self.seen.append((np.array(x), np.array(preview), u_prev, plan, result.qp))
+        self.seen.append((np.array(x), np.array(preview), u_prev, plan, result))
         return result
 
 
@@ -197,7 +203,8 @@ def test_ltv_qp_at_recorded_closed_loop_states(tmp_path: Path) -> None:
     folder = generate(spec, tmp_path / spec.name, mode="ltv").folder
     c = GeneratedController(folder, tmp_path / "build")
     worst, warm = 0.0, 0
-    for x, preview, u_prev, plan, qp in recorder.seen[::10]:
+    for x, preview, u_prev, plan, result in recorder.seen[::10]:
+        qp = result.qp
         c.reset(u_prev)
         c.set_plan(plan)
         warm += plan is not None

@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 from conftest import EXAMPLES, example, random_points
 from scipy.integrate import solve_ivp
-from test_c_ltv import RTOL, _q_terms, _rel
+from test_c_ltv import RTOL, _q_terms, _Recorder, _rel, seeded_plan
 
 from slmpcgen.codegen.emit import generate
 from slmpcgen.formulations.condensed_ltv import (
@@ -54,10 +54,6 @@ def _controller(spec: ModelSpec, tmp_path: Path, name: str, **kwargs: Any
     return GeneratedController(folder, tmp_path / name / "build")
 
 
-def _points(name: str, count: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
-    return random_points(name, count, seed)
-
-
 @pytest.mark.parametrize("steps", [1, 3])
 def test_rk4_sensitivities_are_its_derivatives(steps: int) -> None:
     """A_d, B_d of rk4_discretize against central differences of the map phi (step 1e-6 of
@@ -65,7 +61,7 @@ def test_rk4_sensitivities_are_its_derivatives(steps: int) -> None:
     scale, so 1e-7 of each matrix's scale separates a wrong chain rule (order 1) from them."""
     spec, model = example("vsa_reaction_wheel")
     ts = spec.mpc.sample_time
-    for x, u in _points("vsa_reaction_wheel", 4, seed=31):
+    for x, u in random_points("vsa_reaction_wheel", 4, seed=31):
         disc, phi = rk4_discretize(model, x, u, ts, steps)
         z = np.concatenate([x, u])
         jac = np.zeros((spec.nx, z.size))
@@ -128,14 +124,9 @@ def test_c_rk4_is_the_reference(name: str, steps: int, tmp_path: Path) -> None:
     n, nx, nu = layout.horizon, layout.nx, layout.nu
     c = _controller(spec, tmp_path, "rk4")
     rng = np.random.default_rng(5)
-    for k, (x, u) in enumerate(_points(name, 4, seed=6)):
+    for k, (x, u) in enumerate(random_points(name, 4, seed=6)):
         preview = np.tile(model.outputs(x, u), (n, 1)) + rng.normal(size=(n, spec.ny)) * 0.05
-        plan = None
-        if k % 2:
-            steps_u = rng.normal(size=(n, nu)) * 0.02 * (1 + np.abs(u))
-            plan = Plan(u=np.clip(u + np.cumsum(steps_u, axis=0), layout.u_lower,
-                                  layout.u_upper),
-                        x_next=x + 0.01 * (1 + np.abs(x)) * rng.normal(size=nx))
+        plan = seeded_plan(rng, layout, x, u) if k % 2 else None
         points, _, discs, pred, qp = build_ltv_qp(layout, model, x, u, preview, plan)
         c.reset(u)
         c.set_plan(plan)
@@ -153,23 +144,6 @@ def test_c_rk4_is_the_reference(name: str, steps: int, tmp_path: Path) -> None:
             assert _rel(a, b) <= RTOL, (k, what)
 
 
-class _Recorder:
-    """The numpy LTV reference in a closed loop, keeping what each step saw."""
-
-    def __init__(self, inner: LtvReferenceController) -> None:
-        self.inner = inner
-        self.seen: list[tuple[np.ndarray, np.ndarray, np.ndarray, Plan | None, np.ndarray]] = []
-
-    def reset(self, u_prev: np.ndarray) -> None:
-        self.inner.reset(u_prev)
-
-    def step(self, x: np.ndarray, preview: np.ndarray) -> Any:
-        u_prev, plan = self.inner.u_prev.copy(), self.inner.plan
-        result = self.inner.step(x, preview)
-        self.seen.append((np.array(x), np.array(preview), u_prev, plan, result.u))
-        return result
-
-
 @pytest.mark.parametrize("integrator", ["exact", "rk4"])
 def test_prepare_then_feedback_is_the_reference_step(integrator: str, tmp_path: Path) -> None:
     """At the states, inputs and plans of 1.5 s of the numpy LTV closed loop (through the first
@@ -184,7 +158,7 @@ def test_prepare_then_feedback_is_the_reference_step(integrator: str, tmp_path: 
     c = _controller(spec, tmp_path, integrator)
     layout = make_layout(spec)
     warm = 0
-    for x, preview, u_prev, plan, u in recorder.seen[::6]:
+    for x, preview, u_prev, plan, result in recorder.seen[::6]:
         c.reset(u_prev)
         c.set_plan(plan)
         assert c.prepare() == "solved"
@@ -194,7 +168,7 @@ def test_prepare_then_feedback_is_the_reference_step(integrator: str, tmp_path: 
             np.testing.assert_array_equal(c._ws("xbar", layout.nx), plan.x_next)
         out = c.feedback(x, preview)
         assert out.status == "solved"
-        np.testing.assert_allclose(out.u, u, rtol=0, atol=1e-6 * 3.1)
+        np.testing.assert_allclose(out.u, result.u, rtol=0, atol=1e-6 * 3.1)
         assert int(c.ws.prepared[0]) == 0  # consumed
     assert warm >= 20
 

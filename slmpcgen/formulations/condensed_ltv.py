@@ -165,7 +165,9 @@ estimator) can make that linearization's QP infeasible where the cold one is not
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Protocol, TypeVar
 
 import numpy as np
 
@@ -256,6 +258,22 @@ class LtvStepResult:
     u: Array  # the input to apply, clipped to the input bounds
     plan: Plan | None  # kept for the next step; None after an unusable solve (cold restart)
     solve_seconds: float = field(compare=False)
+
+
+class _StepOutcome(Protocol):
+    """What the retry rule reads of one attempt of a step (an LTV or an SQP result)."""
+
+    @property
+    def status(self) -> str: ...
+
+    @property
+    def u(self) -> Array: ...
+
+    @property
+    def plan(self) -> Plan | None: ...
+
+
+Outcome = TypeVar("Outcome", bound=_StepOutcome)
 
 
 def shift_inputs(plan: Plan) -> Array:
@@ -478,17 +496,23 @@ class LtvReferenceController:
         Along a plan, a step that fails (an error at an operating point, or a QP without a
         usable solution) is tried once more cold, from ``x`` at the held input, as the
         generated C's feedback does (module docstring, 5)."""
+        return self._retrying(x, preview, self._attempt)
+
+    def _retrying(self, x: Array, preview: Array,
+                  attempt: Callable[[Array, Array, Plan | None], Outcome]) -> Outcome:
+        """``attempt`` along the plan, and once more cold when that fails; then keep its
+        input and plan."""
         x = np.asarray(x, dtype=float)
         preview = np.asarray(preview, dtype=float)
         check_step_inputs(self.layout, x, preview)
         result = None
         if self.plan is not None:
             try:
-                result = self._attempt(x, preview, self.plan)
+                result = attempt(x, preview, self.plan)
             except SimulationError:
                 result = None
         if result is None or result.status not in USABLE:
-            result = self._attempt(x, preview, None)
+            result = attempt(x, preview, None)
         self.u_prev, self.plan = result.u.copy(), result.plan
         return result
 

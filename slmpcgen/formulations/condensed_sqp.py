@@ -34,7 +34,7 @@ import numpy as np
 
 from slmpcgen.arrays import Array
 from slmpcgen.errors import SimulationError
-from slmpcgen.formulations.condensed import USABLE, check_qp_finite, check_step_inputs
+from slmpcgen.formulations.condensed import USABLE, check_qp_finite
 from slmpcgen.formulations.condensed_ltv import (
     LtvReferenceController,
     LtvStepResult,
@@ -94,19 +94,7 @@ class SqpReferenceController(LtvReferenceController):
     def step(self, x: Array, preview: Array) -> SqpStepResult:  # type: ignore[override]
         """One SQP step; failing at iteration 0 along a plan, it is tried once more cold (the
         LTV reference's rule)."""
-        x = np.asarray(x, dtype=float)
-        preview = np.asarray(preview, dtype=float)
-        check_step_inputs(self.layout, x, preview)
-        result = None
-        if self.plan is not None:
-            try:
-                result = self._iterate(x, preview, self.plan)
-            except SimulationError:
-                result = None
-        if result is None or result.status not in USABLE:
-            result = self._iterate(x, preview, None)
-        self.u_prev, self.plan = result.u.copy(), result.plan
-        return result
+        return self._retrying(x, preview, self._iterate)
 
     def _iterate(self, x: Array, preview: Array, previous: Plan | None) -> SqpStepResult:
         """The iterations along the ``previous`` step's plan (None: cold), without changing the
