@@ -1,8 +1,9 @@
 """Mode "ltv" in the generated C against its numpy reference
 (slmpcgen/formulations/condensed_ltv.py), stage by stage.
 
-At seeded points of every example, cold (no plan) and warm (a random plan around the point):
-the operating points (xbar, ubar), the output and constraint blocks and free responses, and the
+At seeded points of every example, cold (no plan) and warm (a random plan around the point),
+with the exact intervals and (two examples) with RK4: every interval's discretization, the
+operating points (xbar, ubar), the output and constraint blocks and free responses, and the
 condensed QP equal :func:`slmpcgen.formulations.condensed_ltv.build_ltv_qp` to 1e-10 relative (the
 issue's bound; the
 same sums in another order, measured ~5e-15). The plan a C step leaves equals the reference's
@@ -13,7 +14,9 @@ controller tracks as its reference (psi RMSE within 1e-3 deg) and better than SL
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
+from typing import Generic, TypeVar, cast
 
 import numpy as np
 import pytest
@@ -30,8 +33,9 @@ from slmpcgen.formulations.condensed_ltv import (
     build_ltv_qp,
     plan_from,
 )
+from slmpcgen.formulations.condensed_sqp import SqpStepResult
 from slmpcgen.formulations.layout import QpLayout, make_layout
-from slmpcgen.model.spec import load_spec
+from slmpcgen.model.spec import ModelSpec, load_spec
 from slmpcgen.native.loader import GeneratedController
 from slmpcgen.tools.simulate import initial_conditions, load_reference, simulate
 
@@ -57,19 +61,30 @@ def _q_terms(layout: object, pred: object, preview: np.ndarray) -> tuple[np.ndar
             dense.Sy.T @ (weights * np.asarray(preview).reshape(-1)))
 
 
-@pytest.fixture(scope="module", params=CONDENSED_EXAMPLES)
+#: Every example with the exact intervals, and two with mpc.integrator: rk4 (RK4 steps).
+BUILDS: tuple[tuple[str, str, int], ...] = (
+    *((name, "exact", 1) for name in CONDENSED_EXAMPLES),
+    ("vsa_reaction_wheel", "rk4", 2), ("cartpole", "rk4", 1))
+
+
+@pytest.fixture(scope="module", params=BUILDS, ids=[f"{n}-{i}{s}" for n, i, s in BUILDS])
 def built(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
-          ) -> tuple[str, GeneratedController]:
-    name = str(request.param)
-    spec, _ = example(name)
-    root = tmp_path_factory.mktemp(f"ltv_{name}")
-    folder = generate(spec, root / spec.name, mode="ltv").folder
-    return name, GeneratedController(folder, root / "build")
+          ) -> tuple[str, ModelSpec, GeneratedController]:
+    name, integrator, steps = request.param
+    base, _ = example(name)
+    spec = replace(base, mpc=replace(base.mpc, mode="ltv", integrator=integrator,
+                                     rk4_steps=steps))
+    root = tmp_path_factory.mktemp(f"ltv_{name}_{integrator}")
+    folder = generate(spec, root / spec.name).folder
+    return name, spec, GeneratedController(folder, root / "build")
 
 
-def test_ltv_stages_match_the_reference(built: tuple[str, GeneratedController]) -> None:
-    name, c = built
-    spec, model = example(name)
+def test_ltv_stages_match_the_reference(
+        built: tuple[str, ModelSpec, GeneratedController]) -> None:
+    """Cold and along a plan from a predicted state: every interval's A_d, B_d, K_d, the
+    operating points, the prediction and the QP, for both integrators."""
+    name, spec, c = built
+    _, model = example(name)
     layout = make_layout(spec)
     n, nu, nx = layout.horizon, layout.nu, layout.nx
     assert c.ltv
@@ -78,13 +93,16 @@ def test_ltv_stages_match_the_reference(built: tuple[str, GeneratedController]) 
     for k, (x, u) in enumerate(random_points(name, 6, seed=18)):
         preview = np.tile(model.outputs(x, u), (n, 1)) + rng.normal(size=(n, spec.ny)) * 0.05
         plan = seeded_plan(rng, layout, x, u) if k % 2 else None
-        points, _, _, pred, qp = build_ltv_qp(layout, model, x, u, preview, plan)
+        points, _, discs, pred, qp = build_ltv_qp(layout, model, x, u, preview, plan)
         c.reset(u)
         c.set_plan(plan)
         ours = c.condense(x, preview, layout.p_pattern(), layout.a_pattern())
         checks = {
             "xbar": (c._ws("xbar", n * nx, (n, nx)), points.x),
             "ubar": (c._ws("ubar", n * nu, (n, nu)), points.u),
+            "A_d": (c._ws("ad", n * nx * nx, (n, nx, nx)), np.array([d.A_d for d in discs])),
+            "B_d": (c._ws("bd", n * nx * nu, (n, nx, nu)), np.array([d.B_d for d in discs])),
+            "K_d": (c._ws("kd", n * nx, (n, nx)), np.array([d.K_d for d in discs])),
             "xfree": (c._ws("xfree", n * nx, (n, nx)), pred.x_free),
             "yerr": (c._ws("yerr", n * spec.ny, (n, spec.ny)), pred.y_free - preview),
             **{f: (getattr(ours, f), getattr(qp, f)) for f in ("P", "q", "A", "l", "u")},
@@ -112,9 +130,9 @@ def seeded_plan(rng: np.random.Generator, layout: QpLayout, x: np.ndarray,
                 x_next=x + 0.01 * (1 + np.abs(x)) * rng.normal(size=layout.nx))
 
 
-def test_the_plan_a_step_leaves(built: tuple[str, GeneratedController]) -> None:
-    name, c = built
-    spec, model = example(name)
+def test_the_plan_a_step_leaves(built: tuple[str, ModelSpec, GeneratedController]) -> None:
+    name, spec, c = built
+    _, model = example(name)
     layout = make_layout(spec)
     x, u = initial_conditions(spec)  # a feasible point of every example
     preview = np.tile(model.outputs(x, u) + 0.01, (layout.horizon, 1))
@@ -173,20 +191,23 @@ def test_mode_from_the_model_file_and_the_command_line(tmp_path: Path) -> None:
         "mpc.mode: unknown mode 'nmpc' (allowed: slmpc, ltv, sqp)")
 
 
-class _Recorder:
-    """The LTV reference in a closed loop, keeping what each step saw and built."""
+Result = TypeVar("Result", LtvStepResult, SqpStepResult)
+
+
+class _Recorder(Generic[Result]):
+    """A reference along a plan (LTV, or SQP) in a closed loop, keeping what each step saw
+    and built: ``_Recorder[LtvStepResult](LtvReferenceController(...))``."""
 
     def __init__(self, inner: LtvReferenceController) -> None:
         self.inner = inner
-        self.seen: list[tuple[np.ndarray, np.ndarray, np.ndarray, Plan | None,
-                              LtvStepResult]] = []
+        self.seen: list[tuple[np.ndarray, np.ndarray, np.ndarray, Plan | None, Result]] = []
 
     def reset(self, u_prev: np.ndarray) -> None:
         self.inner.reset(u_prev)
 
-    def step(self, x: np.ndarray, preview: np.ndarray) -> LtvStepResult:
+    def step(self, x: np.ndarray, preview: np.ndarray) -> Result:
         u_prev, plan = self.inner.u_prev.copy(), self.inner.plan
-        result = self.inner.step(x, preview)
+        result = cast(Result, self.inner.step(x, preview))
         self.seen.append((np.array(x), np.array(preview), u_prev, plan, result))
         return result
 
@@ -198,7 +219,7 @@ def test_ltv_qp_at_recorded_closed_loop_states(tmp_path: Path) -> None:
     layout = make_layout(spec)
     reference = load_reference(EXAMPLES / "vsa_reference_16s.csv", spec, 3.0)
     x0, u0 = initial_conditions(spec)
-    recorder = _Recorder(LtvReferenceController(spec, model=model))
+    recorder = _Recorder[LtvStepResult](LtvReferenceController(spec, model=model))
     simulate(spec, model, recorder, reference, x0, u0)
     folder = generate(spec, tmp_path / spec.name, mode="ltv").folder
     c = GeneratedController(folder, tmp_path / "build")
@@ -212,7 +233,7 @@ def test_ltv_qp_at_recorded_closed_loop_states(tmp_path: Path) -> None:
         pred = build_ltv_qp(layout, model, x, u_prev, preview, plan)[3]
         for name in ("P", "q", "A", "l", "u"):
             terms = _q_terms(layout, pred, preview) if name == "q" else ()
-            err = _rel(getattr(ours, name), getattr(qp, name), *terms)  # type: ignore[attr-defined]
+            err = _rel(getattr(ours, name), getattr(qp, name), *terms)
             worst = max(worst, err)
             assert err <= RTOL, (name, err)
     assert warm >= 25  # the plans of the closed loop, not cold starts

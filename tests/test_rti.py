@@ -4,9 +4,8 @@ The independent references:
 * RK4's sensitivities against central finite differences of the RK4 map itself, and its state
   against a DOP853 integration of the nonlinear model at rtol 1e-12 (the accuracy it is
   documented with, beside the exponential Euler step of ``mpc.integrator: exact``);
-* the generated C's RK4 intervals and QP against the numpy reference
-  (slmpcgen/formulations/integrators.py, condensed_ltv.py) at seeded points and plans, cold and
-  warm, to the LTV mode's 1e-10;
+* the generated C's RK4 intervals and QP against the numpy reference: in tests/test_c_ltv.py,
+  with the exact ones;
 * ``<name>_prepare`` then ``<name>_feedback`` against the numpy LTV step at the states, inputs
   and plans of a reference closed loop (the prepare saw none of the measurement), and against
   ``<name>_step`` input for input; a setter between the phases, a failing prepare and a cold
@@ -23,13 +22,13 @@ import numpy as np
 import pytest
 from conftest import EXAMPLES, example, random_points
 from scipy.integrate import solve_ivp
-from test_c_ltv import RTOL, _q_terms, _Recorder, _rel, seeded_plan
+from test_c_ltv import _Recorder
 
 from slmpcgen.codegen.emit import generate
 from slmpcgen.formulations.condensed_ltv import (
     LtvReferenceController,
+    LtvStepResult,
     Plan,
-    build_ltv_qp,
     interval,
 )
 from slmpcgen.formulations.integrators import rk4_discretize
@@ -113,37 +112,6 @@ def test_rk4_accuracy_against_the_exact_one() -> None:
     assert max(errors["rk4"]) < 1e-4
 
 
-@pytest.mark.parametrize("name,steps", [("vsa_reaction_wheel", 2), ("cartpole", 1)])
-def test_c_rk4_is_the_reference(name: str, steps: int, tmp_path: Path) -> None:
-    """mpc.integrator: rk4 in the C: at seeded points, cold and along a plan from a predicted
-    state, every interval's A_d, B_d, K_d, the operating states and the QP equal the numpy
-    reference's to 1e-10 of each array's scale."""
-    base, model = example(name)
-    spec = _mode(base, integrator="rk4", steps=steps)
-    layout = make_layout(spec)
-    n, nx, nu = layout.horizon, layout.nx, layout.nu
-    c = _controller(spec, tmp_path, "rk4")
-    rng = np.random.default_rng(5)
-    for k, (x, u) in enumerate(random_points(name, 4, seed=6)):
-        preview = np.tile(model.outputs(x, u), (n, 1)) + rng.normal(size=(n, spec.ny)) * 0.05
-        plan = seeded_plan(rng, layout, x, u) if k % 2 else None
-        points, _, discs, pred, qp = build_ltv_qp(layout, model, x, u, preview, plan)
-        c.reset(u)
-        c.set_plan(plan)
-        ours = c.condense(x, preview, layout.p_pattern(), layout.a_pattern())
-        checks = {
-            "xbar": (c._ws("xbar", n * nx, (n, nx)), points.x),
-            "A_d": (c._ws("ad", n * nx * nx, (n, nx, nx)), np.array([d.A_d for d in discs])),
-            "B_d": (c._ws("bd", n * nx * nu, (n, nx, nu)), np.array([d.B_d for d in discs])),
-            "K_d": (c._ws("kd", n * nx, (n, nx)), np.array([d.K_d for d in discs])),
-        }
-        for what in ("P", "q", "A", "l", "u"):
-            terms = _q_terms(layout, pred, preview) if what == "q" else ()
-            assert _rel(getattr(ours, what), getattr(qp, what), *terms) <= RTOL, (k, what)
-        for what, (a, b) in checks.items():
-            assert _rel(a, b) <= RTOL, (k, what)
-
-
 @pytest.mark.parametrize("integrator", ["exact", "rk4"])
 def test_prepare_then_feedback_is_the_reference_step(integrator: str, tmp_path: Path) -> None:
     """At the states, inputs and plans of 1.5 s of the numpy LTV closed loop (through the first
@@ -152,7 +120,8 @@ def test_prepare_then_feedback_is_the_reference_step(integrator: str, tmp_path: 
     against OSQP at 1e-11); the plan's predicted state is where the prepare started."""
     base, model = example("vsa_reaction_wheel")
     spec = _mode(base, integrator=integrator)
-    recorder = _Recorder(LtvReferenceController(spec, model=model, solver=TIGHT))
+    recorder = _Recorder[LtvStepResult](LtvReferenceController(spec, model=model,
+                                                               solver=TIGHT))
     simulate(spec, model, recorder, load_reference(EXAMPLES / "vsa_reference_16s.csv", spec,
                                                    1.5), *initial_conditions(spec))
     c = _controller(spec, tmp_path, integrator)

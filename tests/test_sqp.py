@@ -25,7 +25,7 @@ import pytest
 from click.testing import CliRunner
 from conftest import EXAMPLES, example
 from test_c_ltv import RTOL as LTV_RTOL
-from test_c_ltv import _q_terms, _rel
+from test_c_ltv import _q_terms, _Recorder, _rel
 
 from slmpcgen.cli import main
 from slmpcgen.codegen.emit import generate
@@ -46,32 +46,20 @@ def _sqp(spec: ModelSpec, iterations: int, tolerance: float = 1e-8) -> ModelSpec
                                      sqp_tolerance=tolerance))
 
 
-class _Recorder:
-    """The SQP reference in a closed loop, keeping what each step saw and built."""
-
-    def __init__(self, inner: SqpReferenceController) -> None:
-        self.inner = inner
-        self.seen: list[tuple[np.ndarray, np.ndarray, np.ndarray, object, SqpStepResult]] = []
-
-    def reset(self, u_prev: np.ndarray) -> None:
-        self.inner.reset(u_prev)
-
-    def step(self, x: np.ndarray, preview: np.ndarray) -> SqpStepResult:
-        u_prev, plan = self.inner.u_prev.copy(), self.inner.plan
-        result = self.inner.step(x, preview)
-        self.seen.append((np.array(x), np.array(preview), u_prev, plan, result))
-        return result
+#: The recorded closed loop: its spec, its model and the recorder.
+Recorded = tuple[ModelSpec, NumericModel, _Recorder[SqpStepResult]]
 
 
 @pytest.fixture(scope="module")
-def recorded() -> tuple[ModelSpec, NumericModel, _Recorder]:
+def recorded() -> Recorded:
     """1.5 s of the VSA reference closed loop in mode sqp, K = 3, through the first step of
     the reference with the constraints active."""
     base, model = example("vsa_reaction_wheel")
     spec = _sqp(base, 3)
     reference = load_reference(EXAMPLES / "vsa_reference_16s.csv", spec, 1.5)
     x0, u0 = initial_conditions(spec)
-    recorder = _Recorder(SqpReferenceController(spec, model=model, solver=TIGHT))
+    recorder = _Recorder[SqpStepResult](SqpReferenceController(spec, model=model,
+                                                               solver=TIGHT))
     simulate(spec, model, recorder, reference, x0, u0)
     return spec, model, recorder
 
@@ -87,7 +75,7 @@ def test_one_iteration_is_the_ltv_mode() -> None:
 
 
 def test_every_iteration_qp_of_the_c_is_the_reference(
-        recorded: tuple[ModelSpec, NumericModel, _Recorder], tmp_path: Path) -> None:
+        recorded: Recorded, tmp_path: Path) -> None:
     """At every 5th recorded step, each iteration's QP (iteration 0 from the previous step's
     plan shifted, later ones along the previous iterate as it is): P, q, A, l, u of the C
     within 1e-10 of each array's scale."""
@@ -100,9 +88,9 @@ def test_every_iteration_qp_of_the_c_is_the_reference(
         for j, it in enumerate(result.iterates):
             c.reset(u_prev)
             if j == 0:
-                c.set_plan(plan)  # type: ignore[attr-defined]
+                c.set_plan(plan)
             else:
-                c.set_plan(result.iterates[j - 1].plan, shift=False)  # type: ignore[union-attr]
+                c.set_plan(result.iterates[j - 1].plan, shift=False)
                 later += 1
             ours = c.condense(x, preview, layout.p_pattern(), layout.a_pattern())
             np.testing.assert_allclose(c._ws("ubar", layout.n_du), it.points.u.reshape(-1),
@@ -115,7 +103,7 @@ def test_every_iteration_qp_of_the_c_is_the_reference(
     assert later >= 10 and compared >= 30
 
 
-def test_c_step_is_the_reference_step(recorded: tuple[ModelSpec, NumericModel, _Recorder],
+def test_c_step_is_the_reference_step(recorded: Recorded,
                                       tmp_path: Path) -> None:
     """From the recorded state, previous input and plan, one C step (exact active set) gives
     the reference's input to 1e-6 of the bound and the same SQP iteration count."""
@@ -124,7 +112,7 @@ def test_c_step_is_the_reference_step(recorded: tuple[ModelSpec, NumericModel, _
     counts = []
     for x, preview, u_prev, plan, result in recorder.seen[::7]:
         c.reset(u_prev)
-        c.set_plan(plan)  # type: ignore[attr-defined]
+        c.set_plan(plan)
         out = c.step(x, preview)
         assert out.status == "solved"
         np.testing.assert_allclose(out.u, result.u, rtol=0, atol=1e-6 * 3.1)
@@ -133,7 +121,7 @@ def test_c_step_is_the_reference_step(recorded: tuple[ModelSpec, NumericModel, _
     assert max(counts) == 3 and min(counts) < 3  # the bound binds, and the early stop acts
 
 
-def test_converged_sqp_is_the_nmpc(recorded: tuple[ModelSpec, NumericModel, _Recorder]) -> None:
+def test_converged_sqp_is_the_nmpc(recorded: Recorded) -> None:
     """At recorded states, the SQP run to convergence (30 iterations, change 1e-12) and IPOPT on
     the NMPC's NLP give the same first input: within 2e-3 of the current bound (3.1 A), the two
     integrators' difference over 10 ms steps (RK4 against the exponential Euler step; measured
@@ -165,7 +153,7 @@ def test_converged_sqp_is_the_nmpc(recorded: tuple[ModelSpec, NumericModel, _Rec
 
 
 def test_converged_sqp_with_the_nmpcs_integrator_is_the_nmpc(
-        recorded: tuple[ModelSpec, NumericModel, _Recorder]) -> None:
+        recorded: Recorded) -> None:
     """With mpc.integrator: rk4 and the NMPC's own RK4 (RK4_SUBSTEPS = 20 steps per sample),
     the converged SQP and IPOPT solve the same NLP: the same first input to 1e-6 of the bound
     (IPOPT's tolerance; measured at most 3e-9 A, against 2.5e-3 A with the exponential Euler
