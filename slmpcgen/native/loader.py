@@ -384,11 +384,8 @@ class GeneratedController:
         if plan is not None:
             for name, values, n in (("plan_u", plan.u, self.horizon * self.nu),
                                     ("plan_x", plan.x_next, self.nx)):
-                array = np.ascontiguousarray(values, dtype=self.dtype).reshape(-1)
-                if array.size != n:
-                    raise ValueError(f"expected {n} values for {name}, got {array.size}")
-                self.c.ffi.memmove(getattr(self.ws, name), self.c.ffi.from_buffer(array),
-                                   array.nbytes)
+                buf, _ = self._in(values, n)
+                self.c.ffi.memmove(getattr(self.ws, name), buf, self.c.ffi.sizeof(buf))
 
     def sqp_iterations(self) -> int:
         """Mode sqp: the SQP iterations the last step ran (0 after a failure at the first)."""
