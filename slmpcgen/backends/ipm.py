@@ -13,7 +13,8 @@ Method (Mehrotra's predictor-corrector, as in Rao, Wright and Rawlings 1998 and 
   ``R_i + B_i' P_{i+1} B_i``, ``nv x nv``, per stage), used by two solves (predictor and
   corrector). Because the LQ problem is solved for the new point (not the step), the dynamics
   hold exactly at every iterate and the equality residual is zero by construction;
-* the step length keeps a fraction :data:`TAU` of the distance to the boundary;
+* the step length keeps a fraction :data:`TAU` of the distance to the boundary, or
+  ``1 - mu / scale`` in the local phase (:func:`fraction_to_boundary`);
 * the stopping test: the stationarity residual (inf-norm), the slack residual and the duality
   gap ``rows * mu`` (``mu`` the mean complementarity) all below the tolerance of the precision
   times the QP's scale (:class:`IpmSettings`), so the objective is within that of the optimum;
@@ -39,6 +40,10 @@ from slmpcgen.formulations.stages import StageQP
 #: Fraction of the distance to the boundary a step keeps (0.995: Mehrotra's usual choice; 1
 #: would let a slack reach 0, where Sigma is infinite).
 TAU = 0.995
+#: A predictor step longer than this marks the local phase, where the step keeps
+#: ``1 - mu / scale`` of the distance to the boundary instead of :data:`TAU` (see
+#: :func:`fraction_to_boundary`).
+FAST = 0.9
 #: Slacks start at least this large, and at least as large as the unconstrained minimizer's
 #: largest row violation (a start far outside makes the first steps short: on the VSA's
 #: 35-degree steps, a floor of 1 took up to 29 iterations, the violation as floor 13).
@@ -155,6 +160,24 @@ def lq_solve(qp: StageQP, f: Factor, qt: Array, r: Array, b: Array, z0: Array
         z[i + 1] = qp.A[i] @ z[i] + qp.B[i] @ v[i] + b[i]
         pi[i + 1] = f.P[i + 1] @ z[i + 1] + p[i + 1]
     return v, z, pi
+
+
+def fraction_to_boundary(alpha_aff: float, mu: float, scale: float) -> float:
+    """The fraction of the distance to the boundary a step keeps: :data:`TAU`, or
+    ``1 - mu / scale`` when that is larger and the predictor step ``alpha_aff`` exceeded
+    :data:`FAST`.
+
+    A fixed fraction caps the reduction of the residuals at ``1 / (1 - TAU) = 200`` per
+    iteration, so the last iterations converged linearly; a fraction tending to 1 with
+    ``mu`` keeps the fast local convergence (S. J. Wright, Primal-Dual Interior-Point Methods,
+    1997: the step-length parameter tends to 1). Only once the
+    predictor went nearly all the way (``alpha_aff > FAST``): a fraction near 1 earlier made
+    the hardest steps longer. Measured on the reference closed loops (iterations mean / max):
+    double pendulum 7.8 / 8 -> 5.2 / 6, cart-pole 8.2 / 14 -> 6.6 / 14, SEA arm 8.7 / 11 ->
+    8.1 / 10, VSA 10.8 / 19 -> 10.6 / 19 (without the condition on ``alpha_aff``: 22)."""
+    if alpha_aff > FAST:
+        return max(TAU, 1.0 - mu / scale)
+    return TAU
 
 
 def _chol_solve(lower: Array, rhs: Array) -> Array:
@@ -321,7 +344,8 @@ def solve_stage_qp(qp: StageQP, settings: IpmSettings,
         rc_lo = np.where(has_lo, -it.l_lo * it.t_lo + centre * res.mu - aff.t_lo * aff.l_lo, 0.0)
         rc_hi = np.where(has_hi, -it.l_hi * it.t_hi + centre * res.mu - aff.t_hi * aff.l_hi, 0.0)
         step = method.direction(it, res, f, rc_lo, rc_hi)
-        alpha = min(1.0, TAU * method.step_length(it, step))
+        alpha = min(1.0, fraction_to_boundary(alpha_aff, res.mu, method.scale)
+                    * method.step_length(it, step))
         if trace is not None:
             trace.append((norm, res.mu, alpha_aff, alpha))
         it = it.moved(step, alpha)

@@ -20,7 +20,7 @@ from slmpcgen.backends.base import (
     ReferenceSolution,
     SolverBackend,
 )
-from slmpcgen.backends.ipm import MU_START, T_START, TAU, IpmSettings, solve_stage_qp
+from slmpcgen.backends.ipm import FAST, MU_START, T_START, TAU, IpmSettings, solve_stage_qp
 from slmpcgen.codegen.creal import Real, literal
 from slmpcgen.codegen.workspace import Member, reals
 from slmpcgen.formulations.layout import QpLayout
@@ -28,9 +28,9 @@ from slmpcgen.formulations.stages import CondensedQP, StageQP
 from slmpcgen.model.spec import ModelSpec
 from slmpcgen.model.symbolic import SymbolicModel
 
-#: The iteration bound of the generated C (and its twin): Mehrotra's method needs 5-17 on the
-#: examples (VSA 10-13, the double pendulum at N = 100 5-7); 30 leaves room for hard steps and
-#: bounds the worst case at 30 factorizations.
+#: The iteration bound of the generated C (and its twin): Mehrotra's method needs 5-19 on the
+#: examples' closed loops (VSA 9-19, cart-pole 5-14, SEA arm 7-10, the double pendulum at
+#: N = 100 5-6); 30 leaves room for hard steps and bounds the worst case at 30 factorizations.
 MAX_ITER = 30
 #: The stopping tolerance (relative to the QP's scale, see ipm_solver.c.j2) per precision:
 #: 1e-10 in double (6 digits above rounding at the data's scale); 1e-5 in float (about 80 times
@@ -127,14 +127,13 @@ class RiccatiIpmBackend(SolverBackend):
             ("ricc_k", n * nu, "ipm: feed-forward terms"),
             ("tmp_pb", nz * nu, "ipm: P Bz"),
             ("tmp_closed", nz * nz, "ipm: Az + Bz K"), ("tmp_t", nz * nz, "ipm: P (Az + Bz K)"),
-            ("tmp_qt", nz * nz, "ipm: a stage's Hessian with the barrier"),
         ])
 
     def context(self, build: BackendBuild) -> Mapping[str, object]:
         real = build.real
-        return {"tau": literal(TAU, real), "tol": literal(TOLERANCE[real], real),
-                "t_start": literal(T_START, real), "mu_start": literal(MU_START, real),
-                "ipm_max_iter": MAX_ITER}
+        return {"tau": literal(TAU, real), "fast": literal(FAST, real),
+                "tol": literal(TOLERANCE[real], real), "t_start": literal(T_START, real),
+                "mu_start": literal(MU_START, real), "ipm_max_iter": MAX_ITER}
 
     def reference_solver(self, spec: ModelSpec, model: SymbolicModel,
                          layout: QpLayout) -> StageTwin:
