@@ -22,7 +22,8 @@ import numpy as np
 import pytest
 import scipy.optimize
 
-from slmpcgen.backends.ipm import IpmSettings, qp_scale, solve_stage_qp
+from slmpcgen.backends import ipm
+from slmpcgen.backends.ipm import TAU, IpmSettings, qp_scale, solve_stage_qp
 from slmpcgen.backends.qp_dense import QpStatus, solve_qp_dual
 from slmpcgen.backends.riccati_ipm import C_STATUS, ipm_settings
 from slmpcgen.codegen.emit import generate
@@ -74,6 +75,13 @@ def _rollout(qp: StageQP, v: np.ndarray) -> np.ndarray:
     for i in range(n):
         z[i + 1] = qp.A[i] @ z[i] + qp.B[i] @ v[i] + qp.b[i]
     return z
+
+
+def _objective_at(qp: StageQP, v: np.ndarray, z: np.ndarray) -> float:
+    """The stage-wise objective at the increments ``v`` and the stages ``z`` (rows 0..N)."""
+    cost = sum(0.5 * v[i] @ qp.R[i] @ v[i] for i in range(v.shape[0]))
+    return float(cost + sum(0.5 * z[i] @ qp.Q[i] @ z[i] + qp.q[i] @ z[i]
+                            for i in range(1, z.shape[0])))
 
 
 def _stage_objective(qp: StageQP, v: np.ndarray) -> float:
@@ -154,6 +162,45 @@ def test_ipm_twin_reaches_the_exact_optimum(name: str) -> None:
         values = qp.A @ du
         assert np.all(values >= qp.l - 1e-8) and np.all(values <= qp.u + 1e-8)
         np.testing.assert_allclose(du, exact.x, atol=1e-2 * max(1.0, np.abs(exact.x).max()))
+
+
+@pytest.mark.parametrize("name", ["double_pendulum", *WELL_CONDITIONED])
+def test_adaptive_fraction_takes_fewer_iterations_to_the_same_solution(name: str) -> None:
+    """With the fraction to the boundary fixed at TAU no iteration can shrink a blocking slack
+    by more than 200, and the tail converges linearly. The adaptive fraction
+    (``fraction_to_boundary``) must solve the same QPs in no more iterations (fewer in all on
+    the double pendulum, where the tail was the cost) and
+    reach the same solution: both objectives within the stopping bound tol * scale of the
+    optimum, so within twice it of each other."""
+    spec, model = example(name)
+    settings = IpmSettings()
+    counts = []
+    for x, u, preview in _points(spec, model, 4, seed=11):
+        reference = SparseReferenceController(spec, model=model)
+        reference.reset(u)
+        qp = reference.build_qp(x, preview)[2]
+        ours = solve_stage_qp(qp, settings)
+        with pytest.MonkeyPatch.context() as patch:  # the fixed fraction, for comparison
+            patch.setattr(ipm, "fraction_to_boundary", lambda *args: TAU)
+            fixed = solve_stage_qp(qp, settings)
+        assert ours.status == fixed.status == "solved"
+        counts.append((ours.iterations, fixed.iterations))
+        best = _objective_at(qp, fixed.v, fixed.z)  # the method's own stages: an open-loop
+        # rollout of v would amplify rounding by |lambda_max(A_d)|^N on the pendulum
+        assert abs(_objective_at(qp, ours.v, ours.z) - best) <= (
+            2 * settings.tol * qp_scale(qp) + 1e-12 * abs(best))
+    assert all(a <= b for a, b in counts), counts
+    if name == "double_pendulum":
+        assert sum(a for a, _ in counts) < sum(b for _, b in counts), counts
+
+
+def test_fast_fraction_is_never_one() -> None:
+    """A slack at the boundary is an infinite barrier Hessian: the fraction stays below 1 by
+    at least the tolerance, whatever mu."""
+    assert ipm.fraction_to_boundary(1.0, 0.0, 1.0, 1e-10) == 1.0 - 1e-10
+    assert ipm.fraction_to_boundary(1.0, 1e-300, 1.0, 1e-5) == 1.0 - 1e-5
+    assert ipm.fraction_to_boundary(0.5, 0.0, 1.0, 1e-10) == TAU  # not in the local phase
+    assert ipm.fraction_to_boundary(1.0, 1.0, 1.0, 1e-10) == TAU  # 1 - mu / scale below TAU
 
 
 @pytest.fixture(scope="module")

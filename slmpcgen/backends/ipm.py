@@ -44,6 +44,11 @@ TAU = 0.995
 #: ``1 - mu / scale`` of the distance to the boundary instead of :data:`TAU` (see
 #: :func:`fraction_to_boundary`).
 FAST = 0.9
+#: A fast step is taken only if every pair's complementarity stays at least ``GAMMA`` times
+#: their mean after it (the wide neighbourhood of the central path): without it, fast steps
+#: pushed single slacks to 1e-10 of their distance and the next Newton systems lost their
+#: accuracy (6 of 40 seeded SEA-arm points failed, none with it).
+GAMMA = 1e-3
 #: Slacks start at least this large, and at least as large as the unconstrained minimizer's
 #: largest row violation (a start far outside makes the first steps short: on the VSA's
 #: 35-degree steps, a floor of 1 took up to 29 iterations, the violation as floor 13).
@@ -82,7 +87,8 @@ class IpmResult:
     and duality gap below the square root of the tolerance, times the scale: the iterate is
     used) or ``not_solved``
     (it is not: the controller holds its input, e.g. on an infeasible QP, where ``mu``
-    diverges); ``failed``: a Cholesky factorization broke down."""
+    diverges); ``failed``: a Cholesky factorization broke down (away from a solution; near
+    one, by the bound's terms, the iterate is ``inaccurate``)."""
 
     v: Array  # (N, nv)
     z: Array  # (N+1, nz)
@@ -162,21 +168,23 @@ def lq_solve(qp: StageQP, f: Factor, qt: Array, r: Array, b: Array, z0: Array
     return v, z, pi
 
 
-def fraction_to_boundary(alpha_aff: float, mu: float, scale: float) -> float:
+def fraction_to_boundary(alpha_aff: float, mu: float, scale: float, tol: float) -> float:
     """The fraction of the distance to the boundary a step keeps: :data:`TAU`, or
-    ``1 - mu / scale`` when that is larger and the predictor step ``alpha_aff`` exceeded
-    :data:`FAST`.
+    ``1 - max(mu / scale, tol)`` when that is larger and the predictor step ``alpha_aff``
+    exceeded :data:`FAST` (the solve then also checks the wide neighbourhood,
+    :meth:`_Method.centred`, and takes a step back when the residuals grew).
 
     A fixed fraction caps the reduction of the residuals at ``1 / (1 - TAU) = 200`` per
     iteration, so the last iterations converged linearly; a fraction tending to 1 with
     ``mu`` keeps the fast local convergence (S. J. Wright, Primal-Dual Interior-Point Methods,
-    1997: the step-length parameter tends to 1). Only once the
-    predictor went nearly all the way (``alpha_aff > FAST``): a fraction near 1 earlier made
-    the hardest steps longer. Measured on the reference closed loops (iterations mean / max):
-    double pendulum 7.8 / 8 -> 5.2 / 6, cart-pole 8.2 / 14 -> 6.6 / 14, SEA arm 8.7 / 11 ->
-    8.1 / 10, VSA 10.8 / 19 -> 10.6 / 19 (without the condition on ``alpha_aff``: 22)."""
+    1997: the step-length parameter tends to 1). Only once the predictor went nearly all the
+    way (``alpha_aff > FAST``): a fraction near 1 earlier made the hardest steps longer. Never
+    1 (``tol``): a slack at 0 is an infinite barrier Hessian. Measured on the reference closed
+    loops (iterations mean / max, fixed fraction against this one): double pendulum 7.8 / 8
+    against 5.2 / 6, cart-pole 8.2 / 14 against 6.7 / 14, SEA arm 8.7 / 11 against 8.4 / 11,
+    VSA 10.8 / 19 both."""
     if alpha_aff > FAST:
-        return max(TAU, 1.0 - mu / scale)
+        return max(TAU, 1.0 - max(mu / scale, tol))
     return TAU
 
 
@@ -289,6 +297,16 @@ class _Method:
         dl_hi = np.where(has_hi, (rc_hi - it.l_hi * dt_hi) / it.t_hi, 0.0)
         return _Point(dv, dz, dpi, dt_lo, dt_hi, dl_lo, dl_hi)
 
+    def centred(self, it: _Point, gamma: float) -> bool:
+        """Every pair's complementarity at least ``gamma`` times their mean (the wide
+        neighbourhood of the central path)."""
+        lo = it.l_lo * it.t_lo
+        hi = it.l_hi * it.t_hi
+        mu = float(lo.sum() + hi.sum()) / max(self.rows, 1)
+        least = min(float(np.min(lo[self.has_lo], initial=np.inf)),
+                    float(np.min(hi[self.has_hi], initial=np.inf)))
+        return least >= gamma * mu
+
     def step_length(self, it: _Point, step: _Point) -> float:
         return min(_step_to_boundary(it.t_lo, step.t_lo, self.has_lo),
                    _step_to_boundary(it.t_hi, step.t_hi, self.has_hi),
@@ -318,9 +336,22 @@ def solve_stage_qp(qp: StageQP, settings: IpmSettings,
                   np.where(has_hi, mu0 / t_hi, 0.0))
     tol = settings.tol * method.scale
     iterations, res, norm = 0, method.residuals(it), float("nan")
+    fast = True  # the adaptive fraction is allowed (until a back-off, see below)
+    last: tuple[_Point, float, float] | None = None  # a fast step: (step, alpha, TAU's alpha)
     for iterations in range(settings.max_iter + 1):
+        previous = norm
         res = method.residuals(it)
         norm = res.norm()
+        if last is not None and norm > previous and norm > tol:
+            # The residuals are linear in the step: (1 - alpha) times the last ones in exact
+            # arithmetic. Grown, they are rounding of a step too near the boundary: take
+            # TAU's step along the same direction instead, and TAU from here on.
+            step, taken, safe = last
+            it = it.moved(step, safe - taken)
+            res = method.residuals(it)
+            norm = res.norm()
+            fast = False
+        last = None
         if norm <= tol and res.mu * method.rows <= tol:  # the duality gap rows * mu
             return IpmResult(it.v, it.z, it.pi, it.l_lo, it.l_hi, "solved", iterations, res.mu,
                              norm)
@@ -331,7 +362,11 @@ def solve_stage_qp(qp: StageQP, settings: IpmSettings,
                  + np.where(has_hi, it.l_hi / it.t_hi, 0.0))
         Qt[1:] += np.einsum("imz,im,imy->izy", method.D, sigma, method.D)
         f = factorize(qp, Qt)
-        if f is None:
+        if f is None:  # a breakdown near the solution: its iterate, on the bound's terms
+            loose = np.sqrt(settings.tol) * method.scale
+            if norm <= loose and res.mu * method.rows <= loose:
+                return IpmResult(it.v, it.z, it.pi, it.l_lo, it.l_hi, "inaccurate", iterations,
+                                 res.mu, norm)
             return _failed(qp, iterations)
         # predictor (affine scaling): rc = -lam t
         aff = method.direction(it, res, f, -it.l_lo * it.t_lo, -it.l_hi * it.t_hi)
@@ -344,10 +379,17 @@ def solve_stage_qp(qp: StageQP, settings: IpmSettings,
         rc_lo = np.where(has_lo, -it.l_lo * it.t_lo + centre * res.mu - aff.t_lo * aff.l_lo, 0.0)
         rc_hi = np.where(has_hi, -it.l_hi * it.t_hi + centre * res.mu - aff.t_hi * aff.l_hi, 0.0)
         step = method.direction(it, res, f, rc_lo, rc_hi)
-        alpha = min(1.0, fraction_to_boundary(alpha_aff, res.mu, method.scale)
-                    * method.step_length(it, step))
+        boundary = method.step_length(it, step)
+        tau = fraction_to_boundary(alpha_aff, res.mu, method.scale, settings.tol) if fast \
+            else TAU
+        alpha = min(1.0, tau * boundary)
+        if tau > TAU and not method.centred(it.moved(step, alpha), GAMMA):
+            alpha = min(1.0, TAU * boundary)
+            tau = TAU
         if trace is not None:
             trace.append((norm, res.mu, alpha_aff, alpha))
+        if tau > TAU:
+            last = (step, alpha, min(1.0, TAU * boundary))
         it = it.moved(step, alpha)
     loose = np.sqrt(settings.tol) * method.scale  # the bound's iterate is used if it is near
     usable = bool(np.isfinite(norm) and norm <= loose and res.mu * method.rows <= loose)

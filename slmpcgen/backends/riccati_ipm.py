@@ -20,7 +20,7 @@ from slmpcgen.backends.base import (
     ReferenceSolution,
     SolverBackend,
 )
-from slmpcgen.backends.ipm import FAST, MU_START, T_START, TAU, IpmSettings, solve_stage_qp
+from slmpcgen.backends.ipm import FAST, GAMMA, MU_START, T_START, TAU, IpmSettings, solve_stage_qp
 from slmpcgen.codegen.creal import Real, literal
 from slmpcgen.codegen.workspace import Member, reals
 from slmpcgen.formulations.layout import QpLayout
@@ -132,6 +132,7 @@ class RiccatiIpmBackend(SolverBackend):
     def context(self, build: BackendBuild) -> Mapping[str, object]:
         real = build.real
         return {"tau": literal(TAU, real), "fast": literal(FAST, real),
+                "gamma": literal(GAMMA, real),
                 "tol": literal(TOLERANCE[real], real), "t_start": literal(T_START, real),
                 "mu_start": literal(MU_START, real), "ipm_max_iter": MAX_ITER}
 
