@@ -16,12 +16,11 @@ from typing import Any, TypeVar, cast
 
 import click
 
-from slmpcgen.backends.registry import BACKENDS, default_backend
-from slmpcgen.backends.registry import backend as backend_of
+from slmpcgen.backends.registry import BACKENDS, default_backend, kinds, serves
 from slmpcgen.codegen.creal import PRECISIONS, Real
 from slmpcgen.codegen.emit import Generated, generate
 from slmpcgen.errors import SlmpcgenError, escaped, one_line
-from slmpcgen.formulations.choice import choose, resolve
+from slmpcgen.formulations.choice import choose, resolve, with_backend
 from slmpcgen.formulations.layout import make_layout
 from slmpcgen.formulations.registry import formulation as formulation_of
 from slmpcgen.model.numeric import NumericModel
@@ -156,26 +155,32 @@ def _formulation_option(action: Callable[..., T]) -> Callable[..., T]:
     return click.option(
         "--formulation", type=click.Choice(list(FORMULATION_KINDS)), default=None,
         help="condensed: the dense QP in input increments; sparse: the stage-wise QP, solved "
-        "by the ipm backend (default: the model file's mpc.formulation, else auto: sparse when "
-        "the condensed Hessian's condition at the initial state exceeds 1e10).")(action)
+        "by the ipm backend (default) or osqp (default: the model file's mpc.formulation, else "
+        "auto: sparse when the condensed Hessian's condition at the initial state exceeds "
+        "1e10).")(action)
 
 
 def _formulation_backend(written: Backend, backend: Backend | None,
                          formulation: FormulationKind | None) -> Backend | None:
-    """``--formulation`` as the backend it implies: sparse is the ipm backend's QP; condensed
-    keeps the model file's backend (``written``) when it solves the condensed QP, else the
-    default one. With ``--backend`` too, the two must agree."""
+    """``--formulation`` as the backend it implies: the model file's backend (``written``)
+    when it solves that QP, else the QP's default one (sparse: ``ipm``). With ``--backend``
+    too, the backend must solve that QP (``osqp`` solves both)."""
     if formulation is None:
         return backend
     if backend is not None:
-        serves = BACKENDS[backend].serves
-        if serves != formulation:
-            raise click.UsageError(f"--backend {backend} solves the {serves} QP, not the "
+        if not serves(backend, formulation):
+            raise click.UsageError(f"--backend {backend} solves the "
+                                   f"{' and '.join(kinds(backend))} QP, not the "
                                    f"{formulation} one")
         return backend
-    if formulation == "sparse":
-        return default_backend("sparse")
-    return written if BACKENDS[written].serves == "condensed" else default_backend("condensed")
+    return written if serves(written, formulation) else default_backend(formulation)
+
+
+def _overridden(spec: ModelSpec, backend: Backend | None,
+                formulation: FormulationKind | None) -> ModelSpec:
+    """``spec`` with the ``--backend`` and ``--formulation`` options applied (checked)."""
+    return with_backend(spec, _formulation_backend(spec.solver.backend, backend, formulation),
+                        formulation)
 
 
 def _mode_option(action: Callable[..., T]) -> Callable[..., T]:
@@ -348,12 +353,11 @@ def build(model: str, output: str | None, backend: Backend | None,
     """
 
     def work() -> tuple[ModelSpec, Generated, str | None]:
-        spec = load_spec(model)
-        backend_ = _formulation_backend(spec.solver.backend, backend, formulation)
+        spec = _overridden(load_spec(model), backend, formulation)
         folder = Path(output) if output is not None else Path("generated") / spec.name
         real = _real(precision) or spec.codegen.real
-        result = generate(spec, folder, real=real, backend=backend_, mode=mode)
-        kind = backend_of(backend_).serves if backend_ else resolve(spec, real).mpc.formulation
+        result = generate(spec, folder, real=real, mode=mode)
+        kind = resolve(spec, real).mpc.formulation
         advice = None if kind == "sparse" else conditioning_warning(
             spec, NumericModel(build_symbolic(spec)), real)
         return spec, result, advice
@@ -448,20 +452,20 @@ def simulate_command(model: str, reference_csv: str | None, duration: float | No
                                noise, delay, seed)
         plant = make_plant(spec, numeric, effects)
         show = len(reference.t) > 200 and _progress_wanted()
-        backend_ = _formulation_backend(spec.solver.backend, backend, formulation)
+        spec = _overridden(spec, backend, formulation)
         with tempfile.TemporaryDirectory(prefix="slmpcgen-") as tmp:
             chosen: Controller
             if controller == "c":
                 folder = Path(tmp) / spec.name
-                generate(spec, folder, real=_real(precision), backend=backend_, mode=mode)
+                generate(spec, folder, real=_real(precision), mode=mode)
                 generated_c = GeneratedController(folder, Path(tmp) / "build")
                 if params:  # kept through the closed loop's reset
                     generated_c.set_parameters(values)
                 chosen = generated_c
             else:  # the numpy reference of the formulation
-                kind = backend_of(backend_).serves if backend_ else \
-                    resolve(spec, _real(precision)).mpc.formulation
-                chosen = formulation_of(mode or spec.mpc.mode, kind).reference(spec, numeric)
+                spec = resolve(spec, _real(precision))
+                chosen = formulation_of(mode or spec.mpc.mode,
+                                        spec.mpc.formulation).reference(spec, numeric)
             return spec, simulate(spec, numeric, chosen, reference, x0, u0,
                                   progress=_bar("simulating") if show else None, plant=plant)
 
@@ -577,8 +581,8 @@ def bench_command(model: str, reference_csv: str | None, steps: int | None, repe
         model, reference_csv, steps, repeat, generated,
         progress=_bar("recording") if show else None,
         backend=backend if formulation is None else _formulation_backend(
-            load_spec(model).solver.backend, backend, formulation), real=_real(precision),
-        mode=mode))
+            load_spec(model).solver.backend, backend, formulation), formulation=formulation,
+        real=_real(precision), mode=mode))
     click.echo(bench.format_table(result))
     if bench.failures(result):
         sys.exit(EXIT_FAILED)

@@ -24,7 +24,7 @@ from slmpcgen.arrays import Array
 from slmpcgen.codegen.creal import Real
 from slmpcgen.codegen.workspace import Member
 from slmpcgen.formulations.layout import QpLayout
-from slmpcgen.formulations.stages import CondensedQP
+from slmpcgen.formulations.stages import CondensedQP, StageQP, StageSolver
 from slmpcgen.model.spec import FormulationKind, ModelSpec
 from slmpcgen.model.symbolic import SymbolicModel
 
@@ -89,6 +89,15 @@ class ReferenceSolver(Protocol):
         ...
 
 
+class StageReferenceSolver(Protocol):
+    """The solver ``slmpcgen validate`` compares a sparse build's solutions with: the same
+    algorithm as the generated C, given the C's own stage-wise QPs, each after a reset."""
+
+    def solve_stage(self, qp: StageQP) -> ReferenceSolution:
+        """Solve ``qp`` as the C does after ``<p>_init`` or a reset (its cold start)."""
+        ...
+
+
 @dataclass(frozen=True)
 class BackendBuild:
     """What a backend is given to emit one controller."""
@@ -139,7 +148,8 @@ class SolverBackend(ABC):
     #: ``validate``: the float build may stop at its iteration limit where double solves.
     float_may_stop_early: bool = False
     #: The kind of formulation whose QP it solves (``mpc.formulation``): ``condensed`` (the
-    #: dense QP in increments) or ``sparse`` (the stage-wise QP).
+    #: dense QP in increments) or ``sparse`` (the stage-wise QP). A name solving both is two
+    #: instances, one per kind (the registry's table is by name and kind).
     serves: FormulationKind = "condensed"
     #: Its C has ``<p>_solver_prepare(ws)``, the part of a solve that needs only ``P`` (run by
     #: ``<p>_prepare`` along a plan), and ``<p>_solve_prepared(ws)``, the rest; ``<p>_solve`` is
@@ -162,6 +172,17 @@ class SolverBackend(ABC):
 
     def refuse(self, spec: ModelSpec, layout: QpLayout) -> tuple[str, str] | None:
         """``(key, reason)`` when it cannot serve this model (the model file's error)."""
+        return None
+
+    def stage_reference_solver(self, spec: ModelSpec, model: SymbolicModel,
+                               layout: QpLayout) -> StageReferenceSolver | None:
+        """A backend of the sparse formulation: ``validate``'s reference for one compiled
+        library, in its state after ``<p>_init`` (``None``: it has none)."""
+        return None
+
+    def stage_solver(self, spec: ModelSpec, layout: QpLayout) -> StageSolver | None:
+        """A backend of the sparse formulation: the QP solver of its numpy reference
+        controller (``None``: the interior-point twin's)."""
         return None
 
     def includes(self, prefix: str) -> tuple[str, ...]:

@@ -122,13 +122,22 @@ def generate_osqp(spec: ModelSpec, model: SymbolicModel, layout: QpLayout,
         The files written and the size in bytes of the solver's static data arrays.
     """
     solver = seeded_solver(spec, model, layout)
-    p_mask, a_mask = layout.p_pattern(), layout.a_pattern()
+    return write_codegen(solver, spec.name, folder, real, int(layout.p_pattern().sum()),
+                         int(layout.a_pattern().sum()))
+
+
+def write_codegen(solver: osqp.OSQP, prefix: str, folder: Path, real: Real, p_nnz: int,
+                  a_nnz: int) -> tuple[tuple[Path, ...], int]:
+    """OSQP's embedded code (mode 2) of the set-up ``solver`` into the new ``folder``, made
+    reproducible (no time stamp) and checked: every structural entry of P (``p_nnz``) and A
+    (``a_nnz``) present, the expected sources, no function looking like one of ours. Returns
+    the files and the bytes of the solver's static data."""
     if folder.exists() or folder.is_symlink():  # never replace what is there (emit stages)
         raise SolverGenerationError(f"{folder}: OSQP's code generation writes only into a new "
                                     "folder, and this one exists")
     try:
         solver.codegen(str(folder), parameters="matrices", extension_name=None,
-                       force_rewrite=True, prefix=f"{spec.name}_osqp_", use_float=real == "float",
+                       force_rewrite=True, prefix=f"{prefix}_osqp_", use_float=real == "float",
                        printing_enable=False, profiling_enable=False, interrupt_enable=False,
                        include_codegen_src=True, compile=False)
     except OSQP_CODEGEN_ERRORS as exc:
@@ -142,16 +151,15 @@ def generate_osqp(spec: ModelSpec, model: SymbolicModel, layout: QpLayout,
             if _STAMP.search(text):
                 path.write_text(_STAMP.sub(stamp, text), encoding="utf-8")
     _copy_license(folder / "LICENSE")
-    _check_structure(folder / f"{spec.name}_osqp_workspace.c", int(p_mask.sum()),
-                     int(a_mask.sum()))
-    expected = {src.format(p=spec.name) for src, _ in OSQP_SOURCES}
+    _check_structure(folder / f"{prefix}_osqp_workspace.c", p_nnz, a_nnz)
+    expected = {src.format(p=prefix) for src, _ in OSQP_SOURCES}
     found = {str(p.relative_to(folder.parent)) for p in folder.rglob("*.c")}
     if found != expected:
         raise SolverGenerationError(f"OSQP generated an unexpected set of sources: "
                                     f"{sorted(found ^ expected)}")
-    _check_symbol_clash(folder, spec.name)
+    _check_symbol_clash(folder, prefix)
     files = tuple(sorted(p for p in folder.rglob("*") if p.is_file()))
-    return files, static_bytes(folder / f"{spec.name}_osqp_workspace.c", real)
+    return files, static_bytes(folder / f"{prefix}_osqp_workspace.c", real)
 
 
 def seed_qp(spec: ModelSpec, model: SymbolicModel) -> CondensedQP:

@@ -24,6 +24,7 @@ from slmpcgen.backends.ipm import MU_START, T_START, TAU, IpmSettings, solve_sta
 from slmpcgen.codegen.creal import Real, literal
 from slmpcgen.codegen.workspace import Member, reals
 from slmpcgen.formulations.layout import QpLayout
+from slmpcgen.formulations.sparse import stage_data_members
 from slmpcgen.formulations.stages import CondensedQP, StageQP
 from slmpcgen.model.spec import ModelSpec
 from slmpcgen.model.symbolic import SymbolicModel
@@ -89,21 +90,7 @@ class RiccatiIpmBackend(SolverBackend):
         nx, nu, n = layout.nx, layout.nu, layout.horizon
         nz, m = nx + nu, max(layout.stage_rows, 1)  # <P>_IPM_M: one masked row at least
         rows = n * m
-        scaled = [("rs", nu, "sparse, mpc.scaling: the scaled R, s_u^2 R")] \
-            if layout.input_scales is not None else []
-        return reals(prefix, [
-            *scaled,
-            ("az", nz * nz, "sparse: Az = [[A_d, B_d], [0, I]]"),
-            ("bz", nz * nu, "sparse: Bz = [B_d; I]"),
-            ("bzc", nz, "sparse: bz = [K_d; 0]"),
-            ("z0", nz, "sparse: z_0 = [x; u_prev]"),
-            ("cz", layout.ny * nz, "sparse: Cz = [C_c, D_c], the outputs on z_i"),
-            ("qs", nz * nz, "sparse: stage Hessian Q"),
-            ("qn", nz * nz, "sparse: last stage's Hessian (terminal weights)"),
-            ("qv", n * nz, "sparse: stage gradients q_1..q_N"),
-            ("drow", m * nz, "sparse: the rows of a stage on z_i"),
-            ("dlo", m, "sparse: their lower bounds (-INFTY: absent)"),
-            ("dhi", m, "sparse: their upper bounds"),
+        return stage_data_members(prefix, layout) + reals(prefix, [
             ("z", n * nz, "ipm: stages z_1..z_N"),
             ("pi", n * nz, "ipm: costates"),
             ("tl", rows, "ipm: lower slacks"), ("th", rows, "ipm: upper slacks"),
@@ -138,6 +125,10 @@ class RiccatiIpmBackend(SolverBackend):
 
     def reference_solver(self, spec: ModelSpec, model: SymbolicModel,
                          layout: QpLayout) -> StageTwin:
+        return StageTwin(ipm_settings(spec.codegen.real))
+
+    def stage_reference_solver(self, spec: ModelSpec, model: SymbolicModel,
+                               layout: QpLayout) -> StageTwin:
         return StageTwin(ipm_settings(spec.codegen.real))
 
     def refuse(self, spec: ModelSpec, layout: QpLayout) -> tuple[str, str] | None:

@@ -30,6 +30,7 @@ import sympy as sp
 from slmpcgen import __version__
 from slmpcgen.backends.base import BackendBuild, SolverBackend
 from slmpcgen.backends.registry import backend as backend_of
+from slmpcgen.backends.registry import backend_for
 from slmpcgen.codegen.cmodel import legend, model_functions
 from slmpcgen.codegen.context import EmissionContext
 from slmpcgen.codegen.cprint import CodegenError, argument_symbols, straight_line
@@ -56,7 +57,7 @@ from slmpcgen.codegen.workspace import (
 )
 from slmpcgen.errors import ModelFileError
 from slmpcgen.formulations.base import Formulation
-from slmpcgen.formulations.choice import resolve
+from slmpcgen.formulations.choice import resolve, with_backend
 from slmpcgen.formulations.layout import QpLayout, make_layout
 from slmpcgen.formulations.registry import formulation as formulation_of
 from slmpcgen.formulations.registry import has_formulation
@@ -192,11 +193,11 @@ def workspace_members(spec: ModelSpec, layout: QpLayout, backend: SolverBackend,
             *reals, *ints)
 
 
-def workspace_bytes(spec: ModelSpec, layout: QpLayout, real: Real, backend: Backend,
-                    mode: Mode = "slmpc") -> int:
+def workspace_bytes(spec: ModelSpec, layout: QpLayout, real: Real,
+                    backend: Backend | SolverBackend, mode: Mode = "slmpc") -> int:
     """sizeof the workspace struct: its arrays, two ints and the scratch union (the largest of
     the stage scratch groups and the backend's work)."""
-    chosen = backend_of(backend)
+    chosen = backend if isinstance(backend, SolverBackend) else backend_of(backend)
     formulation = formulation_of(mode, chosen.serves)
     groups = scratch_groups(spec.name, layout) + formulation.scratch(spec.name, layout)
     scratch = [group_bytes(fields, real) for _, fields in groups]
@@ -209,7 +210,8 @@ def emission_context(spec: ModelSpec, model: SymbolicModel, layout: QpLayout,
                      mode: Mode | None = None) -> EmissionContext:
     """Everything the templates print, prepared."""
     p = spec.name
-    chosen = backend_of(spec.solver.backend if backend is None else backend)
+    spec = with_backend(spec, backend)
+    chosen = backend_for(spec.solver.backend, spec.mpc.formulation)
     formulation = formulation_of(spec.mpc.mode if mode is None else mode, chosen.serves)
     bounded = {inp: k for k, inp in enumerate(layout.bounded_inputs)}
     bounds = _bound_lists(spec, layout, real)
@@ -374,7 +376,8 @@ def generate(spec: ModelSpec, folder: Path, real: Real | None = None,
     real = spec.codegen.real if real is None else real
     if backend is None:  # mpc.formulation: auto is chosen here
         spec = resolve(spec, real)
-    chosen = backend_of(spec.solver.backend if backend is None else backend)
+    spec = with_backend(spec, backend)  # an overriding backend and the kind of QP it solves
+    chosen = backend_for(spec.solver.backend, spec.mpc.formulation)
     chosen_mode = spec.mpc.mode if mode is None else mode
     if not has_formulation(chosen_mode, chosen.serves):
         raise ModelFileError(spec.file, "mpc.mode", f"backend {chosen.name} solves the "
@@ -388,7 +391,7 @@ def generate(spec: ModelSpec, folder: Path, real: Real | None = None,
     model = build_symbolic(spec)
     if spec.mpc.terminal is not None:  # the LQR terminal cost is designed from the model
         layout = make_layout(spec, NumericModel(model))
-    context = emission_context(spec, model, layout, real, chosen.name, formulation.mode)
+    context = emission_context(spec, model, layout, real, None, formulation.mode)
     p = spec.name
     with staging_folder(folder) as stage:
         names: list[str] = []
@@ -405,7 +408,7 @@ def generate(spec: ModelSpec, folder: Path, real: Real | None = None,
         vendor_files, solver_bytes = chosen.write_vendor(BackendBuild(spec, model, layout, real),
                                                          stage)
         names += [f.relative_to(stage).as_posix() for f in vendor_files]
-        ws_bytes = workspace_bytes(spec, layout, real, chosen.name, formulation.mode)
+        ws_bytes = workspace_bytes(spec, layout, real, chosen, formulation.mode)
         sizes = {"nx": layout.nx, "nu": layout.nu, "ny": layout.ny, "ng": layout.ng,
                  "horizon": layout.horizon, "n_var": layout.n_var, "n_con": layout.n_con,
                  "n_soft": layout.n_soft, "workspace_bytes": ws_bytes,

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import cast
 
 from slmpcgen import __version__
-from slmpcgen.backends.registry import BACKENDS
+from slmpcgen.backends.registry import BACKENDS, backend_for
 from slmpcgen.codegen.creal import PRECISIONS, Real
 from slmpcgen.codegen.files import our_sources
 from slmpcgen.codegen.output import MANIFEST, OutputError, parse_manifest
@@ -130,10 +130,15 @@ def read_build(folder: Path) -> BuildRecord:
     # The sources, their compiler flags and the include folders are what this slmpcgen's
     # backend writes, never taken from the file: a manifest is data in a folder a user hands
     # us, and a flag such as -fplugin=... would run code when the folder is compiled.
-    chosen = BACKENDS.get(built.backend)
-    if chosen is None:
+    if built.backend not in BACKENDS:
         raise OutputError(f"{escaped(path)}: built with the backend {quoted(built.backend)}, "
                           f"which this slmpcgen does not have (known: {', '.join(BACKENDS)})")
+    from slmpcgen.formulations.registry import FORMULATIONS  # they import codegen modules
+
+    formulation = FORMULATIONS.get(built.formulation)
+    if formulation is None:
+        raise bad
+    chosen = backend_for(built.backend, formulation.kind)
     expected = (*((s.format(p=built.prefix), "") for s in our_sources(chosen)),
                 *((v.path.format(p=built.prefix), v.flags)
                   for v in chosen.vendor_sources(built.real)))

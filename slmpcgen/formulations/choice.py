@@ -106,3 +106,24 @@ def resolve(spec: ModelSpec, real: Real | None = None) -> ModelSpec:
     chosen = choose(spec, spec.codegen.real if real is None else real)
     return replace(spec, mpc=replace(spec.mpc, formulation=chosen.kind, auto_formulation=False),
                    solver=replace(spec.solver, backend=default_backend(chosen.kind)))
+
+
+def with_backend(spec: ModelSpec, backend: str | None,
+                 kind: FormulationKind | None = None) -> ModelSpec:
+    """``spec`` built with ``backend`` (``--backend``) solving the ``kind`` QP
+    (``--formulation``; default: the model file's written ``mpc.formulation`` when the backend
+    solves it, else the backend's first kind); ``spec`` itself when neither is given. The
+    pair is the caller's to check (the spec and the CLI refuse a backend of the other kind)."""
+    from slmpcgen.backends.registry import default_backend, kinds, serves  # they import us
+
+    if backend is None:
+        if kind is None:
+            return spec
+        backend = spec.solver.backend if serves(spec.solver.backend, kind) \
+            else default_backend(kind)
+    if kind is None:
+        written = not spec.mpc.auto_formulation
+        kind = spec.mpc.formulation if written and serves(backend, spec.mpc.formulation) \
+            else kinds(backend)[0]
+    return replace(spec, mpc=replace(spec.mpc, formulation=kind, auto_formulation=False),
+                   solver=replace(spec.solver, backend=backend))

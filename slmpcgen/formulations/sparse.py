@@ -14,8 +14,10 @@ constraint functions at step ``i`` see ``x_{k+i}`` and ``u_{k+i-1}``, i.e. ``z_i
 :mod:`slmpcgen.formulations.layout`): for every ``du`` the two objectives differ by a constant
 and the feasible sets are the same, so both have the same minimizer (a test checks both).
 
-The solver is :mod:`slmpcgen.backends.ipm`, a primal-dual interior-point method whose Newton
-systems are solved by a Riccati recursion over the stages: ``O(N (nx + nu)^3)`` per iteration.
+The numpy reference solves it with its backend's :class:`~slmpcgen.formulations.stages.StageSolver`:
+for ``ipm`` (the default) :mod:`slmpcgen.backends.ipm`, a primal-dual interior-point method whose
+Newton systems are solved by a Riccati recursion over the stages (``O(N (nx + nu)^3)`` per
+iteration); for ``osqp`` OSQP's Python solver on the stacked QP (:func:`stacked_rows`).
 """
 
 from __future__ import annotations
@@ -26,12 +28,19 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from slmpcgen.arrays import Array
-from slmpcgen.backends.ipm import USABLE, IpmResult, IpmSettings, solve_stage_qp
+from slmpcgen.backends.ipm import USABLE, IpmSettings, solve_stage_qp
+from slmpcgen.codegen.workspace import Member, reals
 from slmpcgen.errors import SimulationError
 from slmpcgen.formulations.condensed import check_step_inputs, discretize, linearize, terminal_at
 from slmpcgen.formulations.layout import QpLayout, make_layout
 from slmpcgen.formulations.scaling import scale_stage_qp, stage_scales
-from slmpcgen.formulations.stages import Discretization, Linearization, StageQP
+from slmpcgen.formulations.stages import (
+    Discretization,
+    Linearization,
+    StageQP,
+    StageSolution,
+    StageSolver,
+)
 from slmpcgen.formulations.terminal import augmented, stage_hessian
 from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.spec import ModelSpec
@@ -52,6 +61,29 @@ def stage_rows(layout: QpLayout, lin: Linearization) -> tuple[Array, Array, Arra
     hi = np.concatenate([np.asarray(layout.g_upper) - lin.g_c,
                          np.asarray(layout.u_upper)[bounded]])
     return rows, lo, hi
+
+
+def stage_data_members(prefix: str, layout: QpLayout) -> tuple[Member, ...]:
+    """The workspace arrays ``<p>_condense`` of ``sparse.c.j2`` writes (the one stage's data:
+    every backend of the sparse formulation reads them; ``<P>_STAGE_M`` rows, at least 1)."""
+    nx, nu, n = layout.nx, layout.nu, layout.horizon
+    nz, m = nx + nu, max(layout.stage_rows, 1)
+    scaled = [("rs", nu, "sparse, mpc.scaling: the scaled R, s_u^2 R")] \
+        if layout.input_scales is not None else []
+    return reals(prefix, [
+        *scaled,
+        ("az", nz * nz, "sparse: Az = [[A_d, B_d], [0, I]]"),
+        ("bz", nz * nu, "sparse: Bz = [B_d; I]"),
+        ("bzc", nz, "sparse: bz = [K_d; 0]"),
+        ("z0", nz, "sparse: z_0 = [x; u_prev]"),
+        ("cz", layout.ny * nz, "sparse: Cz = [C_c, D_c], the outputs on z_i"),
+        ("qs", nz * nz, "sparse: stage Hessian Q"),
+        ("qn", nz * nz, "sparse: last stage's Hessian (terminal weights)"),
+        ("qv", n * nz, "sparse: stage gradients q_1..q_N"),
+        ("drow", m * nz, "sparse: the rows of a stage on z_i"),
+        ("dlo", m, "sparse: their lower bounds (-INFTY: absent)"),
+        ("dhi", m, "sparse: their upper bounds"),
+    ])
 
 
 def stage_qp(layout: QpLayout, lin: Linearization, disc: Discretization, x0: Array,
@@ -125,7 +157,7 @@ class SparseStepResult:
     linearization: Linearization
     discretization: Discretization
     qp: StageQP
-    solution: IpmResult
+    solution: StageSolution
     du: Array  # the increments used (zeros when the solver returned nothing usable)
     status: str
     iterations: int
@@ -133,23 +165,56 @@ class SparseStepResult:
     solve_seconds: float = field(compare=False)
 
 
+@dataclass(frozen=True)
+class IpmStageSolver:
+    """The interior-point twin as the reference's solver (cold-started: it keeps nothing)."""
+
+    settings: IpmSettings
+
+    def reset(self) -> None:
+        """Nothing to forget."""
+
+    def solve(self, qp: StageQP) -> StageSolution:
+        result = solve_stage_qp(qp, self.settings)
+        usable = result.status in USABLE and bool(np.all(np.isfinite(result.v)))
+        return StageSolution(np.asarray(result.v), result.status, result.iterations, usable)
+
+
+def backend_stage_solver(spec: ModelSpec, layout: QpLayout) -> StageSolver | None:
+    """The stage solver of ``spec``'s backend when it solves the sparse QP (``None``: it does
+    not, or it has none of its own)."""
+    from slmpcgen.backends.registry import backend, serves  # backends import formulations
+
+    if not serves(spec.solver.backend, "sparse"):
+        return None
+    return backend(spec.solver.backend, "sparse").stage_solver(spec, layout)
+
+
 class SparseReferenceController:
     """The numpy reference of the sparse formulation (SLMPC: one linearization per step), with
-    the interior-point method the generated C runs (:mod:`slmpcgen.backends.ipm`)."""
+    the QP solver of the model's backend: the interior-point method the generated C runs
+    (:mod:`slmpcgen.backends.ipm`, also when ``settings`` are given), or OSQP's Python solver
+    set up as the generated one (backend ``osqp``)."""
 
     def __init__(self, spec: ModelSpec, model: NumericModel | None = None,
-                 settings: IpmSettings | None = None) -> None:
+                 settings: IpmSettings | None = None,
+                 solver: StageSolver | None = None) -> None:
         self.spec = spec
         self.model = model if model is not None else NumericModel(build_symbolic(spec))
         self.layout = make_layout(spec, self.model)
         self.settings = settings if settings is not None else IpmSettings()
+        if solver is None and settings is None:
+            solver = backend_stage_solver(spec, self.layout)
+        self.solver: StageSolver = solver if solver is not None \
+            else IpmStageSolver(self.settings)
         self.u_prev = np.zeros(spec.nu)
         self.u_lower = np.asarray(self.layout.u_lower)
         self.u_upper = np.asarray(self.layout.u_upper)
 
     def reset(self, u_prev: Array) -> None:
-        """Set the previously applied input (an interior-point method keeps no warm start)."""
+        """Set the previously applied input and forget the solver's warm start."""
         self.u_prev = np.array(u_prev, dtype=float)
+        self.solver.reset()
 
     def build_qp(self, x: Array, preview: Array) -> tuple[Linearization, Discretization,
                                                           StageQP]:
@@ -169,11 +234,10 @@ class SparseReferenceController:
             if not np.all(np.isfinite(getattr(qp, name))):
                 raise SimulationError(f"the QP array {name} is not finite at the measured state")
         start = time.perf_counter()
-        result = solve_stage_qp(qp, self.settings)
+        result = self.solver.solve(qp)
         elapsed = time.perf_counter() - start
-        usable = result.status in USABLE and np.all(np.isfinite(result.v))
         _, su = stage_scales(self.layout)  # mpc.scaling: the QP's v_hat
-        du = (result.v * su).reshape(-1) if usable else np.zeros(self.layout.n_du)
+        du = (result.v * su).reshape(-1) if result.usable else np.zeros(self.layout.n_du)
         u = np.clip(self.u_prev + du[: self.layout.nu], self.u_lower, self.u_upper)
         self.u_prev = u
         return SparseStepResult(lin, disc, qp, result, du, result.status, result.iterations,

@@ -7,6 +7,7 @@ computes: these are the types only, so the loader and the backends import no sol
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 from slmpcgen.arrays import Array
 
@@ -83,3 +84,27 @@ class StageQP:
     D: Array  # (N+1, m, nz)
     lo: Array  # (N+1, m)
     hi: Array  # (N+1, m)
+
+
+@dataclass(frozen=True)
+class StageSolution:
+    """A stage-wise QP solver's answer: the increments ``v`` (``(N, nv)``), its status and
+    iterations, and whether ``v`` is to be applied (``usable``)."""
+
+    v: Array
+    status: str
+    iterations: int
+    usable: bool
+
+
+class StageSolver(Protocol):
+    """The QP solver of the sparse formulation's numpy reference (the backend's: the
+    interior-point twin, or OSQP's Python solver on the stacked QP)."""
+
+    def reset(self) -> None:
+        """Forget any warm start (a new closed loop)."""
+        ...
+
+    def solve(self, qp: StageQP) -> StageSolution:
+        """Solve ``qp`` (warm-started from the previous solve when the solver keeps one)."""
+        ...

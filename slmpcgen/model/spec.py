@@ -465,10 +465,11 @@ class _Validator:
         """Refuse a model its backend cannot serve (backend ``osqp``: a name whose C symbols
         ``<name>_*`` look like one of OSQP's functions, ``c``: ``c_strcpy``); emit checks an
         overriding ``--backend`` the same way, before writing anything."""
-        from slmpcgen.backends.registry import backend  # backends import this module
+        from slmpcgen.backends.registry import backend_for  # backends import this module
         from slmpcgen.formulations.layout import make_layout  # layout imports this module
 
-        refusal = backend(spec.solver.backend).refuse(spec, make_layout(spec, sizes_only=True))
+        chosen = backend_for(spec.solver.backend, spec.mpc.formulation)
+        refusal = chosen.refuse(spec, make_layout(spec, sizes_only=True))
         if refusal is not None:
             raise self.fail(*refusal)
 
@@ -519,10 +520,9 @@ class _Validator:
         solver = self.solver(top.get("solver"), mpc.formulation, not mpc.auto_formulation)
         backend_written = isinstance(top.get("solver"), dict) and "backend" in top["solver"]
         if mpc.auto_formulation and backend_written:  # the backend's kind of QP decides
-            from slmpcgen.backends.registry import BACKENDS  # backends import this module
+            from slmpcgen.backends.registry import kinds  # backends import this module
 
-            mpc = replace(mpc, formulation=BACKENDS[solver.backend].serves,
-                          auto_formulation=False)
+            mpc = replace(mpc, formulation=kinds(solver.backend)[0], auto_formulation=False)
             if mpc.formulation == "sparse" and mpc.mode != "slmpc":
                 raise self.fail("solver.backend", f"{solver.backend} solves the sparse QP, "
                                 f"which is not built for mode {mpc.mode!r} yet (only slmpc)")
@@ -594,7 +594,7 @@ class _Validator:
     def qp_size(self, spec: ModelSpec) -> None:
         """The condensed QP's dense arrays, then the generated workspace (largest over the
         backends and modes), from the sizes: before anything allocates them."""
-        from slmpcgen.backends.registry import BACKENDS  # backends import this module
+        from slmpcgen.backends.registry import every_backend  # backends import this module
         from slmpcgen.codegen.emit import workspace_bytes  # emit imports this module
         from slmpcgen.formulations.layout import make_layout  # layout imports this module
 
@@ -611,8 +611,8 @@ class _Validator:
         from slmpcgen.formulations.registry import has_formulation  # imports this module
 
         workspace = max(workspace_bytes(spec, layout, "double", backend, mode)
-                        for backend in BACKENDS for mode in MODES
-                        if has_formulation(mode, BACKENDS[backend].serves))
+                        for backend in every_backend() for mode in MODES
+                        if has_formulation(mode, backend.serves))
         if workspace > LIMITS.workspace_bytes:
             raise self.fail("mpc.horizon", f"the generated workspace would need "
                             f"{mib(workspace)} of static RAM (in double, the largest over "
@@ -960,7 +960,7 @@ class _Validator:
                written: bool = False) -> SolverSettings:
         """The solver section; without a backend, the default one of ``formulation``; a
         backend of another kind of QP than a written ``mpc.formulation`` is refused."""
-        from slmpcgen.backends.registry import BACKENDS, default_backend  # they import us
+        from slmpcgen.backends.registry import BACKENDS, default_backend, kinds  # import us
 
         default = default_backend(formulation)
         if value is None:
@@ -973,11 +973,11 @@ class _Validator:
         if not isinstance(backend, str) or backend not in BACKENDS:
             raise self.fail("solver.backend", f"unknown backend {backend!r} (allowed: "
                             f"{', '.join(BACKENDS)})")
-        serves = BACKENDS[backend].serves
-        if written and serves != formulation:
-            fits = ", ".join(b for b, v in BACKENDS.items() if v.serves == formulation)
-            raise self.fail("solver.backend", f"{backend} solves the {serves} QP, but "
-                            f"mpc.formulation is {formulation} (its backends: {fits})")
+        served = kinds(backend)
+        if written and formulation not in served:
+            fits = ", ".join(b for b in BACKENDS if formulation in kinds(b))
+            raise self.fail("solver.backend", f"{backend} solves the {' and '.join(served)} "
+                            f"QP, but mpc.formulation is {formulation} (its backends: {fits})")
         return SolverSettings(
             backend=backend,
             max_iter=self.integer(section.get("max_iter", defaults.max_iter),

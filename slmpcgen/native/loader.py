@@ -17,7 +17,7 @@ import numpy as np
 
 from slmpcgen.arrays import Array
 from slmpcgen.backends.base import ConstraintAccess
-from slmpcgen.backends.registry import backend as backend_of
+from slmpcgen.backends.registry import backend_for
 from slmpcgen.codegen.creal import INFINITY, Real
 from slmpcgen.codegen.manifest import read_build
 from slmpcgen.errors import BuildError
@@ -69,7 +69,8 @@ class GeneratedController:
             raise BuildError(f"{header}: no slmpcgen:api-begin/api-end section")
         self.backend: Backend = built.backend
         #: How the C's constraint matrix is read back (the backend's, from the registry).
-        self.constraint_access = backend_of(built.backend).constraint_access
+        self.constraint_access = backend_for(
+            built.backend, named_formulation(built.formulation).kind).constraint_access
         found = built.source_paths()
         sources = [path for path, _ in found]
         quiet = {path: flags.split() for path, flags in found if flags}
@@ -280,7 +281,7 @@ class GeneratedController:
         rb, _ = self._in(preview, self.horizon * self.nr)
         self._check(int(self._fn("condense")(self.ws, xb, rb)), "condense")
         n, nz, nu = self.horizon, self.nx + self.nu, self.nu
-        stored = int(getattr(self.c.lib, f"{self.prefix.upper()}_IPM_M"))  # at least 1
+        stored = int(getattr(self.c.lib, f"{self.prefix.upper()}_STAGE_M"))  # at least 1
         m = self.ng + sum(1 for b in self.bounded_index if b >= 0)
         infty = INFINITY[self.real]
 

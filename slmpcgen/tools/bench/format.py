@@ -4,13 +4,17 @@ where, the per-stage times, the iterations, the statuses and the input check), e
 
 from __future__ import annotations
 
-from slmpcgen.backends.registry import backend as backend_of
 from slmpcgen.tools.bench.statistics import INPUT_TOLERANCE, BenchResult, failures
 
 
 def sparse(result: BenchResult) -> bool:
-    """The bench built the sparse formulation (its reference is the interior-point twin)."""
-    return backend_of(result.backend).serves == "sparse"
+    """The bench built the sparse formulation."""
+    return result.formulation == "sparse"
+
+
+def twin(result: BenchResult) -> bool:
+    """The reference's solver is the C's numpy twin (the interior-point method)."""
+    return result.reference_solver == "ipm"
 
 
 def reference_class(result: BenchResult) -> str:
@@ -76,7 +80,7 @@ def format_table(result: BenchResult) -> str:
         f"{'solver iterations':<22}{'median':>10}{'p99':>10}{'max':>10}",
     ]
     for label, its in ((f"C ({result.backend})", result.c_iterations),
-                       (f"reference ({'ipm' if sparse(result) else 'osqp'})",
+                       (f"reference ({result.reference_solver})",
                         result.reference_iterations)):
         lines.append(f"{label:<22}{its.median:>10g}{its.p99:>10.1f}{its.max:>10g}")
     lines += [
@@ -87,7 +91,7 @@ def format_table(result: BenchResult) -> str:
         f"{result.max_input_deviation:.2g} (tolerance {INPUT_TOLERANCE:g}: "
         f"{'pass' if result.max_input_deviation <= INPUT_TOLERANCE else 'FAIL'})",
         "  (the C's numpy twin: the same method, so values beyond rounding are a fault)"
-        if sparse(result) else
+        if twin(result) else
         "  (a gross check: the reference is OSQP stopped at eps 1e-5, so values up to ~0.3 "
         "are its own error; slmpcgen validate checks the C solver to 1e-6)",
     ]

@@ -8,13 +8,15 @@ import dataclasses
 import tempfile
 from pathlib import Path
 
-from slmpcgen.backends.registry import backend as backend_of
+from slmpcgen.backends.registry import serves
 from slmpcgen.codegen.creal import PRECISION_OF, Real
 from slmpcgen.codegen.emit import generate
-from slmpcgen.formulations.choice import resolve
+from slmpcgen.formulations.choice import resolve, with_backend
+from slmpcgen.formulations.layout import make_layout
 from slmpcgen.formulations.registry import named as named_formulation
+from slmpcgen.formulations.sparse import backend_stage_solver
 from slmpcgen.model.numeric import NumericModel
-from slmpcgen.model.spec import Backend, Mode, load_spec
+from slmpcgen.model.spec import Backend, FormulationKind, Mode, load_spec
 from slmpcgen.model.symbolic import build_symbolic
 from slmpcgen.tools.bench.errors import BenchError
 from slmpcgen.tools.bench.harness import (
@@ -39,7 +41,8 @@ from slmpcgen.tools.simulate import load_reference
 def run_bench(model_file: str | Path, reference_file: str | Path | None = None,
               steps: int | None = None, repeat: int = 3, generated: str | Path | None = None,
               progress: Progress | None = None, backend: Backend | None = None,
-              real: Real | None = None, mode: Mode | None = None) -> BenchResult:
+              real: Real | None = None, mode: Mode | None = None,
+              formulation: FormulationKind | None = None) -> BenchResult:
     """Measure the generated C controller of ``model_file`` against the reference controller.
 
     Parameters
@@ -58,6 +61,9 @@ def run_bench(model_file: str | Path, reference_file: str | Path | None = None,
         folder.
     backend
         The QP solver to generate (default: the model file's); not with ``generated``.
+    formulation
+        The kind of QP to build (``--formulation``; default: the model file's, or the
+        backend's).
     progress
         Wraps the closed loop's step iterator (a progress bar), or ``None``.
 
@@ -85,14 +91,19 @@ def run_bench(model_file: str | Path, reference_file: str | Path | None = None,
     chosen = (FolderBuild(folder, spec.name).mode() if folder is not None
               else (mode or spec.mpc.mode))
     if folder is not None:
-        kind = named_formulation(FolderBuild(folder, spec.name).record.formulation).kind
+        built = FolderBuild(folder, spec.name).record
+        kind = named_formulation(built.formulation).kind
+        spec = with_backend(spec, built.backend, kind)  # the reference of the folder's build
     else:
-        kind = backend_of(backend).serves if backend else resolve(spec, real).mpc.formulation
+        if backend is not None and formulation is not None and not serves(backend, formulation):
+            raise BenchError(f"backend {backend} does not solve the {formulation} QP")
+        spec = resolve(with_backend(spec, backend, formulation), real)
+        kind = spec.mpc.formulation
     recording = record(spec, numeric, reference, repeat, progress, chosen, kind)
     with tempfile.TemporaryDirectory(prefix="slmpcgen-bench-") as tmp:
         if folder is None:
             folder = Path(tmp) / spec.name
-            made = generate(spec, folder, real=real, backend=backend, mode=mode)
+            made = generate(spec, folder, real=real, mode=mode)
             ws_bytes, solver_bytes = made.workspace_bytes, made.solver_bytes
         else:  # the numbers generate reported, from the folder's manifest
             ws_bytes, solver_bytes = FolderBuild(folder, spec.name).ram()
@@ -104,4 +115,7 @@ def run_bench(model_file: str | Path, reference_file: str | Path | None = None,
     used = built.backend
     result = summarize(spec, str(model_file), str(reference_path), recording, replay, machine,
                        ws_bytes, solver_bytes, used)
-    return dataclasses.replace(result, precision=PRECISION_OF[built.real], mode=built.mode)
+    solver = "ipm" if kind == "sparse" and backend_stage_solver(
+        spec, make_layout(spec, sizes_only=True)) is None else "osqp"
+    return dataclasses.replace(result, precision=PRECISION_OF[built.real], mode=built.mode,
+                               formulation=kind, reference_solver=solver)

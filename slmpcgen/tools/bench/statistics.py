@@ -123,6 +123,10 @@ class BenchResult:
     replay: CReplay
     precision: str = "double"
     mode: str = "slmpc"
+    #: ``mpc.formulation`` of the build: ``condensed`` or ``sparse``.
+    formulation: str = "condensed"
+    #: The reference's QP solver (``osqp``, or ``ipm``: the C's numpy twin).
+    reference_solver: str = "osqp"
 
     def row(self, label: str) -> Percentiles:
         """The statistics of the row named ``label``."""

@@ -15,8 +15,7 @@ import numpy as np
 
 from slmpcgen.arrays import Array
 from slmpcgen.backends.base import ConstraintAccess
-from slmpcgen.backends.registry import backend as backend_of
-from slmpcgen.backends.riccati_ipm import StageTwin, ipm_settings
+from slmpcgen.backends.registry import backend_for
 from slmpcgen.formulations.condensed import (
     OSQP_INFTY,
     discretize,
@@ -566,7 +565,7 @@ def check_solver(subject: Subject, points: Sequence[Point], tolerance: float | N
     if subject.sparse:
         return check_stage_solver(subject, points, tolerance, point_class, count)
     worst = _start(subject, "solver", tolerance, point_class)
-    backend = backend_of(subject.c.backend)
+    backend = backend_for(subject.c.backend, "condensed")
     own = solvers.reference_solver(subject)
     if subject.c.formulation.iterates and subject.spec.mpc.sqp_iterations > 1:
         return StageCheck("solver", point_class, 0, 0.0, 0.0, worst.tolerance, False, -1, "",
@@ -675,19 +674,24 @@ def _certified(subject: Subject, points: Sequence[Point], worst: _Worst, wanted:
 def check_stage_solver(subject: Subject, points: Sequence[Point], tolerance: float | None,
                        point_class: str, count: int | None) -> StageCheck:
     """The sparse formulation's solver stage: ``<name>_step`` from ``u_prev = u`` against the
-    numpy twin of the interior-point method given the C's own stage-wise QP (read back after
-    linearize, discretize and condense), at points whose QP HiGHS certifies feasible (the
-    dynamics as equality rows, :func:`~slmpcgen.tools.validate.points.feasibility_margin`),
-    pulled towards ``(x0, u0)`` as for the condensed QP. In double both run the same
-    operations, so the statuses and the iteration counts must be equal and the first inputs
-    agree to the tolerance relative to ``max(|u|, 1)``. A float build is refused: the sparse
-    path is validated in double only (docs/sparse.md)."""
+    backend's reference solver (the numpy twin of the interior-point method, or for ``osqp``
+    OSQP's Python solver set up as the generated one) given the C's own stage-wise QP (read
+    back after linearize, discretize and condense), at points whose QP HiGHS certifies
+    feasible (the dynamics as equality rows,
+    :func:`~slmpcgen.tools.validate.points.feasibility_margin`), pulled towards ``(x0, u0)``
+    as for the condensed QP. In double both run the same operations, so the statuses and the
+    iteration counts must be equal and the first inputs agree to the tolerance relative to
+    ``max(|u|, 1)``. A float build is refused: the sparse path is validated in double only
+    (docs/sparse.md)."""
     worst = _start(subject, "solver", tolerance, point_class)
     if subject.real == "float":
         return StageCheck("solver", point_class, 0, 0.0, 0.0, worst.tolerance, False, -1, "",
                           skipped="the sparse formulation's float32 build is not validated "
                           "yet (docs/sparse.md)")
-    twin = StageTwin(ipm_settings(subject.real))
+    twin = solvers.stage_reference_solver(subject)
+    if twin is None:
+        return StageCheck("solver", point_class, 0, 0.0, 0.0, worst.tolerance, False, -1, "",
+                          skipped=f"the {subject.c.backend!r} backend has no reference solver")
     wanted_count = len(points) if count is None else count
     margin = FEASIBILITY_MARGIN[subject.real]
     layout = subject.layout
@@ -713,7 +717,7 @@ def check_stage_solver(subject: Subject, points: Sequence[Point], tolerance: flo
                                   f"{found.said} ({found.status})")
         if ours.iterations != found.iterations:
             worst.problems.append(f"point {p.index}: {ours.iterations} iterations in C, "
-                                  f"{found.iterations} in the numpy twin")
+                                  f"{found.iterations} in {found.said.split(':')[0]}")
         if found.status == "err_solver" or found.du is None:
             expected = np.clip(p.u, u_lower, u_upper)
         else:

@@ -8,14 +8,15 @@ why these solvers)."""
 from __future__ import annotations
 
 from slmpcgen.backends.active_set import TwinSolver
-from slmpcgen.backends.base import ReferenceSolution, ReferenceSolver
-from slmpcgen.backends.registry import backend as backend_of
+from slmpcgen.backends.base import ReferenceSolution, ReferenceSolver, StageReferenceSolver
+from slmpcgen.backends.registry import backend_for
 from slmpcgen.formulations.stages import CondensedQP
 from slmpcgen.tools.validate.subject import Subject
 
 #: One reference solver per compiled library: a C solver with state (OSQP's) is one static
 #: object per loaded library, whatever the number of GeneratedController objects wrapping it.
 _REFERENCES: dict[str, ReferenceSolver | None] = {}
+_STAGE_REFERENCES: dict[str, StageReferenceSolver | None] = {}
 
 
 def reference_solver(subject: Subject) -> ReferenceSolver | None:
@@ -23,9 +24,19 @@ def reference_solver(subject: Subject) -> ReferenceSolver | None:
     (``None``: the backend has none, and the solver stage is skipped)."""
     key = subject.c.c.module_name
     if key not in _REFERENCES:
-        _REFERENCES[key] = backend_of(subject.c.backend).reference_solver(
+        _REFERENCES[key] = backend_for(subject.c.backend, "condensed").reference_solver(
             subject.spec, subject.model.model, subject.layout)
     return _REFERENCES[key]
+
+
+def stage_reference_solver(subject: Subject) -> StageReferenceSolver | None:
+    """The sparse backend's reference solver for ``subject``'s library (one per library, as
+    :func:`reference_solver`; ``None``: the backend has none)."""
+    key = subject.c.c.module_name
+    if key not in _STAGE_REFERENCES:
+        _STAGE_REFERENCES[key] = backend_for(subject.c.backend, "sparse") \
+            .stage_reference_solver(subject.spec, subject.model.model, subject.layout)
+    return _STAGE_REFERENCES[key]
 
 
 def float_solve(subject: Subject, qp: CondensedQP) -> ReferenceSolution:
