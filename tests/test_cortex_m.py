@@ -1,10 +1,11 @@
 """The generated controller builds for a Cortex-M4F (arm-none-eabi-gcc, hard-float FPv4-SP).
 
-For the VSA example with every backend, in double and in float32: every C source compiles with
-the strict flags for the target (OSQP's with their per-file silencers), the objects make a
-static library, ours reference no heap, stdio or exit symbol (and in float32 no double
-routine), and arm-none-eabi-size gives the flash and RAM (printed; run with
-``-s`` to see them). Skipped when the cross compiler is not installed (``.ci/install-tools.sh``).
+For the VSA example with every backend (osqp on both formulations), in double and in float32:
+every C source compiles with the strict flags for the target (OSQP's with their per-file
+silencers), the objects make a static library, ours reference no heap, stdio or exit symbol
+(and in float32 no double routine), and arm-none-eabi-size gives the flash and RAM (printed;
+run with ``-s`` to see them). Skipped when the cross compiler is not installed
+(``.ci/install-tools.sh``).
 """
 
 from __future__ import annotations
@@ -22,7 +23,8 @@ from conftest import EXAMPLES
 from slmpcgen.cli import main
 from slmpcgen.codegen.creal import PRECISION_OF, Real
 from slmpcgen.codegen.emit import Generated, folder_sources, generate
-from slmpcgen.model.spec import Backend, load_spec
+from slmpcgen.formulations.choice import with_backend
+from slmpcgen.model.spec import Backend, FormulationKind, load_spec
 from slmpcgen.native import crossbuild
 from slmpcgen.native.crossbuild import CrossBuild, cross_build, tool
 
@@ -58,33 +60,36 @@ def _is_double_routine(name: str) -> bool:
                                                    "__aeabi_ui2d", "__aeabi_l2d", "__aeabi_ul2d"))
 
 
-CASES: tuple[tuple[Backend, Real], ...] = (
-    ("active_set", "double"), ("osqp", "double"), ("active_set", "float"), ("osqp", "float"),
-    ("ipm", "double"), ("ipm", "float"))
+CASES: tuple[tuple[Backend, Real, FormulationKind | None], ...] = (
+    ("active_set", "double", None), ("osqp", "double", None), ("active_set", "float", None),
+    ("osqp", "float", None), ("ipm", "double", None), ("ipm", "float", None),
+    ("osqp", "double", "sparse"), ("osqp", "float", "sparse"))
 
 
 @dataclass(frozen=True)
 class Built:
     backend: Backend
     real: Real
+    formulation: FormulationKind | None
     prefix: str
     generated: Generated
     cross: CrossBuild
     library: Path
 
 
-@pytest.fixture(scope="module", params=CASES, ids=[f"{b}-{r}" for b, r in CASES])
+@pytest.fixture(scope="module", params=CASES,
+                ids=[f"{b}-{r}" + (f"-{k}" if k else "") for b, r, k in CASES])
 def built(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Built:
-    backend, real = request.param
-    spec = load_spec(VSA)
-    root = tmp_path_factory.mktemp(f"cortex_m_{backend}_{real}")
-    generated = generate(spec, root / spec.name, real=real, backend=backend)
+    backend, real, kind = request.param
+    spec = with_backend(load_spec(VSA), backend, kind)
+    root = tmp_path_factory.mktemp(f"cortex_m_{backend}_{real}_{kind}")
+    generated = generate(spec, root / spec.name, real=real)
     cross = cross_build(generated.folder, spec.name, out_dir=root / "obj")
     assert cross is not None
     library = root / f"lib{spec.name}.a"
     subprocess.run([tool("ar"), "rcs", str(library), *(str(o.obj) for o in cross.objects)],
                    check=True, capture_output=True)
-    return Built(backend, real, spec.name, generated, cross, library)
+    return Built(backend, real, kind, spec.name, generated, cross, library)
 
 
 def _undefined(obj: Path) -> set[str]:
@@ -177,9 +182,10 @@ def test_the_library_links_into_example_main(built: Built, tmp_path: Path) -> No
 
 
 def test_build_prints_flash_and_ram(built: Built, tmp_path: Path) -> None:
+    kind = ["--formulation", built.formulation] if built.formulation else []
     result = CliRunner().invoke(main, ["build", str(VSA), "-o", str(tmp_path / "out"),
                                        "--backend", built.backend, "--precision",
-                                       PRECISION_OF[built.real]])
+                                       PRECISION_OF[built.real], *kind])
     assert result.exit_code == 0, result.output
     line = result.output.splitlines()[-1]
     found = re.fullmatch(r"Cortex-M4F \(arm-none-eabi-gcc [\d.]+, -O2\): flash (\d+) B "
