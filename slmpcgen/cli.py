@@ -598,16 +598,23 @@ def bench_command(model: str, reference_csv: str | None, steps: int | None, repe
               help="Validate this generated folder (default: build into a temporary one).")
 @click.option("--tol", multiple=True, metavar="STAGE=VALUE",
               help="Override a stage's tolerance (repeatable).")
+@click.option("--backend", type=click.Choice(list(BACKENDS)), default=None,
+              help="The QP solver of the fresh build (default: the model file's); not with "
+              "--generated.")
+@_formulation_option
 @_precision_option
 def validate_command(model: str, points: int, seed: int, generated: str | None,
-                     tol: tuple[str, ...], precision: str | None) -> None:
+                     tol: tuple[str, ...], backend: Backend | None,
+                     formulation: FormulationKind | None, precision: str | None) -> None:
     """Check the generated C of MODEL.yaml stage by stage against the reference."""
     from slmpcgen.tools import validate
 
     show = _progress_wanted()
-    report = _run(lambda: validate.validate_model(model, points, seed, generated, tol,
-                                                  _real(precision),
-                                                  _bar("validating") if show else None))
+    report = _run(lambda: validate.validate_model(
+        model, points, seed, generated, tol, _real(precision),
+        _bar("validating") if show else None,
+        backend=backend if formulation is None else _formulation_backend(
+            load_spec(model).solver.backend, backend, formulation), formulation=formulation))
     click.echo(validate.format_report(report))
     sys.exit(0 if report.passed else 1)
 

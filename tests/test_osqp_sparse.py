@@ -321,3 +321,17 @@ def test_validate_checks_every_stage(name: str, tmp_path: Path) -> None:
                                                  "qp", "solver"}
     assert report.passed, format_report(report)
     assert all(c.points >= 5 for c in report.checks), format_report(report)
+
+
+def test_validate_command_takes_the_backend_and_the_formulation() -> None:
+    """``slmpcgen validate --backend osqp --formulation sparse`` builds that combination (the
+    report names the C step's statuses) and refuses either option with ``--generated``."""
+    model = str(EXAMPLES / "cartpole.yaml")
+    result = CliRunner().invoke(main, ["--quiet", "validate", model, "--backend", "osqp",
+                                       "--formulation", "sparse", "--points", "2"])
+    assert result.exit_code == 0, result.output
+    assert "all 10 checks passed" in result.output
+    refused = CliRunner().invoke(main, ["validate", model, "--generated", "somewhere",
+                                        "--backend", "osqp"])
+    assert refused.exit_code == 2
+    assert "not with --generated" in refused.output

@@ -12,11 +12,13 @@ from pathlib import Path
 
 import numpy as np
 
+from slmpcgen.backends.registry import serves
 from slmpcgen.codegen.creal import Real
 from slmpcgen.codegen.emit import generate
 from slmpcgen.codegen.manifest import Mismatch
+from slmpcgen.formulations.choice import with_backend
 from slmpcgen.model.numeric import NumericModel
-from slmpcgen.model.spec import ModelSpec, load_spec
+from slmpcgen.model.spec import Backend, FormulationKind, ModelSpec, load_spec
 from slmpcgen.model.symbolic import build_symbolic
 from slmpcgen.native.loader import GeneratedController
 from slmpcgen.tools.validate.checks import Progress, StageCheck, run_all
@@ -53,10 +55,13 @@ class Report:
 
 def validate_model(model: str | Path, count: int = DEFAULT_POINTS, seed: int = DEFAULT_SEED,
                    generated: str | Path | None = None, tol: Sequence[str] = (),
-                   real: Real | None = None, progress: Progress | None = None) -> Report:
+                   real: Real | None = None, progress: Progress | None = None,
+                   backend: Backend | None = None,
+                   formulation: FormulationKind | None = None) -> Report:
     """``slmpcgen validate``: build ``model`` into a temporary folder (or take the
     ``generated`` folder, which must be the build of the model file as it is now), compile it
-    and run every check.
+    and run every check. ``backend`` and ``formulation`` override the model file's for the
+    fresh build (``--backend``, ``--formulation``; a ``generated`` folder is what it is).
 
     Raises
     ------
@@ -67,6 +72,12 @@ def validate_model(model: str | Path, count: int = DEFAULT_POINTS, seed: int = D
     if count < 1:
         raise ValidationUsageError(f"--points must be at least 1, got {count}")
     spec = load_spec(model)
+    if generated is not None and (backend is not None or formulation is not None):
+        raise ValidationUsageError("--backend and --formulation choose a fresh build: not "
+                                   "with --generated (the folder's manifest says its backend)")
+    if backend is not None and formulation is not None and not serves(backend, formulation):
+        raise ValidationUsageError(f"backend {backend} does not solve the {formulation} QP")
+    spec = with_backend(spec, backend, formulation)
     numeric = NumericModel(build_symbolic(spec))
     with tempfile.TemporaryDirectory(prefix="slmpcgen-validate-") as tmp:
         if generated is None:
