@@ -2,9 +2,8 @@
 
 Independent references:
 * the structure: the counts the workspace is sized by equal the patterns OSQP is generated
-  from, and at every seeded point the entries of A the C does not send equal the ones OSQP
-  was generated with (so sending only the changing ones loses nothing);
-* the C's OSQP data (P, the changing A entries, q, l, u) against the numpy stage-wise QP
+  from;
+* the C's OSQP data (P, A, q, l, u) against the numpy stage-wise QP
   stacked by :func:`~slmpcgen.backends.osqp_sparse.stacked_data` (from the numpy reference's
   StageQP, not from the C's stage data), to 1e-10 relative as validate's qp stage;
 * the C solution against the exact dual active-set solution of the condensed QP (the same
@@ -27,7 +26,7 @@ import osqp
 import pytest
 from click.testing import CliRunner
 
-from slmpcgen.backends.osqp_sparse import seed_stage_qp, stacked_data, structure
+from slmpcgen.backends.osqp_sparse import stacked_data, structure
 from slmpcgen.backends.qp_dense import QpStatus, solve_qp_dual
 from slmpcgen.backends.registry import backend, kinds
 from slmpcgen.cli import main
@@ -116,38 +115,33 @@ def test_cli_refuses_a_backend_of_the_other_kind() -> None:
     assert "--backend active_set solves the condensed QP, not the sparse one" in result.output
 
 
+@pytest.mark.parametrize("name", ["vsa_reaction_wheel", "double_pendulum", "cartpole"])
+def test_the_sizes_are_the_patterns_counts(name: str) -> None:
+    """The workspace and the header are sized by counts computed without forming the
+    patterns (the spec's size bound asks first): they equal the patterns OSQP is built from."""
+    spec, model = _sparse_osqp(name)
+    shape = structure(make_layout(spec, model))
+    assert (int(shape.p_pattern.sum()), int(shape.a_pattern.sum())) == (shape.p_nnz,
+                                                                        shape.a_nnz)
+
+
 @pytest.mark.parametrize(("name", "scaled"), [("vsa_reaction_wheel", False),
                                               ("vsa_reaction_wheel", True),
                                               ("double_pendulum", False)])
-def test_the_unsent_entries_of_a_are_the_generated_constants(name: str, scaled: bool) -> None:
-    """The sizes the workspace and the header use are the patterns' counts, and at seeded
-    points every entry of A outside the changing set equals the seed QP's (exactly: they are
-    0/+-1 or the input scales), so OSQP, which keeps them from its generation, has the whole A."""
-    spec, model = _sparse_osqp(name, scaled)
-    layout = make_layout(spec, model)
-    shape = structure(layout)
-    assert int(shape.p_pattern.sum()) == shape.p_nnz
-    assert int(shape.a_pattern.sum()) == shape.a_nnz
-    assert len(shape.changed) == shape.a_changed
-    constant = np.ones(shape.a_nnz, dtype=bool)
-    constant[list(shape.changed)] = False
-    seed = stacked_data(shape, seed_stage_qp(spec, layout, model)).ax
-    reference = SparseReferenceController(spec, model=model)
-    for x, u, preview in _points(spec, model, 4, seed=3):
-        reference.reset(u)
-        _, _, qp = reference.build_qp(x, preview)
-        np.testing.assert_array_equal(stacked_data(shape, qp).ax[constant], seed[constant])
-    assert constant.sum() == shape.a_nnz - shape.a_changed > 0
-
-
-@pytest.mark.parametrize("name", ["vsa_reaction_wheel", "double_pendulum"])
-def test_c_gives_osqp_the_numpy_stacked_qp(name: str, vsa: GeneratedController,
+def test_c_gives_osqp_the_numpy_stacked_qp(name: str, scaled: bool, tmp_path: Path,
+                                           vsa: GeneratedController,
                                            pendulum: GeneratedController) -> None:
-    """After a step, the C's P, changing A entries, q, l and u against the numpy reference's
-    StageQP at the same point, stacked in Python: 1e-10 of each array's norm (validate's qp
-    tolerance: the C and numpy round the linearization and the exponential differently)."""
-    spec, model = _sparse_osqp(name)
-    c = vsa if name == "vsa_reaction_wheel" else pendulum
+    """After a step, the C's P, A, q, l and u against the numpy reference's StageQP at the
+    same point, stacked in Python: 1e-10 of each array's largest entry (validate's qp
+    tolerance: the C and numpy round the linearization and the exponential differently), the
+    absent bounds +-1e30 exactly; with mpc.scaling too (the selections are the input scales)."""
+    spec, model = _sparse_osqp(name, scaled)
+    if scaled:
+        folder = tmp_path / spec.name
+        generate(spec, folder)
+        c = GeneratedController(folder, tmp_path / "build")
+    else:
+        c = vsa if name == "vsa_reaction_wheel" else pendulum
     shape = structure(make_layout(spec, model))
     reference = SparseReferenceController(spec, model=model)
     for x, u, preview in _points(spec, model, 3, seed=4):
@@ -156,10 +150,10 @@ def test_c_gives_osqp_the_numpy_stacked_qp(name: str, vsa: GeneratedController,
         reference.reset(u)
         _, _, qp = reference.build_qp(x, preview)
         expected = stacked_data(shape, qp)
-        ours = {"P_x": c._ws("P_x", shape.p_nnz), "A_x": c._ws("A_x", shape.a_changed),
+        ours = {"P_x": c._ws("P_x", shape.p_nnz), "A_x": c._ws("A_x", shape.a_nnz),
                 "q": c._ws("q", shape.n_var), "l": c._ws("l", shape.n_con),
                 "u": c._ws("u", shape.n_con)}
-        wanted = {"P_x": expected.px, "A_x": expected.ax[list(shape.changed)],
+        wanted = {"P_x": expected.px, "A_x": expected.ax,
                   "q": expected.q, "l": expected.low, "u": expected.up}
         for key, value in wanted.items():
             absent = np.abs(value) >= 1e30
@@ -297,7 +291,7 @@ def test_folder_builds_strictly_and_regenerates_byte_for_byte(tmp_path: Path) ->
     generate(spec, first)
     generate(spec, second)
     assert folder_digest(first) == folder_digest(second)
-    assert "#define CARTPOLE_OSQP_A_CHANGED" in (first / "cartpole.h").read_text()
+    assert "#define CARTPOLE_OSQP_A_NNZ" in (first / "cartpole.h").read_text()
     subprocess.run(["make", "-s", "-C", str(first), "libcartpole.a", "example_main"],
                    check=True, capture_output=True)
 

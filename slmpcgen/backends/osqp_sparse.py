@@ -9,13 +9,19 @@ Variables ``w = [v_0 .. v_{N-1}, z_1 .. z_N]`` and rows ``[dynamics; stage rows]
 
 The structure is the *structural* pattern, every entry explicit (see the project's notes on
 OSQP code generation and :mod:`slmpcgen.backends.osqp`): ``A_d``, ``B_d`` and the constraint
-rows ``[G_c, H_c]`` are taken as dense, the identity blocks of ``Az``, ``Bz`` and of the step
-to ``z_{i+1}`` and the input-bound selections (``1``, or the input's scale with
-``mpc.scaling``) as constants. In mode slmpc ``A_d``, ``B_d``, ``G_c``, ``H_c`` change every step:
-the C sends exactly those values (:attr:`StageStructure.changed`, in the structural CSC order)
-through ``osqp_update_data_mat``, all of ``P`` (its ``R`` part changes with runtime weights),
-and ``q``, ``l``, ``u`` through ``osqp_update_data_vec``; it warm-starts from the previous
-solution shifted one stage (:func:`shift`).
+rows ``[G_c, H_c]`` taken as dense, the identity blocks of ``Az``, ``Bz`` and of the step to
+``z_{i+1}`` and the input-bound selections (``1``, or the input's scale with ``mpc.scaling``).
+In mode slmpc ``A_d``, ``B_d``, ``G_c``, ``H_c`` change every step: the C sends all of ``P``
+and ``A`` (CSC values in the structural order) through ``osqp_update_data_mat`` and ``q``,
+``l``, ``u`` through ``osqp_update_data_vec``, then warm-starts from the previous solution
+(``osqp_warm_start``, which rescales it by the new equilibration). Not shifted one stage:
+measured on the VSA's 16 s replay in C, the shifted start kept 25 iterations for 600 steps
+and then took 1000-2600 a step, the unshifted one 25 throughout (OSQP's own iterates, left
+in the previous step's scaling: 1.6x the median time). All of ``A``, although its constants
+do not change: with OSQP's scaling an update unscales and rescales the whole matrix, so entries
+not sent drift by rounding (measured with OSQP's Python solver on the VSA replay's first 1000
+QPs, only the changing entries sent: from step ~500 on 75-390 iterations a step, block
+medians, where the full update keeps 25), and the matrix work is the whole matrix either way.
 
 Its numpy reference is OSQP's Python solver on the same stacked QP with the same settings and
 the same warm start (:class:`OsqpStageSolver`); ``validate`` compares the C with
@@ -76,7 +82,7 @@ from slmpcgen.model.symbolic import SymbolicModel
 @dataclass(frozen=True)
 class StageStructure:
     """The stacked QP's sizes and structural patterns for one layout (see the module
-    docstring); ``changed`` marks the entries of ``A`` the C sends every step."""
+    docstring)."""
 
     horizon: int
     nx: int
@@ -105,18 +111,13 @@ class StageStructure:
         return self.horizon * (self.nu + self.nz * (self.nz + 1) // 2)
 
     @property
-    def a_changed(self) -> int:
-        """Entries of A that change every step: ``B_d`` in each ``v_i`` column, ``A_d`` and
-        ``B_d`` in each ``z_i`` column but the last's, ``[G_c, H_c]`` of every stage."""
-        n, nx, nu, nz = self.horizon, self.nx, self.nu, self.nz
-        return n * nx * nu + (n - 1) * nx * nz + n * self.ng * nz
-
-    @property
     def a_nnz(self) -> int:
-        """Structural entries of A: the changing ones and the constants (the identities of
-        ``Bz``, of the step to ``z_{i+1}`` and of ``Az``, the input-bound selections)."""
-        n, nu, nz = self.horizon, self.nu, self.nz
-        return self.a_changed + n * nu + n * nz + (n - 1) * nu + n * len(self.bounded)
+        """Structural entries of A: ``B_d`` and ``Bz``'s identity in each ``v_i`` column; the
+        identity of the step to ``z_i``, ``A_d``, ``B_d`` and ``Az``'s identity (but in the last
+        stage) and ``[G_c, H_c]`` and the input-bound selections in each ``z_i`` column."""
+        n, nx, nu, nz = self.horizon, self.nx, self.nu, self.nz
+        return (n * (nx + 1) * nu + n * nz + (n - 1) * (nx * nz + nu)
+                + n * (self.ng * nz + len(self.bounded)))
 
     def v(self, i: int) -> int:
         """The first column of ``v_i`` (``i = 0..N-1``)."""
@@ -143,38 +144,25 @@ class StageStructure:
         return mask
 
     @cached_property
-    def masks(self) -> tuple[Mask, Mask]:
-        """``A``'s structural pattern and the part of it that changes every step."""
+    def a_pattern(self) -> Mask:
+        """``A``'s structural pattern (rows: dynamics, then stage rows)."""
         n, nx, nu, nz = self.horizon, self.nx, self.nu, self.nz
         pattern = np.zeros((self.n_con, self.n_var), dtype=bool)
-        changed = np.zeros_like(pattern)
         for i in range(n):  # v_i enters the dynamics row block i through -Bz = -[B_d; I]
-            cols = slice(self.v(i), self.v(i) + nu)
-            changed[i * nz:i * nz + nx, cols] = True
+            pattern[i * nz:i * nz + nx, self.v(i):self.v(i) + nu] = True
             pattern[range(i * nz + nx, (i + 1) * nz), range(self.v(i), self.v(i) + nu)] = True
         for i in range(1, n + 1):
             c = self.z(i)
             # +I: z_i is the left-hand side of the dynamics row block i - 1
             pattern[range((i - 1) * nz, i * nz), range(c, c + nz)] = True
             if i < n:  # -Az = -[[A_d, B_d], [0, I]] in row block i
-                changed[i * nz:i * nz + nx, c:c + nz] = True
+                pattern[i * nz:i * nz + nx, c:c + nz] = True
                 pattern[range(i * nz + nx, (i + 1) * nz), range(c + nx, c + nz)] = True
             r = self.stage_row(i)
-            changed[r:r + self.ng, c:c + nz] = True  # [G_c, H_c]
+            pattern[r:r + self.ng, c:c + nz] = True  # [G_c, H_c]
             for k, inp in enumerate(self.bounded):  # the bounded input's selection
                 pattern[r + self.ng + k, c + nx + inp] = True
-        return pattern | changed, changed
-
-    @property
-    def a_pattern(self) -> Mask:
-        return self.masks[0]
-
-    @cached_property
-    def changed(self) -> tuple[int, ...]:
-        """The positions (in ``A``'s CSC values) of the entries that change every step,
-        ascending: the index list of ``osqp_update_data_mat``."""
-        pattern, changed = self.masks
-        return tuple(int(k) for k in np.flatnonzero(changed.T[pattern.T]))
+        return pattern
 
 
 def structure(layout: QpLayout) -> StageStructure:
@@ -228,20 +216,6 @@ def stacked_data(shape: StageStructure, qp: StageQP) -> StackedData:
     return StackedData(px=csc_values(P, shape.p_pattern), q=q,
                        ax=csc_values(A, shape.a_pattern),
                        low=np.maximum(low, -OSQP_INFTY), up=np.minimum(up, OSQP_INFTY))
-
-
-def shift(shape: StageStructure, x: Array, y: Array) -> tuple[Array, Array]:
-    """The warm start of the next step from a solution: every stage's block moved one stage
-    earlier, the last kept (``v_{N-1}``, ``z_N``, the last dynamics and stage multipliers)."""
-    n, nu, nz, m = shape.horizon, shape.nu, shape.nz, shape.m
-    xs, ys = np.array(x, dtype=float), np.array(y, dtype=float)
-    for start, width, count in ((0, nu, n), (n * nu, nz, n)):
-        block = xs[start:start + width * count].reshape(count, width)
-        block[:-1] = block[1:].copy()
-    for start, width in ((0, nz), (n * nz, m)):
-        block = ys[start:start + width * n].reshape(n, width)
-        block[:-1] = block[1:].copy()
-    return xs, ys
 
 
 def _setup(solver: osqp.OSQP, shape: StageStructure, data: StackedData,
@@ -299,7 +273,7 @@ def _increments(shape: StageStructure, x: Array) -> Array:
 class OsqpStageSolver:
     """The numpy reference's solver: OSQP's Python solver on the stacked QP with the model
     file's settings, set up at the first QP (as the condensed reference), then updated and
-    warm-started from the previous solution shifted one stage, as the generated C."""
+    warm-started from the previous solution, as the generated C."""
 
     def __init__(self, shape: StageStructure, settings: SolverSettings) -> None:
         self.shape = shape
@@ -337,7 +311,7 @@ class OsqpStageSolver:
         if not usable:
             self._warm = None
             return StageSolution(zeros, status, int(result.info.iter), False)
-        self._warm = shift(shape, np.asarray(x), np.asarray(y))
+        self._warm = (np.array(x, dtype=float), np.array(y, dtype=float))
         return StageSolution(_increments(shape, np.asarray(x)), status, int(result.info.iter),
                              True)
 
@@ -375,13 +349,6 @@ class _NoCondensed:
         """Nothing to follow."""
 
 
-def _c_list(values: tuple[int, ...], per_line: int = 16) -> str:
-    """``values`` as the lines of a C initializer."""
-    lines = [", ".join(str(v) for v in values[k:k + per_line])
-             for k in range(0, len(values), per_line)]
-    return ",\n    ".join(lines) if lines else "0"
-
-
 @dataclass(frozen=True)
 class OsqpSparseBackend(SolverBackend):
     """The ``osqp`` backend of the sparse formulation (see the module docstring)."""
@@ -390,21 +357,16 @@ class OsqpSparseBackend(SolverBackend):
         shape = structure(layout)
         return stage_data_members(prefix, layout) + reals(prefix, [
             ("P_x", shape.p_nnz, "osqp: the stacked Hessian's CSC values (upper triangle)"),
-            ("A_x", shape.a_changed,
-             "osqp: the values of A that change every step, in CSC order"),
+            ("A_x", shape.a_nnz, "osqp: the stacked constraint matrix's CSC values"),
             ("q", shape.n_var, "osqp: the stacked gradient"),
             ("l", shape.n_con, "osqp: the stacked lower bounds"),
             ("u", shape.n_con, "osqp: the stacked upper bounds"),
-            ("warm_x", shape.n_var, "osqp: the last solution shifted one stage"),
-            ("warm_y", shape.n_con, "osqp: its multipliers shifted one stage"),
-        ]) + ints([("warm", 1, "osqp: 1 when warm_x, warm_y hold a warm start")])
+        ]) + ints([("warm", 1, "osqp: 1 when OSQP's last solution is a warm start")])
 
     def context(self, build: BackendBuild) -> Mapping[str, object]:
         shape = structure(build.layout)
         return {"osqp_n": shape.n_var, "osqp_m": shape.n_con,
                 "osqp_p_nnz": shape.p_nnz, "osqp_a_nnz": shape.a_nnz,
-                "osqp_a_changed": shape.a_changed,
-                "osqp_a_index": _c_list(shape.changed),
                 "osqp_stage_m": shape.m}
 
     def reference_solver(self, spec: ModelSpec, model: SymbolicModel,
@@ -435,8 +397,8 @@ class OsqpSparseBackend(SolverBackend):
     def write_vendor(self, build: BackendBuild, stage: Path) -> tuple[tuple[Path, ...], int]:
         shape = structure(build.layout)
         solver = seeded_stage_solver(build.spec, build.model, build.layout)
-        if (int(shape.p_pattern.sum()), int(shape.a_pattern.sum()), len(shape.changed)) != (
-                shape.p_nnz, shape.a_nnz, shape.a_changed):
+        if (int(shape.p_pattern.sum()), int(shape.a_pattern.sum())) != (shape.p_nnz,
+                                                                         shape.a_nnz):
             raise SolverGenerationError("the stacked QP's patterns disagree with their counts")
         return write_codegen(solver, build.spec.name, stage / "osqp", build.real,
                              shape.p_nnz, shape.a_nnz)
@@ -447,8 +409,8 @@ class OsqpSparseBackend(SolverBackend):
 
 OSQP_SPARSE = OsqpSparseBackend(
     name="osqp",
-    summary="OSQP's generated embedded solver (ADMM on the banded KKT system, warm-started "
-            "from the previous solution shifted one stage)",
+    summary="OSQP's generated embedded solver (ADMM on the stacked stage-wise QP, "
+            "warm-started)",
     files=(OutputFile("osqp_sparse_solver.c.j2", "{p}_solver.c", source=True),),
     instances="The OSQP solver is one static object: one {p} controller per program.",
     status_comment="OSQP's status value of the last solve (1 = solved)",
