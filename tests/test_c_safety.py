@@ -35,6 +35,7 @@ from slmpcgen import __version__
 from slmpcgen.backends.osqp import OSQP_INCLUDES
 from slmpcgen.codegen.emit import folder_sources, generate
 from slmpcgen.codegen.templates import render
+from slmpcgen.formulations.choice import with_backend
 from slmpcgen.formulations.layout import make_layout
 from slmpcgen.model.spec import Backend
 from slmpcgen.native.loader import GeneratedController
@@ -56,6 +57,9 @@ SANITIZED: tuple[tuple[str, Backend, int], ...] = (
     ("cartpole", "osqp", 100),
     ("vsa_reaction_wheel", "ipm", 300),
     ("cartpole", "ipm", 300),
+    # osqp on the sparse formulation (the stacked stage-wise QP), as few steps as osqp's
+    ("vsa_reaction_wheel", "osqp-sparse", 100),
+    ("cartpole", "osqp-sparse", 100),
     # mode sqp (K = 2) with the RK4 intervals: the along-plan path, prepare and feedback
     ("vsa_reaction_wheel", "active_set-sqp", 600),
 )
@@ -140,9 +144,11 @@ def folders(tmp_path_factory: pytest.TempPathFactory) -> dict[tuple[str, str], P
     for name, backend, _ in SANITIZED:
         spec, _ = example(name)
         folder = tmp_path_factory.mktemp(f"{name}_{backend}") / spec.name
-        solver, _, mode = backend.partition("-")
-        if mode:
-            spec = replace(spec, mpc=replace(spec.mpc, mode=mode, sqp_iterations=2,
+        solver, _, variant = backend.partition("-")
+        if variant == "sparse":
+            spec = with_backend(spec, solver, "sparse")
+        elif variant:
+            spec = replace(spec, mpc=replace(spec.mpc, mode=variant, sqp_iterations=2,
                                              integrator="rk4"))
         generate(spec, folder, backend=solver)  # type: ignore[arg-type]
         out[name, backend] = folder
