@@ -217,6 +217,26 @@ def _bench_with(monkeypatch: pytest.MonkeyPatch, result: BenchResult) -> tuple[i
     return _invoke(CARTPOLE, "--steps", "10", "--repeat", "1")
 
 
+def test_a_double_build_against_its_twin_is_judged_closer(
+        short_result: BenchResult, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Against the C's own numpy twin (backend ipm) a double build's inputs must agree to
+    TWIN_TOLERANCE (1e-3: the same method), not the gross 1.0 kept for another solver and
+    for a float build against the double twin."""
+    twin = dataclasses.replace(short_result, reference_solver="ipm", formulation="sparse",
+                               max_input_deviation=1e-2)
+    assert bench.input_tolerance(twin) == bench.TWIN_TOLERANCE == 1e-3
+    assert bench.failures(twin) == ("the C inputs differ from the reference's by 0.01 > 0.001",)
+    code, out, err = _bench_with(monkeypatch, twin)
+    assert code == 1, out + err
+    assert ("C inputs vs reference inputs: max |u_C - u_ref| / max(1, |u_ref|) = 0.01 "
+            "(tolerance 0.001: FAIL)") in out.splitlines()
+    close = dataclasses.replace(twin, max_input_deviation=3.5e-5)
+    assert bench.failures(close) == ()
+    floated = dataclasses.replace(twin, precision="float32")
+    assert bench.input_tolerance(floated) == bench.INPUT_TOLERANCE
+    assert bench.failures(floated) == ()
+
+
 def test_c_inputs_off_the_reference_exit_1_after_the_table(
         short_result: BenchResult, monkeypatch: pytest.MonkeyPatch) -> None:
     assert bench.failures(short_result) == ()

@@ -14,16 +14,24 @@ from slmpcgen.tools.bench.format import format_table
 from slmpcgen.tools.bench.harness import harness_source
 from slmpcgen.tools.bench.recording import closed_loop_qps, record, truncate, write_recording
 from slmpcgen.tools.bench.run import run_bench
-from slmpcgen.tools.bench.statistics import INPUT_TOLERANCE, BenchResult, failures
+from slmpcgen.tools.bench.statistics import (
+    INPUT_TOLERANCE,
+    TWIN_TOLERANCE,
+    BenchResult,
+    failures,
+    input_tolerance,
+)
 
 __all__ = [
     "INPUT_TOLERANCE",
+    "TWIN_TOLERANCE",
     "BenchError",
     "BenchResult",
     "closed_loop_qps",
     "failures",
     "format_table",
     "harness_source",
+    "input_tolerance",
     "record",
     "run_bench",
     "truncate",

@@ -4,7 +4,7 @@ where, the per-stage times, the iterations, the statuses and the input check), e
 
 from __future__ import annotations
 
-from slmpcgen.tools.bench.statistics import INPUT_TOLERANCE, BenchResult, failures
+from slmpcgen.tools.bench.statistics import BenchResult, failures, input_tolerance
 
 
 def sparse(result: BenchResult) -> bool:
@@ -88,9 +88,12 @@ def format_table(result: BenchResult) -> str:
         f"C status: {statuses(result.c_statuses)}; reference status: "
         f"{statuses(result.reference_statuses)}",
         f"C inputs vs reference inputs: max |u_C - u_ref| / max(1, |u_ref|) = "
-        f"{result.max_input_deviation:.2g} (tolerance {INPUT_TOLERANCE:g}: "
-        f"{'pass' if result.max_input_deviation <= INPUT_TOLERANCE else 'FAIL'})",
-        "  (the C's numpy twin: the same method, so values beyond rounding are a fault)"
+        f"{result.max_input_deviation:.2g} (tolerance {input_tolerance(result):g}: "
+        f"{'pass' if result.max_input_deviation <= input_tolerance(result) else 'FAIL'})",
+        ("  (the C's numpy twin: the same method, which on flat QPs the stopping bound leaves "
+         "free to ~1e-4; beyond it is a fault)" if result.precision == "double" else
+         "  (the C in float against its numpy twin in double: float's stopping bound, 1e-5 of "
+         "the scale, leaves up to ~0.2 on flat QPs; slmpcgen validate checks the double build)")
         if twin(result) else
         "  (a gross check: the reference is OSQP stopped at eps 1e-5, so values up to ~0.3 "
         "are its own error; slmpcgen validate checks the C solver to 1e-6)",

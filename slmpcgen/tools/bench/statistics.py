@@ -2,7 +2,7 @@
 is kept (it removes preemption and interrupts of a shared machine, not the step-to-step
 differences of the QPs); medians, percentiles and maxima are over those per-step times. They go
 into a :class:`BenchResult` with the C inputs' deviation from the reference's, which
-:func:`failures` judges against :data:`INPUT_TOLERANCE`."""
+:func:`failures` judges against :func:`input_tolerance`."""
 
 from __future__ import annotations
 
@@ -29,6 +29,23 @@ from slmpcgen.tools.bench.recording import Recording
 #: its own size (a wrong sign, a held or garbage input); the fine check of the C's solver is
 #: ``slmpcgen validate`` (1e-6 against the same algorithm on the same QP).
 INPUT_TOLERANCE = 1.0
+#: The same for a double build whose reference is the C's own numpy twin (backend ``ipm``):
+#: the same method in the same precision, so the C's inputs must agree far closer. They are
+#: not bitwise equal: the summation orders differ, and where the stage-wise QP is flat the
+#: stopping bound (tol 1e-10 of the scale on residuals and gap) leaves the increments free
+#: well above rounding. Measured over whole references (``--repeat 1``): 1.1e-14 double
+#: pendulum, 1.7e-13 cart-pole, 1.9e-6 SEA arm, 3.5e-5 VSA; 1e-3 leaves a margin of 30. A float
+#: build against the double twin keeps :data:`INPUT_TOLERANCE` (measured up to 0.14: float's
+#: stopping bound is 1e-5 of the scale).
+TWIN_TOLERANCE = 1e-3
+
+
+def input_tolerance(result: BenchResult) -> float:
+    """The tolerance ``result``'s inputs are judged by: :data:`TWIN_TOLERANCE` for a double
+    build against its twin, else :data:`INPUT_TOLERANCE`."""
+    if result.reference_solver == "ipm" and result.precision == "double":
+        return TWIN_TOLERANCE
+    return INPUT_TOLERANCE
 
 
 @dataclass(frozen=True)
@@ -172,13 +189,14 @@ def summarize(spec: ModelSpec, model_file: str, reference_file: str, recording: 
 
 def failures(result: BenchResult) -> tuple[str, ...]:
     """Why ``slmpcgen bench`` fails (exit 1) on ``result``, empty when it passes: the C inputs
-    differ from the reference's beyond :data:`INPUT_TOLERANCE` (or are not finite), or a replayed
+    differ from the reference's beyond :func:`input_tolerance` (or are not finite), or a replayed
     C step returned an error status (a negative code; a step at the iteration limit applies its
     iterate and is not an error)."""
     reasons = []
-    if not result.max_input_deviation <= INPUT_TOLERANCE:
+    tolerance = input_tolerance(result)
+    if not result.max_input_deviation <= tolerance:
         reasons.append(f"the C inputs differ from the reference's by "
-                       f"{result.max_input_deviation:.2g} > {INPUT_TOLERANCE:g}")
+                       f"{result.max_input_deviation:.2g} > {tolerance:g}")
     errors = int(np.count_nonzero(np.asarray(result.replay.codes) < 0))
     if errors:
         reasons.append(f"{errors} of {result.steps} C steps returned an error status")
