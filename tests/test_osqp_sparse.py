@@ -58,20 +58,22 @@ def _sparse_osqp(name: str, scaled: bool = False) -> tuple[ModelSpec, object]:
     return spec, model
 
 
-@pytest.fixture(scope="module")
-def vsa(tmp_path_factory: pytest.TempPathFactory) -> GeneratedController:
-    spec, _ = _sparse_osqp("vsa_reaction_wheel")
-    folder = tmp_path_factory.mktemp("vsa_osqp_sparse") / spec.name
+def _built(tmp_path_factory: pytest.TempPathFactory, name: str) -> GeneratedController:
+    """The example ``name`` built with osqp on the sparse formulation, compiled."""
+    spec, _ = _sparse_osqp(name)
+    folder = tmp_path_factory.mktemp(f"{name}_osqp_sparse") / spec.name
     generate(spec, folder)
     return GeneratedController(folder, folder.parent / "build")
+
+
+@pytest.fixture(scope="module")
+def vsa(tmp_path_factory: pytest.TempPathFactory) -> GeneratedController:
+    return _built(tmp_path_factory, "vsa_reaction_wheel")
 
 
 @pytest.fixture(scope="module")
 def pendulum(tmp_path_factory: pytest.TempPathFactory) -> GeneratedController:
-    spec, _ = _sparse_osqp("double_pendulum")
-    folder = tmp_path_factory.mktemp("pendulum_osqp_sparse") / spec.name
-    generate(spec, folder)
-    return GeneratedController(folder, folder.parent / "build")
+    return _built(tmp_path_factory, "double_pendulum")
 
 
 def test_osqp_serves_both_kinds_and_the_condensed_stays_its_default(tmp_path: Path) -> None:

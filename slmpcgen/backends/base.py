@@ -89,6 +89,18 @@ class ReferenceSolver(Protocol):
         ...
 
 
+class NoCondensedSolver:
+    """The condensed :class:`ReferenceSolver` of a backend that solves stage-wise QPs only:
+    asked to solve a condensed QP, it is our bug."""
+
+    def solve(self, qp: CondensedQP) -> ReferenceSolution:
+        raise TypeError(f"{type(self).__name__}: this backend solves stage-wise QPs "
+                        "(solve_stage)")
+
+    def follow(self, qp: CondensedQP) -> None:
+        """Nothing to follow."""
+
+
 class StageReferenceSolver(Protocol):
     """The solver ``slmpcgen validate`` compares a sparse build's solutions with: the same
     algorithm as the generated C, given the C's own stage-wise QPs, each after a reset."""

@@ -42,6 +42,7 @@ from slmpcgen.arrays import Array, Mask
 from slmpcgen.backends.base import (
     BackendBuild,
     ConstraintAccess,
+    NoCondensedSolver,
     OutputFile,
     ReferenceSolution,
     SolverBackend,
@@ -73,7 +74,7 @@ from slmpcgen.formulations.condensed import (
 )
 from slmpcgen.formulations.layout import QpLayout
 from slmpcgen.formulations.sparse import stage_data_members, stage_qp
-from slmpcgen.formulations.stages import CondensedQP, StageQP, StageSolution
+from slmpcgen.formulations.stages import StageQP, StageSolution
 from slmpcgen.model.numeric import NumericModel, initial_conditions
 from slmpcgen.model.spec import ModelSpec, SolverSettings
 from slmpcgen.model.symbolic import SymbolicModel
@@ -339,16 +340,6 @@ class StageMirror:
                                  du)
 
 
-class _NoCondensed:
-    """The condensed reference solver this backend does not have (its QP is stage-wise)."""
-
-    def solve(self, qp: CondensedQP) -> ReferenceSolution:
-        raise TypeError("the sparse osqp backend solves stage-wise QPs (solve_stage)")
-
-    def follow(self, qp: CondensedQP) -> None:
-        """Nothing to follow."""
-
-
 @dataclass(frozen=True)
 class OsqpSparseBackend(SolverBackend):
     """The ``osqp`` backend of the sparse formulation (see the module docstring)."""
@@ -370,8 +361,8 @@ class OsqpSparseBackend(SolverBackend):
                 "osqp_stage_m": shape.m}
 
     def reference_solver(self, spec: ModelSpec, model: SymbolicModel,
-                         layout: QpLayout) -> _NoCondensed:
-        return _NoCondensed()
+                         layout: QpLayout) -> NoCondensedSolver:
+        return NoCondensedSolver()
 
     def stage_reference_solver(self, spec: ModelSpec, model: SymbolicModel,
                                layout: QpLayout) -> StageMirror:

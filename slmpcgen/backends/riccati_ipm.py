@@ -16,6 +16,7 @@ import numpy as np
 from slmpcgen.backends.base import (
     BackendBuild,
     ConstraintAccess,
+    NoCondensedSolver,
     OutputFile,
     ReferenceSolution,
     SolverBackend,
@@ -25,7 +26,7 @@ from slmpcgen.codegen.creal import Real, literal
 from slmpcgen.codegen.workspace import Member, reals
 from slmpcgen.formulations.layout import QpLayout
 from slmpcgen.formulations.sparse import stage_data_members
-from slmpcgen.formulations.stages import CondensedQP, StageQP
+from slmpcgen.formulations.stages import StageQP
 from slmpcgen.model.spec import ModelSpec
 from slmpcgen.model.symbolic import SymbolicModel
 
@@ -65,7 +66,7 @@ def ipm_settings(real: Real) -> IpmSettings:
 
 
 @dataclass(frozen=True)
-class StageTwin:
+class StageTwin(NoCondensedSolver):
     """The numpy twin as ``validate``'s reference solver (cold-started, as the C)."""
 
     settings: IpmSettings
@@ -75,11 +76,6 @@ class StageTwin:
         return ReferenceSolution(f"the numpy twin: {twin.status}", C_STATUS[twin.status],
                                  twin.iterations, np.asarray(twin.v).reshape(-1))
 
-    def solve(self, qp: CondensedQP) -> ReferenceSolution:
-        raise TypeError("the ipm backend solves stage-wise QPs (solve_stage)")
-
-    def follow(self, qp: CondensedQP) -> None:
-        """Cold-started: nothing to follow."""
 
 
 @dataclass(frozen=True)
