@@ -378,11 +378,37 @@ def test_validate_checks_every_stage_of_the_sparse_build(name: str, tmp_path: Pa
     assert by_stage[("solver", "near")].statuses.count("solved") >= 5
 
 
+@pytest.mark.parametrize("name", ["double_pendulum", "vsa_reaction_wheel", "cartpole"])
+def test_validate_judges_the_float32_sparse_solution(name: str) -> None:
+    """The float32 sparse build's solver stage: where the double twin solves the C's float QP,
+    the C must return a usable status, and its whole solution (increments and stages) must
+    solve that QP in double to within 10 times the float method's stopping bound (objective
+    excess, dynamics residual, row violation; measured at most 3.9, cart-pole box). Every
+    other stage as in double. The pendulum's far (box) points are a known failure of the float
+    method (6 of 20 end in err_solver, docs/sparse.md): there only the near class must pass,
+    and the box class must say so."""
+    report = validate_model(EXAMPLES / f"{name}.yaml", count=6, real="float",
+                            formulation="sparse")
+    by_stage = {(c.stage, c.point_class): c for c in report.checks}
+    solver = [by_stage[("solver", k)] for k in ("near", "box")]
+    assert all(not c.skipped and c.points >= 6 for c in solver), format_report(report)
+    assert all(0.0 <= c.max_rel <= c.tolerance for c in solver if not c.problems), \
+        format_report(report)
+    if name == "double_pendulum":
+        near, box = solver
+        assert near.passed and near.statuses.count("solved") == near.points, \
+            format_report(report)
+        assert all(c.passed for c in report.checks if c.stage != "solver")
+        assert all("err_solver" in problem for problem in box.problems), format_report(report)
+    else:
+        assert report.passed, format_report(report)
+
+
 def test_float32_pendulum_tracks_as_the_double_build(tmp_path: Path) -> None:
     """The float32 sparse build on the whole pendulum reference: every step solved and the
     same tracking as the double build to 1e-3 (measured: x RMSE 4.09469 mm against 4.09468;
-    the float IPM stops at 1e-5 of the QP's scale). Its stages are not validated like the
-    double build's (docs/sparse.md): this is the closed-loop evidence."""
+    the float IPM stops at 1e-5 of the QP's scale): the closed-loop evidence, beside
+    validate's (test_validate_judges_the_float32_sparse_solution)."""
     spec, model = example("double_pendulum")
     reference = load_reference(EXAMPLES / "double_pendulum_reference.csv", spec, None)
     x0, u0 = initial_conditions(spec)

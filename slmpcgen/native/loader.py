@@ -271,6 +271,16 @@ class GeneratedController:
 
         return CondensedQP(P=P, q=self._ws("q", self.n_var), A=A, l=side("l"), u=side("u"))
 
+    def stage_solution(self) -> tuple[Array, Array]:
+        """The last step's whole solution of a sparse build whose solver keeps its stages
+        (backend ``ipm``): the increments ``v`` (N, nu) and the stages ``z`` (N+1, nz, row 0
+        the held ``z_0``), in double."""
+        if not hasattr(self.ws, "z"):
+            raise TypeError(f"{self.prefix}: this build's solver keeps no stages")
+        n, nz, nu = self.horizon, self.nx + self.nu, self.nu
+        z = np.vstack([self._ws("z0", nz), self._ws("z", n * nz, (n, nz))])
+        return self._ws("du", n * nu, (n, nu)), z
+
     def stage_qp(self, x: Array, preview: Array, rate_weights: Array) -> StageQP:
         """``<name>_condense`` of the sparse formulation after linearize and discretize: the
         stage data the C's solver reads (its one stage's ``Az``, ``Bz``, ``bz``, Hessians and

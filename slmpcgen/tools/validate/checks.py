@@ -15,7 +15,9 @@ import numpy as np
 
 from slmpcgen.arrays import Array
 from slmpcgen.backends.base import ConstraintAccess
+from slmpcgen.backends.ipm import qp_scale, solve_stage_qp
 from slmpcgen.backends.registry import backend_for
+from slmpcgen.backends.riccati_ipm import TOLERANCE, ipm_settings
 from slmpcgen.formulations.condensed import (
     OSQP_INFTY,
     discretize,
@@ -187,7 +189,11 @@ def stage_labels(spec: ModelSpec, layout: QpLayout) -> dict[str, Labels]:
     return {"Az": _labeller(zs, zs), "Bz": _labeller(zs, us), "bz": _labeller(zs),
             "z0": _labeller(zs), "Q": _labeller(zs, zs), "Q_N": _labeller(zs, zs),
             "q_stages": _labeller(stages, zs), "D": _labeller(rows, zs), "lo": _labeller(rows),
-            "hi": _labeller(rows)}
+            "hi": _labeller(rows), "solution": _labeller(SOLUTION_MEASURES)}
+
+
+#: What a float sparse build's solution is judged by (:func:`check_float_stage_solver`).
+SOLUTION_MEASURES = ("objective gap", "dynamics residual", "row violation")
 
 
 @dataclass
@@ -681,13 +687,15 @@ def check_stage_solver(subject: Subject, points: Sequence[Point], tolerance: flo
     :func:`~slmpcgen.tools.validate.points.feasibility_margin`), pulled towards ``(x0, u0)``
     as for the condensed QP. In double both run the same operations, so the statuses and the
     iteration counts must be equal and the first inputs agree to the tolerance relative to
-    ``max(|u|, 1)``. A float build is refused: the sparse path is validated in double only
-    (docs/sparse.md)."""
+    ``max(|u|, 1)``. A float build with backend ``ipm`` is judged by its whole solution
+    (:func:`check_float_stage_solver`); one with ``osqp`` is not validated yet."""
     worst = _start(subject, "solver", tolerance, point_class)
     if subject.real == "float":
+        if subject.c.backend == "ipm":
+            return check_float_stage_solver(subject, points, worst, point_class, count)
         return StageCheck("solver", point_class, 0, 0.0, 0.0, worst.tolerance, False, -1, "",
-                          skipped="the sparse formulation's float32 build is not validated "
-                          "yet (docs/sparse.md)")
+                          skipped=f"the sparse formulation's float32 build with backend "
+                          f"{subject.c.backend!r} is not validated yet (docs/sparse.md)")
     twin = solvers.stage_reference_solver(subject)
     if twin is None:
         return StageCheck("solver", point_class, 0, 0.0, 0.0, worst.tolerance, False, -1, "",
@@ -724,6 +732,67 @@ def check_stage_solver(subject: Subject, points: Sequence[Point], tolerance: flo
             _, su = stage_scales(layout)  # the QP's v_hat = v / s_u with mpc.scaling
             expected = np.clip(p.u + su * found.du[: layout.nu], u_lower, u_upper)
         worst.entrywise(p.index, "u_k", ours.u, expected, np.maximum(np.abs(expected), 1.0))
+    return draws.result(worst, wanted_count, margin)
+
+
+def _objective_at(qp: StageQP, v: Array, z: Array) -> float:
+    """The stage-wise objective at increments ``v`` (N, nu) and stages ``z`` (N+1, nz)."""
+    cost = sum(0.5 * v[i] @ qp.R[i] @ v[i] for i in range(v.shape[0]))
+    return float(cost + sum(0.5 * z[i] @ qp.Q[i] @ z[i] + qp.q[i] @ z[i]
+                            for i in range(1, z.shape[0])))
+
+
+def solution_measures(qp: StageQP, v: Array, z: Array, best: float) -> Array:
+    """How far ``(v, z)`` is from solving ``qp`` whose optimum is ``best``, in double: the
+    objective's excess over the optimum (signed: below it only by infeasibility), the largest
+    dynamics residual ``|z_{i+1} - A z_i - B v_i - b|`` and the largest row violation."""
+    dynamics = max(float(np.max(np.abs(z[i + 1] - qp.A[i] @ z[i] - qp.B[i] @ v[i] - qp.b[i])))
+                   for i in range(v.shape[0]))
+    values = np.einsum("imz,iz->im", qp.D[1:], z[1:])
+    violation = float(np.max(np.maximum(qp.lo[1:] - values, values - qp.hi[1:]), initial=0.0))
+    return np.array([_objective_at(qp, v, z) - best, dynamics, max(violation, 0.0)])
+
+
+def check_float_stage_solver(subject: Subject, points: Sequence[Point], worst: _Worst,
+                             point_class: str, count: int | None) -> StageCheck:
+    """The float32 sparse build's solver stage (backend ``ipm``): ``<name>_step`` from
+    ``u_prev = u`` at the points of :func:`check_stage_solver` (HiGHS-certified feasible at the
+    float margin), against the numpy twin in double on the C's own float QP read back (float
+    values are exact in double). The C must return a usable status (solved, or at the bound
+    within its loose test) where the twin solves; its whole solution, the increments and the
+    stages it keeps (``<name>_stage_solution``), is then judged as a solution of that QP in
+    double by :func:`solution_measures`, each measure in units of the float method's stopping
+    bound ``TOLERANCE["float"] * scale`` (its residuals and gap stop there). The first inputs
+    are not compared: where the QP is flat that bound leaves them free (measured: up to 0.03 of
+    ``max(|u|, 1)`` on the VSA at an objective within 3e-6 of the scale)."""
+    settings = ipm_settings("double")
+    wanted_count = len(points) if count is None else count
+    margin = FEASIBILITY_MARGIN[subject.real]
+    draws = _Draws()
+
+    def finite(qp: StageQP) -> bool:
+        return all(np.all(np.isfinite(a)) for a in (qp.A, qp.B, qp.b, qp.Q, qp.q, qp.D))
+
+    for p, qp in _certified(subject, points, worst, wanted_count, draws, _c_stage_qp, finite,
+                            stage_feasibility_margin):
+        worst.c_call(p, subject.c.reset, p.u)
+        found = solve_stage_qp(qp, settings)
+        ours = subject.c.step(p.x, p.preview)
+        worst.points += 1
+        worst.statuses.append(ours.status)
+        if found.status != "solved":
+            worst.problems.append(f"point {p.index}: the numpy twin in double did not solve "
+                                  f"the C's float QP ({found.status})")
+            continue
+        if ours.status.startswith("err"):
+            worst.problems.append(f"point {p.index}: the C step returned {ours.status} on a QP "
+                                  "HiGHS certifies feasible (the numpy twin in double solves "
+                                  "it)")
+            continue
+        v, z = subject.c.stage_solution()
+        unit = TOLERANCE["float"] * qp_scale(qp)
+        measures = solution_measures(qp, v, z, _objective_at(qp, found.v, found.z))
+        worst.entrywise(p.index, "solution", np.abs(measures) / unit, np.zeros(3), np.ones(3))
     return draws.result(worst, wanted_count, margin)
 
 

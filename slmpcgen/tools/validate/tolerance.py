@@ -75,7 +75,12 @@ TOLERANCES_FLOAT: Mapping[str, Tolerance] = {t.stage: t for t in (
               "of the KKT system, the active set fixed); measured against the double twin on "
               "the C's float QP over the four examples at 20 feasible points per class: at "
               "most 0.33 for the active set, 1.9 for OSQP (whose eps 1e-5 is about 170 float "
-              "ulps: most of its steps end at max_iter)"),
+              "ulps: most of its steps end at max_iter). The sparse formulation's (backend "
+              "ipm) judges the C's whole solution instead, its objective's excess over the "
+              "double twin's optimum, its dynamics residual and its row violation, in units "
+              "of the float method's stopping bound 1e-5 scale; measured at 20 feasible points "
+              "per class of the pendulum, cart-pole and VSA: at most 3.9 (cart-pole box: an "
+              "objective 3.9e-5 of the scale below the optimum, float's dynamics rounding)"),
 )}
 
 #: Feasibility margin a solver-stage point's QP must have
