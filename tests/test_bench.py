@@ -268,3 +268,16 @@ def test_a_c_step_with_an_error_status_exits_1(short_result: BenchResult,
     limited = dataclasses.replace(short_result,
                                   replay=dataclasses.replace(short_result.replay, codes=codes))
     assert _bench_with(monkeypatch, limited)[0] == 0
+
+
+def test_a_sparse_build_reports_its_stacked_stage_wise_qp() -> None:
+    """The header's QP is the one the C solves: for the sparse double pendulum (N = 100,
+    nz = 6 + 1, one input, a track constraint and the force bound per stage) N (nu + nz) = 800
+    variables and N (nz + 2) = 900 rows, the dynamics' equality rows included, not the
+    condensed QP's 100 and 200; its twin tolerance applies."""
+    code, out, err = _invoke(str(EXAMPLES / "double_pendulum.yaml"), "--steps", "2",
+                             "--repeat", "1")
+    assert code == 0, out + err
+    assert ("QP (stage-wise, stacked): 800 variables, 900 rows (the dynamics' equality rows "
+            "included); static RAM:") in out, out
+    assert f"(tolerance {bench.TWIN_TOLERANCE:g}: pass)" in out, out

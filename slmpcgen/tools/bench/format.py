@@ -50,7 +50,10 @@ def format_table(result: BenchResult) -> str:
            if result.mode == "ltv" else
            "  (sqp: C step runs up to the SQP iterations, each an LTV condense and solve; the "
            "stage rows are those of one iteration)" if result.mode == "sqp" else ""),
-        f"QP: {result.n_var} variables, {result.n_con} constraint rows; static RAM: workspace "
+        (f"QP (stage-wise, stacked): {result.n_var} variables, {result.n_con} rows (the "
+         f"dynamics' equality rows included)" if sparse(result) else
+         f"QP: {result.n_var} variables, {result.n_con} constraint rows") +
+        f"; static RAM: workspace "
         f"{result.workspace_bytes} B + solver data {result.solver_bytes} B = {ram} B "
         f"({ram / 1024:.1f} KiB)",
         f"machine: {m.cpu}, {m.logical_cpus} logical CPUs ({m.usable_cpus} usable), {m.system}, "

@@ -115,7 +115,11 @@ def run_bench(model_file: str | Path, reference_file: str | Path | None = None,
     used = built.backend
     result = summarize(spec, str(model_file), str(reference_path), recording, replay, machine,
                        ws_bytes, solver_bytes, used)
-    solver = "ipm" if kind == "sparse" and backend_stage_solver(
-        spec, make_layout(spec, sizes_only=True)) is None else "osqp"
+    sizes = make_layout(spec, sizes_only=True)
+    solver = "ipm" if kind == "sparse" and backend_stage_solver(spec, sizes) is None else "osqp"
+    if kind == "sparse":  # the stacked stage-wise QP: v and z of every stage, the dynamics rows
+        nz = sizes.nx + sizes.nu
+        result = dataclasses.replace(result, n_var=sizes.horizon * (sizes.nu + nz),
+                                     n_con=sizes.horizon * (nz + sizes.stage_rows))
     return dataclasses.replace(result, precision=PRECISION_OF[built.real], mode=built.mode,
                                formulation=kind, reference_solver=solver)
