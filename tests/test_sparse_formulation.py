@@ -30,7 +30,7 @@ from slmpcgen.codegen.emit import generate
 from slmpcgen.errors import ModelFileError
 from slmpcgen.formulations.condensed import ReferenceController, steady_preview
 from slmpcgen.formulations.layout import make_layout
-from slmpcgen.formulations.sparse import SparseReferenceController, stage_qp
+from slmpcgen.formulations.sparse import SparseReferenceController, stage_objective, stage_qp
 from slmpcgen.formulations.stages import CondensedQP, StageQP
 from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.spec import ModelSpec, load_spec
@@ -77,18 +77,8 @@ def _rollout(qp: StageQP, v: np.ndarray) -> np.ndarray:
     return z
 
 
-def _objective_at(qp: StageQP, v: np.ndarray, z: np.ndarray) -> float:
-    """The stage-wise objective at the increments ``v`` and the stages ``z`` (rows 0..N)."""
-    cost = sum(0.5 * v[i] @ qp.R[i] @ v[i] for i in range(v.shape[0]))
-    return float(cost + sum(0.5 * z[i] @ qp.Q[i] @ z[i] + qp.q[i] @ z[i]
-                            for i in range(1, z.shape[0])))
-
-
 def _stage_objective(qp: StageQP, v: np.ndarray) -> float:
-    z = _rollout(qp, v)
-    cost = sum(0.5 * v[i] @ qp.R[i] @ v[i] for i in range(v.shape[0]))
-    return float(cost + sum(0.5 * z[i] @ qp.Q[i] @ z[i] + qp.q[i] @ z[i]
-                            for i in range(1, z.shape[0])))
+    return stage_objective(qp, v, _rollout(qp, v))
 
 
 @pytest.mark.parametrize("name", WELL_CONDITIONED)
@@ -185,9 +175,9 @@ def test_adaptive_fraction_takes_fewer_iterations_to_the_same_solution(name: str
             fixed = solve_stage_qp(qp, settings)
         assert ours.status == fixed.status == "solved"
         counts.append((ours.iterations, fixed.iterations))
-        best = _objective_at(qp, fixed.v, fixed.z)  # the method's own stages: an open-loop
+        best = stage_objective(qp, fixed.v, fixed.z)  # the method's own stages: an open-loop
         # rollout of v would amplify rounding by |lambda_max(A_d)|^N on the pendulum
-        assert abs(_objective_at(qp, ours.v, ours.z) - best) <= (
+        assert abs(stage_objective(qp, ours.v, ours.z) - best) <= (
             2 * settings.tol * qp_scale(qp) + 1e-12 * abs(best))
     assert all(a <= b for a, b in counts), counts
     if name == "double_pendulum":

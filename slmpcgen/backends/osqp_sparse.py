@@ -73,7 +73,7 @@ from slmpcgen.formulations.condensed import (
     steady_preview,
 )
 from slmpcgen.formulations.layout import QpLayout
-from slmpcgen.formulations.sparse import stage_data_members, stage_qp
+from slmpcgen.formulations.sparse import stacked_size, stage_data_members, stage_qp
 from slmpcgen.formulations.stages import StageQP, StageSolution
 from slmpcgen.model.numeric import NumericModel, initial_conditions
 from slmpcgen.model.spec import ModelSpec, SolverSettings
@@ -99,11 +99,11 @@ class StageStructure:
 
     @property
     def n_var(self) -> int:
-        return self.horizon * (self.nu + self.nz)
+        return stacked_size(self.horizon, self.nz, self.nu, self.m)[0]
 
     @property
     def n_con(self) -> int:
-        return self.horizon * (self.nz + self.m)
+        return stacked_size(self.horizon, self.nz, self.nu, self.m)[1]
 
     @property
     def p_nnz(self) -> int:

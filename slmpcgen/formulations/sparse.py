@@ -122,6 +122,20 @@ def stage_qp(layout: QpLayout, lin: Linearization, disc: Discretization, x0: Arr
         b=np.tile(c, (n, 1)), Q=Q, q=q, R=R, D=D, lo=low, hi=up))
 
 
+def stage_objective(qp: StageQP, v: Array, z: Array) -> float:
+    """The stage-wise objective at the increments ``v`` (N, nv) and the stages ``z`` (N+1, nz;
+    row 0, ``z_0``, carries no cost)."""
+    cost = sum(0.5 * v[i] @ qp.R[i] @ v[i] for i in range(v.shape[0]))
+    return float(cost + sum(0.5 * z[i] @ qp.Q[i] @ z[i] + qp.q[i] @ z[i]
+                            for i in range(1, z.shape[0])))
+
+
+def stacked_size(horizon: int, nz: int, nv: int, m: int) -> tuple[int, int]:
+    """Variables and rows of the stacked QP (:func:`stacked_rows`): ``v`` and ``z`` of every
+    stage; the dynamics' ``nz`` equality rows and the ``m`` rows of every stage."""
+    return horizon * (nv + nz), horizon * (nz + m)
+
+
 def stacked_rows(qp: StageQP) -> tuple[Array, Array, Array]:
     """The QP's rows over the variables ``w = [v_0 .. v_{N-1}, z_1 .. z_N]``: the dynamics as
     equality rows (``l = u``), then each stage's rows (``+-inf`` where a side is absent)."""

@@ -14,7 +14,7 @@ from slmpcgen.codegen.emit import generate
 from slmpcgen.formulations.choice import resolve, with_backend
 from slmpcgen.formulations.layout import make_layout
 from slmpcgen.formulations.registry import named as named_formulation
-from slmpcgen.formulations.sparse import backend_stage_solver
+from slmpcgen.formulations.sparse import backend_stage_solver, stacked_size
 from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.spec import Backend, FormulationKind, Mode, load_spec
 from slmpcgen.model.symbolic import build_symbolic
@@ -117,9 +117,9 @@ def run_bench(model_file: str | Path, reference_file: str | Path | None = None,
                        ws_bytes, solver_bytes, used)
     sizes = make_layout(spec, sizes_only=True)
     solver = "ipm" if kind == "sparse" and backend_stage_solver(spec, sizes) is None else "osqp"
-    if kind == "sparse":  # the stacked stage-wise QP: v and z of every stage, the dynamics rows
-        nz = sizes.nx + sizes.nu
-        result = dataclasses.replace(result, n_var=sizes.horizon * (sizes.nu + nz),
-                                     n_con=sizes.horizon * (nz + sizes.stage_rows))
+    if kind == "sparse":  # the stacked stage-wise QP the C solves
+        n_var, n_con = stacked_size(sizes.horizon, sizes.nx + sizes.nu, sizes.nu,
+                                    sizes.stage_rows)
+        result = dataclasses.replace(result, n_var=n_var, n_con=n_con)
     return dataclasses.replace(result, precision=PRECISION_OF[built.real], mode=built.mode,
                                formulation=kind, reference_solver=solver)

@@ -31,7 +31,7 @@ from slmpcgen.formulations.scaling import (
     stage_scales,
     variable_scales,
 )
-from slmpcgen.formulations.sparse import stacked_rows
+from slmpcgen.formulations.sparse import stacked_rows, stage_objective
 from slmpcgen.formulations.stages import CondensedQP, Discretization, StageQP
 from slmpcgen.model.numeric import initial_conditions
 from slmpcgen.model.spec import ModelSpec
@@ -701,17 +701,10 @@ def check_stage_solver(subject: Subject, points: Sequence[Point], tolerance: flo
         return StageCheck("solver", point_class, 0, 0.0, 0.0, worst.tolerance, False, -1, "",
                           skipped=f"the {subject.c.backend!r} backend has no reference solver")
     wanted_count = len(points) if count is None else count
-    margin = FEASIBILITY_MARGIN[subject.real]
     layout = subject.layout
     u_lower, u_upper = np.asarray(layout.u_lower), np.asarray(layout.u_upper)
     draws = _Draws()
-
-    def finite(qp: StageQP) -> bool:
-        return all(np.all(np.isfinite(a)) for a in (qp.A, qp.B, qp.b, qp.Q, qp.q, qp.D))
-
-    for p, qp in _certified(subject, points, worst, wanted_count, draws, _c_stage_qp, finite,
-                            stage_feasibility_margin):
-        worst.c_call(p, subject.c.reset, p.u)
+    for p, qp in _certified_stage_qps(subject, points, worst, wanted_count, draws):
         found = twin.solve_stage(qp)
         ours = subject.c.step(p.x, p.preview)
         worst.points += 1
@@ -732,14 +725,21 @@ def check_stage_solver(subject: Subject, points: Sequence[Point], tolerance: flo
             _, su = stage_scales(layout)  # the QP's v_hat = v / s_u with mpc.scaling
             expected = np.clip(p.u + su * found.du[: layout.nu], u_lower, u_upper)
         worst.entrywise(p.index, "u_k", ours.u, expected, np.maximum(np.abs(expected), 1.0))
-    return draws.result(worst, wanted_count, margin)
+    return draws.result(worst, wanted_count, FEASIBILITY_MARGIN[subject.real])
 
 
-def _objective_at(qp: StageQP, v: Array, z: Array) -> float:
-    """The stage-wise objective at increments ``v`` (N, nu) and stages ``z`` (N+1, nz)."""
-    cost = sum(0.5 * v[i] @ qp.R[i] @ v[i] for i in range(v.shape[0]))
-    return float(cost + sum(0.5 * z[i] @ qp.Q[i] @ z[i] + qp.q[i] @ z[i]
-                            for i in range(1, z.shape[0])))
+def _finite_stage_qp(qp: StageQP) -> bool:
+    return all(bool(np.all(np.isfinite(a))) for a in (qp.A, qp.B, qp.b, qp.Q, qp.q, qp.D))
+
+
+def _certified_stage_qps(subject: Subject, points: Sequence[Point], worst: _Worst,
+                         wanted: int, draws: _Draws) -> Iterator[tuple[Point, StageQP]]:
+    """:func:`_certified` for the stage-wise QP (the C's own, finite, HiGHS-feasible by
+    :func:`stage_feasibility_margin`), the C reset to ``u_prev = u`` before each is yielded."""
+    for p, qp in _certified(subject, points, worst, wanted, draws, _c_stage_qp,
+                            _finite_stage_qp, stage_feasibility_margin):
+        worst.c_call(p, subject.c.reset, p.u)
+        yield p, qp
 
 
 def solution_measures(qp: StageQP, v: Array, z: Array, best: float) -> Array:
@@ -750,7 +750,7 @@ def solution_measures(qp: StageQP, v: Array, z: Array, best: float) -> Array:
                    for i in range(v.shape[0]))
     values = np.einsum("imz,iz->im", qp.D[1:], z[1:])
     violation = float(np.max(np.maximum(qp.lo[1:] - values, values - qp.hi[1:]), initial=0.0))
-    return np.array([_objective_at(qp, v, z) - best, dynamics, max(violation, 0.0)])
+    return np.array([stage_objective(qp, v, z) - best, dynamics, max(violation, 0.0)])
 
 
 def check_float_stage_solver(subject: Subject, points: Sequence[Point], worst: _Worst,
@@ -767,15 +767,8 @@ def check_float_stage_solver(subject: Subject, points: Sequence[Point], worst: _
     ``max(|u|, 1)`` on the VSA at an objective within 3e-6 of the scale)."""
     settings = ipm_settings("double")
     wanted_count = len(points) if count is None else count
-    margin = FEASIBILITY_MARGIN[subject.real]
     draws = _Draws()
-
-    def finite(qp: StageQP) -> bool:
-        return all(np.all(np.isfinite(a)) for a in (qp.A, qp.B, qp.b, qp.Q, qp.q, qp.D))
-
-    for p, qp in _certified(subject, points, worst, wanted_count, draws, _c_stage_qp, finite,
-                            stage_feasibility_margin):
-        worst.c_call(p, subject.c.reset, p.u)
+    for p, qp in _certified_stage_qps(subject, points, worst, wanted_count, draws):
         found = solve_stage_qp(qp, settings)
         ours = subject.c.step(p.x, p.preview)
         worst.points += 1
@@ -791,9 +784,9 @@ def check_float_stage_solver(subject: Subject, points: Sequence[Point], worst: _
             continue
         v, z = subject.c.stage_solution()
         unit = TOLERANCE["float"] * qp_scale(qp)
-        measures = solution_measures(qp, v, z, _objective_at(qp, found.v, found.z))
+        measures = solution_measures(qp, v, z, stage_objective(qp, found.v, found.z))
         worst.entrywise(p.index, "solution", np.abs(measures) / unit, np.zeros(3), np.ones(3))
-    return draws.result(worst, wanted_count, margin)
+    return draws.result(worst, wanted_count, FEASIBILITY_MARGIN[subject.real])
 
 
 def stage_feasibility_margin(qp: StageQP) -> float:
