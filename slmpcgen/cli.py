@@ -269,9 +269,12 @@ def check(model: str) -> None:
         text += f"\n  formulation {choice.describe()}"
         if choice.kind == "sparse":
             layout = make_layout(spec)
-            n, nz, rows = layout.horizon, layout.nx + layout.nu, layout.horizon * layout.stage_rows
-            text += (f"\n  stage QP    {n * (nz + layout.nu)} variables (each of the {n} "
-                     f"stages: z = [x; u_prev], {nz}, and du, {layout.nu}), {n * nz} dynamics "
+            n, nz, nv = layout.horizon, layout.stage_size, layout.stage_inputs
+            rows = layout.horizon * layout.stage_rows
+            stage = "[x; u_prev; s]" if layout.n_soft else "[x; u_prev]"
+            inputs = "[du; e]" if layout.n_soft else "du"
+            text += (f"\n  stage QP    {n * (nz + nv)} variables (each of the {n} "
+                     f"stages: z = {stage}, {nz}, and {inputs}, {nv}), {n * nz} dynamics "
                      f"equalities, {rows} rows")
         return text, warnings
 

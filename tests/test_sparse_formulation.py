@@ -305,18 +305,22 @@ def test_pendulum_balances_through_the_position_steps(pendulum: GeneratedControl
     assert result.metrics.rmse[0] < 0.5
 
 
-def test_equality_and_soft_constraints_are_refused_by_the_sparse_formulation(
-        tmp_path: Path) -> None:
-    """Both name their constraint's key; auto keeps such a model condensed."""
+def test_equality_constraints_are_refused_and_soft_ones_accepted(tmp_path: Path) -> None:
+    """An equality constraint names its key (auto keeps such a model condensed); a soft one
+    is built (tests/test_sparse_soft.py)."""
     source = (EXAMPLES / "cartpole.yaml").read_text(encoding="utf-8")
     model = tmp_path / "cartpole.yaml"
     for bound, key in (("p: [0.0, 0.0]", "constraints.p"),
-                       ("p: {bounds: [-1.0, 1.0], soft: {linear: 10.0, quadratic: 1.0}}",
-                        "constraints.p.soft")):
+                       ("p: {bounds: [-1.0, 1.0], soft: {linear: 10.0, quadratic: 1.0}}", None)):
         text = source.replace("  p: [-1.0, 1.0]", f"  {bound}", 1)
         model.write_text(text.replace("  input_rate_weights: [1.0e-3]\n",
                                       "  input_rate_weights: [1.0e-3]\n  formulation: sparse\n"),
                          encoding="utf-8")
+        if key is None:
+            spec = load_spec(model)
+            assert (spec.mpc.formulation, spec.solver.backend) == ("sparse", "ipm")
+            assert make_layout(spec).n_soft == 1
+            continue
         with pytest.raises(ModelFileError) as caught:
             load_spec(model)
         assert caught.value.key == key, str(caught.value)

@@ -22,15 +22,16 @@ Method (Mehrotra's predictor-corrector, as in Rao, Wright and Rawlings 1998 and 
   every iteration costs the same (one factorization, two solves). At the bound the iterate is
   used only when it is near a solution (:class:`IpmResult`).
 
-The start is the unconstrained minimizer (``Sigma = 0``), slacks ``max(slack, floor)`` with
-``floor = max(1, its largest row violation)`` and multipliers ``MU_START scale / t``: the same on
+The start is the unconstrained minimizer (``Sigma = 0``, :func:`start_weights`), slacks
+``max(slack, floor)`` with ``floor = max(1, its largest row violation)`` and multipliers
+``MU_START scale / t``: the same on
 every step (an interior-point method gains little from a warm start, and a cold start makes
 the worst case the typical case).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -166,6 +167,18 @@ def lq_solve(qp: StageQP, f: Factor, qt: Array, r: Array, b: Array, z0: Array
         z[i + 1] = qp.A[i] @ z[i] + qp.B[i] @ v[i] + b[i]
         pi[i + 1] = f.P[i + 1] @ z[i + 1] + p[i + 1]
     return v, z, pi
+
+
+def start_weights(R: Array) -> Array:
+    """``R`` of the start's factorization: a zero diagonal entry counts as 1. Only the slacks'
+    input ``e_0`` of a soft constraint has one (the model file's rate weights are positive):
+    with a linear penalty alone the unconstrained problem is unbounded in the slack, and the
+    start is any point the iterations can begin from (their slacks make it interior)."""
+    start = np.array(R, dtype=float)
+    for stage in start:
+        diagonal = np.diag(stage).copy()
+        stage[np.diag_indices_from(stage)] = np.where(diagonal == 0.0, 1.0, diagonal)
+    return start
 
 
 def fraction_to_boundary(alpha_aff: float, mu: float, scale: float, tol: float) -> float:
@@ -321,7 +334,7 @@ def solve_stage_qp(qp: StageQP, settings: IpmSettings,
     method = _Method(qp)
     n, _, nv = qp.B.shape
     has_lo, has_hi = method.has_lo, method.has_hi
-    f0 = factorize(qp, qp.Q)
+    f0 = factorize(replace(qp, R=start_weights(qp.R)), qp.Q)
     if f0 is None:
         return _failed(qp)
     v, z, pi = lq_solve(qp, f0, qp.q, np.zeros((n, nv)), qp.b, qp.z0)

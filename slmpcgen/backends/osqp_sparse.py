@@ -377,9 +377,9 @@ class OsqpSparseBackend(SolverBackend):
             return ("name", clash_reason(spec.name, symbol))
         for c in spec.constraints:
             if c.soft is not None:
-                return (f"constraints.{c.name}.soft", "soft constraints are not in the sparse "
-                        "formulation yet (its slack would couple every stage): use "
-                        "mpc.formulation: condensed")
+                return (f"constraints.{c.name}.soft", "soft constraints are not in OSQP's "
+                        "sparse backend yet: use solver.backend: ipm (the sparse "
+                        "formulation's default) or mpc.formulation: condensed")
         return None
 
     def vendor_sources(self, real: Real) -> tuple[VendorSource, ...]:

@@ -44,15 +44,10 @@ C_STATUS = {"solved": "solved", "inaccurate": "warn_not_solved", "not_solved": "
 
 
 def sparse_refusal(spec: ModelSpec) -> tuple[str, str] | None:
-    """``(key, reason)`` when the sparse formulation cannot build ``spec`` yet: a soft
-    constraint (the condensed slack is one per constraint over the whole horizon: it would
-    couple every stage) or an equality constraint (lower == upper: its two sides leave the
-    interior-point method no interior, their slacks and multipliers degenerate)."""
+    """``(key, reason)`` when the interior-point method cannot build ``spec`` yet: an equality
+    constraint (lower == upper: its two sides leave the interior-point method no interior,
+    their slacks and multipliers degenerate)."""
     for c in spec.constraints:
-        if c.soft is not None:
-            return (f"constraints.{c.name}.soft", "soft constraints are not in the sparse "
-                    "formulation yet (its slack would couple every stage): use "
-                    "mpc.formulation: condensed")
         if c.bound.lower is not None and c.bound.lower == c.bound.upper:
             return (f"constraints.{c.name}", "an equality constraint (lower == upper) is not "
                     "in the sparse formulation yet (the interior-point method needs an "
@@ -83,10 +78,13 @@ class RiccatiIpmBackend(SolverBackend):
     """The ``ipm`` backend (see the module docstring)."""
 
     def members(self, prefix: str, layout: QpLayout) -> tuple[Member, ...]:
-        nx, nu, n = layout.nx, layout.nu, layout.horizon
-        nz, m = nx + nu, max(layout.stage_rows, 1)  # <P>_IPM_M: one masked row at least
+        n, nz, nu = layout.horizon, layout.stage_size, layout.stage_inputs  # <P>_SZ, <P>_SV
+        m = max(layout.stage_rows, 1)  # <P>_IPM_M: one masked row at least
         rows = n * m
+        soft = [("vs", n * nu, "ipm: the iterate's v = [du; e] (e_0: the slacks)")] \
+            if layout.n_soft else []
         return stage_data_members(prefix, layout) + reals(prefix, [
+            *soft,
             ("z", n * nz, "ipm: stages z_1..z_N"),
             ("pi", n * nz, "ipm: costates"),
             ("tl", rows, "ipm: lower slacks"), ("th", rows, "ipm: upper slacks"),
@@ -117,7 +115,8 @@ class RiccatiIpmBackend(SolverBackend):
         return {"tau": literal(TAU, real), "fast": literal(FAST, real),
                 "gamma": literal(GAMMA, real),
                 "tol": literal(TOLERANCE[real], real), "t_start": literal(T_START, real),
-                "mu_start": literal(MU_START, real), "ipm_max_iter": MAX_ITER}
+                "mu_start": literal(MU_START, real), "ipm_max_iter": MAX_ITER,
+                "ipm_v": "vs" if build.layout.n_soft else "du"}
 
     def reference_solver(self, spec: ModelSpec, model: SymbolicModel,
                          layout: QpLayout) -> StageTwin:

@@ -75,7 +75,7 @@ class EmissionContext:
     scaling: bool  # mpc.scaling is written: the QP in scaled variables
     state_scales: str  # its factors as C literals ("" without it)
     input_scales: str
-    r_stage: str  # where the sparse solver reads R: "ws->rs" (scaled) or the weights
+    r_stage: str  # where the sparse solver reads R: "ws->rs" (scaled, or soft) or the weights
     r_columns: str  # the macro of the columns of a row of r: <NAME>_NY, or <NAME>_NR
     np: int  # runtime parameters (arguments of the model functions, ws->p)
     runtime_parameters: tuple[str, ...]  # their names, in order
@@ -121,7 +121,9 @@ class EmissionContext:
     solve_prepared: str  # the C function the feedback solves with
     phase_lines: tuple[str, ...]  # the header's lines on what prepare and feedback hold
     sparse: bool  # the stage-wise QP (mpc.formulation: sparse)
-    stage_rows: int  # its rows per stage, NG + the bounded inputs (at least 1)
+    stage_rows: int  # its rows per stage, NG + the bounded inputs + 2 per soft (at least 1)
+    stage_size: int  # its stage z = [x; u_prev; s]: NX + NU + NSOFT
+    stage_inputs: int  # its v = [du; e]: NU + NSOFT
     # -- the backend, as the controller's own files speak of it
     backend: str
     backend_summary: str

@@ -107,8 +107,20 @@ class QpLayout:
     @property
     def stage_rows(self) -> int:
         """The rows of one stage of the sparse formulation: the constraint functions, then the
-        bounded inputs (``n_g_rows + n_u_rows`` is ``horizon`` of them)."""
-        return self.ng + len(self.bounded_inputs)
+        bounded inputs, then per soft constraint its upper side and ``s_k >= 0`` (see
+        :func:`slmpcgen.formulations.sparse.stage_rows`)."""
+        return self.ng + len(self.bounded_inputs) + 2 * self.n_soft
+
+    @property
+    def stage_size(self) -> int:
+        """The sparse formulation's stage ``z_i = [x; u; s]``: the slacks of the soft
+        constraints are constant states (see :mod:`slmpcgen.formulations.sparse`)."""
+        return self.nx + self.nu + self.n_soft
+
+    @property
+    def stage_inputs(self) -> int:
+        """The sparse formulation's ``v_i = [du_i; e_i]``: ``e_0`` sets the slacks."""
+        return self.nu + self.n_soft
 
     @property
     def soft_rows(self) -> int:

@@ -14,6 +14,17 @@ constraint functions at step ``i`` see ``x_{k+i}`` and ``u_{k+i-1}``, i.e. ``z_i
 :mod:`slmpcgen.formulations.layout`): for every ``du`` the two objectives differ by a constant
 and the feasible sets are the same, so both have the same minimizer (a test checks both).
 
+Soft constraints (:func:`soften_stages`). The condensed slack ``s_k`` is one per soft
+constraint over the whole horizon (the largest violation), so it couples every stage. Here it
+is a constant state of every stage, ``z_i = [x_{k+i}; u_{k+i-1}; s]`` with ``s_{i+1} = s_i``,
+set once by an input of stage 0 alone: ``v_0 = [du_0; e]``, ``s_1 = e`` (``z_0``'s ``s`` is
+0), and ``v_i = [du_i; e_i]`` for ``i >= 1`` with ``e_i`` entering nothing (weight 1: it is 0
+at the optimum, exactly). Each stage carries ``s``'s penalty divided by ``N``
+(``linear_k / N``, ``quadratic_k / N``), and its rows: the constraint's lower side with
+``+s_k``, its upper side with ``-s_k`` as a row of its own, and ``s_k >= 0``. The QP is the
+condensed one's again (same minimizer, ``s`` included), and its structure is stage-wise: the
+Riccati recursion treats stage 0's wider input like any other.
+
 The numpy reference solves it with its backend's :class:`~slmpcgen.formulations.stages.StageSolver`:
 for ``ipm`` (the default) :mod:`slmpcgen.backends.ipm`, a primal-dual interior-point method whose
 Newton systems are solved by a Riccati recursion over the stages (``O(N (nx + nu)^3)`` per
@@ -48,8 +59,9 @@ from slmpcgen.model.symbolic import build_symbolic
 
 
 def stage_rows(layout: QpLayout, lin: Linearization) -> tuple[Array, Array, Array]:
-    """The constraint rows of one stage on ``z_i``: the ``g`` rows ``[G_c, H_c]`` (bounds moved
-    by ``g_c``), then one row per bounded input selecting ``u_{k+i-1}[b]``."""
+    """The constraint rows of one stage on ``z_i = [x; u]`` (before :func:`soften_stages`): the
+    ``g`` rows ``[G_c, H_c]`` (bounds moved by ``g_c``), then one row per bounded input
+    selecting ``u_{k+i-1}[b]``."""
     nx, nu = layout.nx, layout.nu
     bounded = list(layout.bounded_inputs)
     select = np.zeros((len(bounded), nx + nu))
@@ -66,17 +78,20 @@ def stage_rows(layout: QpLayout, lin: Linearization) -> tuple[Array, Array, Arra
 def stage_data_members(prefix: str, layout: QpLayout) -> tuple[Member, ...]:
     """The workspace arrays ``<p>_condense`` of ``sparse.c.j2`` writes (the one stage's data:
     every backend of the sparse formulation reads them; ``<P>_STAGE_M`` rows, at least 1)."""
-    nx, nu, n = layout.nx, layout.nu, layout.horizon
-    nz, m = nx + nu, max(layout.stage_rows, 1)
-    scaled = [("rs", nu, "sparse, mpc.scaling: the scaled R, s_u^2 R")] \
-        if layout.input_scales is not None else []
+    n, ny = layout.horizon, layout.ny
+    nz, nv, m = layout.stage_size, layout.stage_inputs, max(layout.stage_rows, 1)
+    scaled = [("rs", nv, "sparse: R of the stages i >= 1 (mpc.scaling: s_u^2 R; soft: 1 on e)")] \
+        if layout.input_scales is not None or layout.n_soft else []
+    soft = [("bz0", nz * nv, "sparse, soft: stage 0's Bz, e setting the slacks s")] \
+        if layout.n_soft else []
     return reals(prefix, [
         *scaled,
         ("az", nz * nz, "sparse: Az = [[A_d, B_d], [0, I]]"),
-        ("bz", nz * nu, "sparse: Bz = [B_d; I]"),
+        ("bz", nz * nv, "sparse: Bz = [B_d; I]"),
+        *soft,
         ("bzc", nz, "sparse: bz = [K_d; 0]"),
         ("z0", nz, "sparse: z_0 = [x; u_prev]"),
-        ("cz", layout.ny * nz, "sparse: Cz = [C_c, D_c], the outputs on z_i"),
+        ("cz", ny * nz, "sparse: Cz = [C_c, D_c], the outputs on z_i"),
         ("qs", nz * nz, "sparse: stage Hessian Q"),
         ("qn", nz * nz, "sparse: last stage's Hessian (terminal weights)"),
         ("qv", n * nz, "sparse: stage gradients q_1..q_N"),
@@ -89,8 +104,6 @@ def stage_data_members(prefix: str, layout: QpLayout) -> tuple[Member, ...]:
 def stage_qp(layout: QpLayout, lin: Linearization, disc: Discretization, x0: Array,
              u_prev: Array, preview: Array) -> StageQP:
     """The stage-wise QP of one step linearized once at ``(x0, u_prev)`` (SLMPC)."""
-    if layout.n_soft:  # the condensed slack is one per constraint over the whole horizon
-        raise ValueError("the sparse formulation has no soft constraints yet")
     n, nx, nu, ny = layout.horizon, layout.nx, layout.nu, layout.ny
     nz = nx + nu
     preview = np.asarray(preview, dtype=float).reshape(n, layout.nr)
@@ -117,9 +130,59 @@ def stage_qp(layout: QpLayout, lin: Linearization, disc: Discretization, x0: Arr
         Q[n] += terminal[0]
         q[n] += terminal[1]
     R = np.tile(np.diag(np.asarray(layout.input_rate_weights, dtype=float)), (n, 1, 1))
-    return scale_stage_qp(layout, StageQP(
+    hard = scale_stage_qp(layout, StageQP(
         z0=np.concatenate([x0, u_prev]), A=np.tile(a, (n, 1, 1)), B=np.tile(b, (n, 1, 1)),
         b=np.tile(c, (n, 1)), Q=Q, q=q, R=R, D=D, lo=low, hi=up))
+    return soften_stages(layout, hard) if layout.n_soft else hard
+
+
+def soften_stages(layout: QpLayout, hard: StageQP) -> StageQP:
+    """Add the soft constraints' slacks ``s`` to the hard stage-wise QP (in its scaled
+    variables: the slacks keep scale 1) as the module says: ``s`` a constant part of every
+    stage, set by ``e`` of ``v_0``; per stage ``1 / N`` of its penalty and the rows (after the
+    hard ones) ``g_c + s_k >= lower`` (row ``c``, its upper side dropped), ``g_c - s_k <=
+    upper`` (rows ``m_hard + k``) and ``s_k >= 0`` (rows ``m_hard + n_s + k``)."""
+    n, nz0, nv0 = hard.B.shape
+    m0, ns = hard.D.shape[1], layout.n_soft
+    nz, nv, m = nz0 + ns, nv0 + ns, m0 + 2 * ns
+    eye = np.eye(ns)
+    A = np.zeros((n, nz, nz))
+    A[:, :nz0, :nz0] = hard.A
+    A[:, nz0:, nz0:] = eye
+    B = np.zeros((n, nz, nv))
+    B[:, :nz0, :nv0] = hard.B
+    B[0, nz0:, nv0:] = eye  # s_1 = e_0; e_i (i >= 1) enters nothing
+    R = np.zeros((n, nv, nv))
+    R[:, :nv0, :nv0] = hard.R
+    R[1:, nv0:, nv0:] = eye  # e_i of stages i >= 1: 0 at the optimum
+    Q = np.zeros((n + 1, nz, nz))
+    Q[:, :nz0, :nz0] = hard.Q
+    q = np.zeros((n + 1, nz))
+    q[:, :nz0] = hard.q
+    Q[1:, nz0:, nz0:] = np.diag(np.asarray(layout.soft_quadratic, dtype=float)) / n
+    q[1:, nz0:] = np.asarray(layout.soft_linear, dtype=float) / n
+    D = np.zeros((n + 1, m, nz))
+    D[:, :m0, :nz0] = hard.D
+    lo = np.full((n + 1, m), -np.inf)
+    hi = np.full((n + 1, m), np.inf)
+    lo[:, :m0], hi[:, :m0] = hard.lo, hard.hi
+    for k, c in enumerate(layout.soft):
+        D[1:, c, nz0 + k] = 1.0  # lower side: g_c + s_k >= lower
+        D[1:, m0 + k, :nz0] = hard.D[1:, c]  # upper side: g_c - s_k <= upper
+        D[1:, m0 + k, nz0 + k] = -1.0
+        hi[1:, m0 + k], hi[1:, c] = hard.hi[1:, c], np.inf
+        D[1:, m0 + ns + k, nz0 + k] = 1.0  # s_k >= 0
+        lo[1:, m0 + ns + k] = 0.0
+    lo[0], hi[0] = 0.0, 0.0  # stage 0 carries no rows
+    return StageQP(z0=np.concatenate([hard.z0, np.zeros(ns)]), A=A, B=B,
+                   b=np.concatenate([hard.b, np.zeros((n, ns))], axis=1), Q=Q, q=q, R=R, D=D,
+                   lo=lo, hi=hi)
+
+
+def increments(layout: QpLayout, v: Array) -> Array:
+    """The input increments ``du`` (``N x nu``) of a stage-wise solution ``v`` (``N x nv``;
+    with soft constraints ``v_i = [du_i; e_i]``)."""
+    return np.asarray(v, dtype=float).reshape(layout.horizon, -1)[:, :layout.nu]
 
 
 def stage_objective(qp: StageQP, v: Array, z: Array) -> float:
@@ -251,7 +314,8 @@ class SparseReferenceController:
         result = self.solver.solve(qp)
         elapsed = time.perf_counter() - start
         _, su = stage_scales(self.layout)  # mpc.scaling: the QP's v_hat
-        du = (result.v * su).reshape(-1) if result.usable else np.zeros(self.layout.n_du)
+        du = (increments(self.layout, result.v) * su).reshape(-1) if result.usable \
+            else np.zeros(self.layout.n_du)
         u = np.clip(self.u_prev + du[: self.layout.nu], self.u_lower, self.u_upper)
         self.u_prev = u
         return SparseStepResult(lin, disc, qp, result, du, result.status, result.iterations,

@@ -259,10 +259,7 @@ class GeneratedController:
         P.T[p_mask.T] = self._ws("P_x", int(p_mask.sum()))
         P = P + np.triu(P, 1).T
         A = self.constraint_matrix(a_mask)
-        # an absent side is +-INFTY of the C's type (1e17 in float: 9.99999984e16 as a float),
-        # given as the double build's (OSQP_INFTY, 1e30) whatever the type
-        absent = float(np.float32(INFINITY["float"])) if self.real == "float" else \
-            INFINITY["double"]
+        absent = self._absent()  # given as the double build's (OSQP_INFTY, 1e30)
 
         def side(name: str) -> Array:
             value = self._ws(name, self.n_con)
@@ -271,15 +268,27 @@ class GeneratedController:
 
         return CondensedQP(P=P, q=self._ws("q", self.n_var), A=A, l=side("l"), u=side("u"))
 
+    def _absent(self) -> float:
+        """The C's ``INFTY`` as read back: an absent side is +-INFTY of the C's type (1e17 in
+        float, 9.99999984e16 as a float)."""
+        return float(np.float32(INFINITY["float"])) if self.real == "float" else \
+            INFINITY["double"]
+
     def stage_solution(self) -> tuple[Array, Array]:
         """The last step's whole solution of a sparse build whose solver keeps its stages
         (backend ``ipm``): the increments ``v`` (N, nu) and the stages ``z`` (N+1, nz, row 0
-        the held ``z_0``), in double."""
+        the held ``z_0``), in double; with soft constraints ``v_i = [du_i; e_i]`` (N, nu +
+        n_soft) and ``z_i = [x; u; s]``."""
         if not hasattr(self.ws, "z"):
             raise TypeError(f"{self.prefix}: this build's solver keeps no stages")
-        n, nz, nu = self.horizon, self.nx + self.nu, self.nu
+        n, nz, nv = self.horizon, *self._stage_sizes()
         z = np.vstack([self._ws("z0", nz), self._ws("z", n * nz, (n, nz))])
-        return self._ws("du", n * nu, (n, nu)), z
+        return self._ws("vs" if "vs" in dir(self.ws) else "du", n * nv, (n, nv)), z
+
+    def _stage_sizes(self) -> tuple[int, int]:
+        """``<P>_SZ`` and ``<P>_SV`` of a sparse build: the stage's and its input's sizes."""
+        return (int(getattr(self.c.lib, f"{self.prefix.upper()}_SZ")),
+                int(getattr(self.c.lib, f"{self.prefix.upper()}_SV")))
 
     def stage_qp(self, x: Array, preview: Array, rate_weights: Array) -> StageQP:
         """``<name>_condense`` of the sparse formulation after linearize and discretize: the
@@ -290,10 +299,11 @@ class GeneratedController:
         xb, _ = self._in(x, self.nx)
         rb, _ = self._in(preview, self.horizon * self.nr)
         self._check(int(self._fn("condense")(self.ws, xb, rb)), "condense")
-        n, nz, nu = self.horizon, self.nx + self.nu, self.nu
+        n, nu = self.horizon, self.nu
+        nz, nv = self._stage_sizes()
         stored = int(getattr(self.c.lib, f"{self.prefix.upper()}_STAGE_M"))  # at least 1
-        m = self.ng + sum(1 for b in self.bounded_index if b >= 0)
-        infty = INFINITY[self.real]
+        m = self.ng + sum(1 for b in self.bounded_index if b >= 0) + 2 * self.n_soft
+        infty = self._absent()
 
         def bound(name: str) -> Array:
             value = self._ws(name, stored)[:m]
@@ -311,16 +321,19 @@ class GeneratedController:
         lo, hi = np.zeros((n + 1, m)), np.zeros((n + 1, m))
         lo[1:], hi[1:] = bound("dlo"), bound("dhi")
         members = dir(self.ws)
-        if "rs" in members:  # mpc.scaling: the solver reads the scaled R
-            r = np.diag(self._ws("rs", nu))
+        if "rs" in members:  # mpc.scaling or soft: the solver reads R of the workspace
+            r = np.diag(self._ws("rs", nv))
         else:
             r = np.diag(self._ws("r_weight", nu) if "r_weight" in members
                         else np.asarray(rate_weights, float))
+        R = np.tile(r, (n, 1, 1))
+        B = np.tile(self._ws("bz", nz * nv, (nz, nv)), (n, 1, 1))
+        if self.n_soft:  # stage 0: its own Bz (e sets the slacks), no weight on e
+            B[0] = self._ws("bz0", nz * nv, (nz, nv))
+            R[0, nu:, nu:] = 0.0
         return StageQP(
             z0=self._ws("z0", nz), A=np.tile(self._ws("az", nz * nz, (nz, nz)), (n, 1, 1)),
-            B=np.tile(self._ws("bz", nz * nu, (nz, nu)), (n, 1, 1)),
-            b=np.tile(self._ws("bzc", nz), (n, 1)), Q=Q, q=q,
-            R=np.tile(r, (n, 1, 1)), D=D, lo=lo, hi=hi)
+            B=B, b=np.tile(self._ws("bzc", nz), (n, 1)), Q=Q, q=q, R=R, D=D, lo=lo, hi=hi)
 
     def constraint_matrix(self, a_mask: Any) -> Array:
         """The constraint matrix of the QP in the workspace (after ``<name>_condense``) as the

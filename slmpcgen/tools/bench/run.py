@@ -118,7 +118,7 @@ def run_bench(model_file: str | Path, reference_file: str | Path | None = None,
     sizes = make_layout(spec, sizes_only=True)
     solver = "ipm" if kind == "sparse" and backend_stage_solver(spec, sizes) is None else "osqp"
     if kind == "sparse":  # the stacked stage-wise QP the C solves
-        n_var, n_con = stacked_size(sizes.horizon, sizes.nx + sizes.nu, sizes.nu,
+        n_var, n_con = stacked_size(sizes.horizon, sizes.stage_size, sizes.stage_inputs,
                                     sizes.stage_rows)
         result = dataclasses.replace(result, n_var=n_var, n_con=n_con)
     return dataclasses.replace(result, precision=PRECISION_OF[built.real], mode=built.mode,

@@ -180,13 +180,18 @@ def entry_labels(spec: ModelSpec, layout: QpLayout) -> dict[str, Labels]:
 
 def stage_labels(spec: ModelSpec, layout: QpLayout) -> dict[str, Labels]:
     """How the sparse formulation's stage data are named: ``z`` entries by state, then
-    ``<input>(prev)``; a stage row by constraint, then ``<input> bound``; stages from 1."""
-    us = spec.inputs
-    zs = (*spec.states, *(f"{u}(prev)" for u in us))
+    ``<input>(prev)``, then ``s(<constraint>)`` (the slacks of the soft ones); ``v`` entries
+    by input, then ``e(<constraint>)``; a stage row by constraint, then ``<input> bound``,
+    ``<constraint> upper`` and ``s(<constraint>) >= 0``; stages from 1."""
+    soft = tuple(spec.constraints[c].name for c in layout.soft)
+    us = (*spec.inputs, *(f"e({c})" for c in soft))
+    zs = (*spec.states, *(f"{u}(prev)" for u in spec.inputs), *(f"s({c})" for c in soft))
     rows = (*(c.name for c in spec.constraints),
-            *(f"{us[b]} bound" for b in layout.bounded_inputs))
+            *(f"{spec.inputs[b]} bound" for b in layout.bounded_inputs),
+            *(f"{c} upper" for c in soft), *(f"s({c}) >= 0" for c in soft))
     stages = tuple(f"stage {i + 1}" for i in range(layout.horizon))
-    return {"Az": _labeller(zs, zs), "Bz": _labeller(zs, us), "bz": _labeller(zs),
+    return {"Az": _labeller(zs, zs), "Bz": _labeller(zs, us), "Bz_0": _labeller(zs, us),
+            "R": _labeller(us, us), "R_0": _labeller(us, us), "bz": _labeller(zs),
             "z0": _labeller(zs), "Q": _labeller(zs, zs), "Q_N": _labeller(zs, zs),
             "q_stages": _labeller(stages, zs), "D": _labeller(rows, zs), "lo": _labeller(rows),
             "hi": _labeller(rows), "solution": _labeller(SOLUTION_MEASURES)}
@@ -439,12 +444,28 @@ def _c_stage_qp(subject: Subject, p: Point) -> StageQP:
 
 
 def _stage_fields(qp: StageQP) -> dict[str, Array]:
-    """The arrays of a stage-wise QP the C stores once (one stage), and the gradients; the
-    absent bounds at +-1e30 as the C holds them."""
-    return {"Az": qp.A[0], "Bz": qp.B[0], "bz": qp.b[0], "z0": qp.z0, "Q": qp.Q[1],
-            "Q_N": qp.Q[-1], "q_stages": qp.q[1:], "D": qp.D[1],
-            "lo": np.clip(qp.lo[1], -OSQP_INFTY, OSQP_INFTY),
+    """The arrays of a stage-wise QP the C stores once (one stage; with soft constraints
+    stage 0's ``Bz`` and ``R`` of its own), and the gradients; the absent bounds at +-1e30 as
+    the C holds them."""
+    return {"Az": qp.A[0], "Bz": qp.B[-1], "Bz_0": qp.B[0], "R": qp.R[-1], "R_0": qp.R[0],
+            "bz": qp.b[0], "z0": qp.z0, "Q": qp.Q[1], "Q_N": qp.Q[-1], "q_stages": qp.q[1:],
+            "D": qp.D[1], "lo": np.clip(qp.lo[1], -OSQP_INFTY, OSQP_INFTY),
             "hi": np.clip(qp.hi[1], -OSQP_INFTY, OSQP_INFTY)}
+
+
+def _stage_bounds(layout: QpLayout) -> tuple[Array, Array]:
+    """The bounds of one stage's rows as the model file writes them (``lower - g_c`` and
+    ``upper - g_c`` are their rows' bounds): the constraints (a soft one's upper side moved to
+    a row of its own), the bounded inputs, the soft upper sides and ``s >= 0``."""
+    bounded = list(layout.bounded_inputs)
+    soft = list(layout.soft)
+    g_upper = np.array(layout.g_upper, dtype=float)
+    g_upper[soft] = np.inf
+    lo = np.concatenate([layout.g_lower, np.asarray(layout.u_lower)[bounded],
+                         np.full(len(soft), -np.inf), np.zeros(len(soft))])
+    hi = np.concatenate([g_upper, np.asarray(layout.u_upper)[bounded],
+                         np.asarray(layout.g_upper, dtype=float)[soft], np.full(len(soft), np.inf)])
+    return lo, hi
 
 
 def check_stage_qp(subject: Subject, points: Sequence[Point], tolerance: float | None,
@@ -456,9 +477,7 @@ def check_stage_qp(subject: Subject, points: Sequence[Point], tolerance: float |
     cancels ``A_d x + B_d u`` at an equilibrium) and the rows' bounds ``lower - g_c`` against
     the bounds and ``g_c``."""
     worst = _start(subject, "qp", tolerance, point_class)
-    bounded = list(subject.layout.bounded_inputs)
-    lowers = np.asarray(subject.layout.u_lower)[bounded]
-    uppers = np.asarray(subject.layout.u_upper)[bounded]
+    stage_lo, stage_hi = _stage_bounds(subject.layout)
     for p in points:
         def reference(p: Point = p) -> StageQP:
             subject.sparse_reference.reset(p.u)
@@ -470,9 +489,8 @@ def check_stage_qp(subject: Subject, points: Sequence[Point], tolerance: float |
         worst.points += 1
         found, wanted = _stage_fields(ours), _stage_fields(expected)
         terms: dict[str, tuple[Array, ...]] = {"bz": (expected.A[0] @ expected.z0,)}
-        for side, bounds in (("lo", (*subject.layout.g_lower, *lowers)),
-                             ("hi", (*subject.layout.g_upper, *uppers))):
-            raw = np.clip(np.asarray(bounds, dtype=float), -OSQP_INFTY, OSQP_INFTY)
+        for side, bounds in (("lo", stage_lo), ("hi", stage_hi)):
+            raw = np.clip(bounds, -OSQP_INFTY, OSQP_INFTY)
             terms[side] = (raw, np.where(np.abs(raw) < OSQP_INFTY, raw - wanted[side], 0.0))
         for name, target in wanted.items():
             worst.array(p.index, name, found[name], target, terms.get(name, ()),
