@@ -8,7 +8,9 @@ Independent references:
   has the same minimizer, increments and slacks;
 * the numpy twin for the generated C (the same operations): the same statuses and iterations,
   increments and slacks to 1e-9 of their size;
-* ``slmpcgen validate``'s stage checks on the soft sparse build, in double and float32.
+* ``slmpcgen validate``'s stage checks on the soft sparse build, in double and float32;
+* closed loop: the VSA impulse of ``test_soft_constraints.py`` with the sparse C against the
+  condensed C.
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ from slmpcgen.formulations.sparse import (
 from slmpcgen.formulations.stages import CondensedQP, StageQP
 from slmpcgen.model.spec import ModelSpec, load_spec
 from slmpcgen.native.loader import GeneratedController
-from slmpcgen.tools.simulate import initial_conditions
+from slmpcgen.tools.simulate import initial_conditions, load_reference, simulate
 from slmpcgen.tools.validate import format_report, validate_model
 
 VSA = EXAMPLES / "vsa_reaction_wheel.yaml"
@@ -242,6 +244,41 @@ def test_validate_judges_the_float32_soft_sparse_build(tmp_path: Path) -> None:
     solver = [c for c in report.checks if c.stage == "solver"]
     assert all(c.points >= 6 and c.statuses.count("solved") == c.points for c in solver), \
         format_report(report)
+
+
+def test_impulse_rides_through_on_the_sparse_build(tmp_path: Path) -> None:
+    """The impulse of test_soft_constraints.py (the link's rate jumps by 20 rad/s at t = 3 s,
+    which makes the hard QP infeasible for good) with the sparse C: every step solved (the
+    steps after the impulse take up to 37 iterations, within the bound of 50), the violation
+    bounded and reported by the slack, and the closed loop the condensed soft build's (both
+    solve the same QP)."""
+    from test_soft_constraints import IMPULSE_STEP, _impulse, _Recorder
+
+    hard_spec, model = example("vsa_reaction_wheel")
+    spec = load_spec(soft_vsa(tmp_path))
+    condensed = replace(spec, mpc=replace(spec.mpc, formulation="condensed"))
+    reference = load_reference(EXAMPLES / "vsa_reference_16s.csv", hard_spec, None)
+    x0, u0 = initial_conditions(spec)
+    runs = {}
+    for label, s, backend in (("sparse", spec, "ipm"), ("condensed", condensed, "active_set")):
+        folder = generate(s, tmp_path / label / s.name, backend=backend).folder
+        recorder = _Recorder(GeneratedController(folder, tmp_path / label / "build"))
+        result = simulate(s, model, recorder, reference, x0, u0, disturbance=_impulse)
+        runs[label] = (result, np.array(recorder.slack))
+    (sparse, slack), (dense, dense_slack) = runs["sparse"], runs["condensed"]
+    assert sparse.metrics.failures == 0
+    assert np.all(slack[:IMPULSE_STEP] <= 1e-9)
+    assert slack[IMPULSE_STEP + 1:].max() > 0.05
+    speeds = [c.name for c in spec.constraints].index("dth1")
+    assert 0.0 < max(sparse.metrics.max_violation[speeds:speeds + 2]) <= 0.5
+    # the same closed loop as the condensed build's: measured psi RMSE 0.344923 against
+    # 0.344890 rad, soft violations 0.22310 / 0.11943 against 0.22302 / 0.11942 rad/s, slacks
+    # within 1.2e-3 (the inputs within 1.7% of their range: the IPM stops at 1e-10 of the
+    # QP's scale, and the VSA's QP is flat along the rates of its inputs)
+    assert abs(sparse.metrics.rmse[0] - dense.metrics.rmse[0]) <= 1e-3 * dense.metrics.rmse[0]
+    np.testing.assert_allclose(sparse.metrics.max_violation[speeds:speeds + 2],
+                               dense.metrics.max_violation[speeds:speeds + 2], atol=1e-3)
+    assert np.abs(slack - dense_slack).max() <= 0.02 * dense_slack.max()
 
 
 def test_osqp_sparse_refuses_soft_constraints_and_names_ipm(tmp_path: Path) -> None:

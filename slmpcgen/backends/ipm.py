@@ -13,6 +13,8 @@ Method (Mehrotra's predictor-corrector, as in Rao, Wright and Rawlings 1998 and 
   ``R_i + B_i' P_{i+1} B_i``, ``nv x nv``, per stage), used by two solves (predictor and
   corrector). Because the LQ problem is solved for the new point (not the step), the dynamics
   hold exactly at every iterate and the equality residual is zero by construction;
+* up to :data:`CORRECTORS` centrality correctors (Gondzio) lengthen a short step (below
+  :data:`CORRECT_BELOW`), one more solve each on the same factorization;
 * the step length keeps a fraction :data:`TAU` of the distance to the boundary, or
   ``1 - mu / scale`` in the local phase (:func:`fraction_to_boundary`);
 * the stopping test: the stationarity residual (inf-norm), the slack residual and the duality
@@ -50,6 +52,35 @@ FAST = 0.9
 #: pushed single slacks to 1e-10 of their distance and the next Newton systems lost their
 #: accuracy (6 of 40 seeded SEA-arm points failed, none with it).
 GAMMA = 1e-3
+#: Gondzio's centrality correctors per iteration (J. Gondzio, Multiple centrality corrections in
+#: a primal-dual method for linear programming, 1996), each one more solve on the iteration's
+#: factorization: while the step is shorter than :data:`CORRECT_BELOW`, the complementarity
+#: products of the point a step :data:`CORRECT_BY` longer are moved into ``[CORRECT_LOW,
+#: CORRECT_HIGH]`` times the target ``centre * mu`` and the step solved again with that
+#: right-hand side; it is kept when it is at least ``CORRECT_GAIN * CORRECT_BY`` longer.
+#: Measured on the QPs of the reference closed loops (every second step) and of the 36 steps
+#: after the VSA's 20 rad/s impulse with soft actuator speeds (tests/test_sparse_soft.py),
+#: iterations mean / max and correctors per iteration: without, double pendulum 5.16 / 6,
+#: cart-pole 6.08 / 13, SEA arm 9.01 / 16, VSA 10.04 / 16, the impulse 37.6 / 61 (the stall of
+#: a blocked pair: steps of 0.01-0.1 for 30 iterations, the blocking row moving one stage at a
+#: time); with two while the step is below 0.9: 5.15 / 6, 6.07 / 13, 8.95 / 16, 9.90 / 16 and
+#: 28.3 / 41, at 0.00, 0.03, 0.08, 0.15 and 1.28 correctors per iteration. On every short
+#: step (below 1): 25.3 / 36 on the impulse, but 0.6-1.1 correctors per iteration on the
+#: closed loops (the double pendulum's C step 23% slower, for no fewer iterations); only on
+#: steps below 0.3: 35.2 / 57 (the correctors keep the iterates centred before a stall, not
+#: after); three below 0.9: 28.4 / 39.
+CORRECTORS = 2
+CORRECT_BELOW = 0.9
+CORRECT_BY = 0.1
+CORRECT_LOW = 0.1
+CORRECT_HIGH = 10.0
+CORRECT_GAIN = 0.1
+#: The iteration bound of the generated C (and its twin): the method needs 5-16 on the
+#: examples' closed loops (VSA 8-15, cart-pole 4-12, SEA arm 7-15, the double pendulum at
+#: N = 100 5), and up to 37 after the VSA's 20 rad/s impulse with soft actuator speeds
+#: (tests/test_sparse_soft.py; 30 failed there and the loop was lost); 50 bounds the worst case
+#: at 50 factorizations (an infeasible QP ends there).
+MAX_ITER = 50
 #: Slacks start at least this large, and at least as large as the unconstrained minimizer's
 #: largest row violation (a start far outside makes the first steps short: on the VSA's
 #: 35-degree steps, a floor of 1 took up to 29 iterations, the violation as floor 13).
@@ -75,10 +106,11 @@ class IpmSettings:
     condition); the generated C uses the values of
     :data:`slmpcgen.backends.riccati_ipm.TOLERANCE` (1e-5 in float)."""
 
-    max_iter: int = 30
+    max_iter: int = MAX_ITER
     tol: float = 1.0e-10
     t_start: float = T_START
     mu_start: float = MU_START
+    correctors: int = CORRECTORS
 
 
 @dataclass(frozen=True)
@@ -320,6 +352,32 @@ class _Method:
                     float(np.min(hi[self.has_hi], initial=np.inf)))
         return least >= gamma * mu
 
+    def corrected(self, it: _Point, res: _Residuals, f: Factor, step: _Point, boundary: float,
+                  rc: tuple[Array, Array], target: float, count: int) -> tuple[_Point, float]:
+        """The step after up to ``count`` centrality correctors (:data:`CORRECTORS`) on the
+        factorization ``f``, and its distance to the boundary; ``rc`` the corrector's
+        complementarity right-hand sides, ``target`` its centre ``centre * mu``."""
+        rc_lo, rc_hi = rc
+        for _ in range(count):
+            alpha = min(1.0, TAU * boundary)
+            if alpha >= CORRECT_BELOW:
+                break
+            trial = it.moved(step, min(1.0, alpha + CORRECT_BY))
+            low, high = CORRECT_LOW * target, CORRECT_HIGH * target
+            shift = []
+            for t, lam, has in ((trial.t_lo, trial.l_lo, self.has_lo),
+                                (trial.t_hi, trial.l_hi, self.has_hi)):
+                product = t * lam
+                shift.append(np.where(has, np.maximum(np.clip(product, low, high) - product,
+                                                      -high), 0.0))
+            candidate = self.direction(it, res, f, rc_lo + shift[0], rc_hi + shift[1])
+            reach = self.step_length(it, candidate)
+            if min(1.0, TAU * reach) < alpha + CORRECT_GAIN * CORRECT_BY:
+                break
+            step, boundary = candidate, reach
+            rc_lo, rc_hi = rc_lo + shift[0], rc_hi + shift[1]
+        return step, boundary
+
     def step_length(self, it: _Point, step: _Point) -> float:
         return min(_step_to_boundary(it.t_lo, step.t_lo, self.has_lo),
                    _step_to_boundary(it.t_hi, step.t_hi, self.has_hi),
@@ -392,7 +450,8 @@ def solve_stage_qp(qp: StageQP, settings: IpmSettings,
         rc_lo = np.where(has_lo, -it.l_lo * it.t_lo + centre * res.mu - aff.t_lo * aff.l_lo, 0.0)
         rc_hi = np.where(has_hi, -it.l_hi * it.t_hi + centre * res.mu - aff.t_hi * aff.l_hi, 0.0)
         step = method.direction(it, res, f, rc_lo, rc_hi)
-        boundary = method.step_length(it, step)
+        step, boundary = method.corrected(it, res, f, step, method.step_length(it, step),
+                                          (rc_lo, rc_hi), centre * res.mu, settings.correctors)
         tau = fraction_to_boundary(alpha_aff, res.mu, method.scale, settings.tol) if fast \
             else TAU
         alpha = min(1.0, tau * boundary)

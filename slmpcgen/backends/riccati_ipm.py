@@ -21,7 +21,22 @@ from slmpcgen.backends.base import (
     ReferenceSolution,
     SolverBackend,
 )
-from slmpcgen.backends.ipm import FAST, GAMMA, MU_START, T_START, TAU, IpmSettings, solve_stage_qp
+from slmpcgen.backends.ipm import (
+    CORRECT_BELOW,
+    CORRECT_BY,
+    CORRECT_GAIN,
+    CORRECT_HIGH,
+    CORRECT_LOW,
+    CORRECTORS,
+    FAST,
+    GAMMA,
+    MAX_ITER,
+    MU_START,
+    T_START,
+    TAU,
+    IpmSettings,
+    solve_stage_qp,
+)
 from slmpcgen.codegen.creal import Real, literal
 from slmpcgen.codegen.workspace import Member, reals
 from slmpcgen.formulations.layout import QpLayout
@@ -30,10 +45,6 @@ from slmpcgen.formulations.stages import StageQP
 from slmpcgen.model.spec import ModelSpec
 from slmpcgen.model.symbolic import SymbolicModel
 
-#: The iteration bound of the generated C (and its twin): Mehrotra's method needs 5-19 on the
-#: examples' closed loops (VSA 9-19, cart-pole 5-14, SEA arm 7-10, the double pendulum at
-#: N = 100 5-6); 30 leaves room for hard steps and bounds the worst case at 30 factorizations.
-MAX_ITER = 30
 #: The stopping tolerance (relative to the QP's scale, see ipm_solver.c.j2) per precision:
 #: 1e-10 in double (6 digits above rounding at the data's scale); 1e-5 in float (about 80 times
 #: float's epsilon: below it the Newton steps are rounding).
@@ -98,8 +109,14 @@ class RiccatiIpmBackend(SolverBackend):
             ("dpi", n * nz, "ipm: step in pi"),
             ("dtl", rows, "ipm: step in t_lo"), ("dth", rows, "ipm: step in t_hi"),
             ("dll", rows, "ipm: step in lam_lo"), ("dlh", rows, "ipm: step in lam_hi"),
-            ("atl", rows, "ipm: predictor step in t_lo"), ("ath", rows, "ipm: ditto t_hi"),
-            ("all", rows, "ipm: predictor step in lam_lo"), ("alh", rows, "ipm: ditto lam_hi"),
+            ("atl", rows, "ipm: predictor (then corrector candidate) step in t_lo"),
+            ("ath", rows, "ipm: ditto t_hi"),
+            ("all", rows, "ipm: predictor (then corrector candidate) step in lam_lo"),
+            ("alh", rows, "ipm: ditto lam_hi"),
+            ("ccl", rows, "ipm: a centrality corrector's right-hand sides"),
+            ("cch", rows, "ipm: ditto"),
+            ("cv", n * nu, "ipm: its step in v"), ("czs", n * nz, "ipm: its step in z"),
+            ("cpi", n * nz, "ipm: its step in pi"),
             ("ricc_p", n * nz * nz, "ipm: Riccati P_1..P_N"),
             ("ricc_l", n * nu * nu, "ipm: Cholesky factors of R + Bz' P Bz"),
             ("ricc_se", n * nu * nz, "ipm: Bz' P Az"),
@@ -116,6 +133,11 @@ class RiccatiIpmBackend(SolverBackend):
                 "gamma": literal(GAMMA, real),
                 "tol": literal(TOLERANCE[real], real), "t_start": literal(T_START, real),
                 "mu_start": literal(MU_START, real), "ipm_max_iter": MAX_ITER,
+                "correctors": CORRECTORS, "correct_below": literal(CORRECT_BELOW, real),
+                "correct_by": literal(CORRECT_BY, real),
+                "correct_low": literal(CORRECT_LOW, real),
+                "correct_high": literal(CORRECT_HIGH, real),
+                "correct_gain": literal(CORRECT_GAIN, real),
                 "ipm_v": "vs" if build.layout.n_soft else "du"}
 
     def reference_solver(self, spec: ModelSpec, model: SymbolicModel,
