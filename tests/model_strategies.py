@@ -26,7 +26,8 @@ What is drawn, and why it stays well-posed:
   permutation (constant, so that its LU must pivot); either is non-singular everywhere;
 * 0-2 definitions, 1-3 outputs (a state, a definition or an expression, possibly with input
   feed-through), 0-3 constraints on states, definitions or outputs (two-sided, one-sided with
-  ``null``, rarely an equality), bounds on some inputs (some one-sided);
+  ``null``, rarely an equality; a quarter of the others soft, linear 10-1000 and quadratic
+  0.1-10), bounds on some inputs (some one-sided);
 * ``mpc``: ``sample_time`` 0.005-0.1, ``horizon`` 2-8, output weights in ``{0, 0.1, 1, 10, 100}``,
   input-rate weights in ``{1e-3, 1e-2, 0.1, 1}``;
 * an optional ``solver`` section (``backend`` ``active_set`` or ``osqp``, sometimes ``max_iter``
@@ -158,6 +159,18 @@ def _bound(draw: st.DrawFn, magnitude: int, features: list[str],
     return [lo, hi]
 
 
+def _constraint(draw: st.DrawFn, features: list[str],
+                equality: bool) -> list[float | None] | dict[str, Any]:
+    """A constraint's bounds (:func:`_bound`); one in four of those that are not an equality
+    soft, with an exact penalty (``quadratic > 0``: every backend takes it)."""
+    bound = _bound(draw, 20, features, equality=equality)
+    if bound[0] == bound[1] or draw(st.integers(0, 3)) != 0:
+        return bound
+    features.append("constraint:soft")
+    return {"bounds": bound, "soft": {"linear": draw(st.sampled_from((10.0, 100.0, 1000.0))),
+                                      "quadratic": draw(st.sampled_from((0.1, 1.0, 10.0)))}}
+
+
 @st.composite
 def random_models(draw: st.DrawFn) -> RandomModel:
     """A valid, well-posed random model file (see the module docstring)."""
@@ -242,7 +255,7 @@ def random_models(draw: st.DrawFn) -> RandomModel:
     constrained = draw(st.lists(st.sampled_from(keys), max_size=3, unique=True))
     if constrained:
         # the sparse formulation refuses equality rows (docs/sparse.md): none with ipm
-        data["constraints"] = {k: _bound(draw, 20, features, equality=backend != "ipm")
+        data["constraints"] = {k: _constraint(draw, features, equality=backend != "ipm")
                                for k in constrained}
     features.append(f"ng={len(constrained)}")
     bounded = draw(st.lists(st.sampled_from(inputs), max_size=nu, unique=True))
@@ -275,7 +288,8 @@ def random_models(draw: st.DrawFn) -> RandomModel:
 
     if draw(st.integers(0, 2)) == 0:
         state = [_number(draw, -2, 2, nonzero=False) for _ in states]
-        for key, (lo, hi) in data.get("constraints", {}).items():
+        for key, written in data.get("constraints", {}).items():
+            lo, hi = written["bounds"] if isinstance(written, dict) else written
             if key in states and lo == hi == 0.0:
                 state[states.index(key)] = 0.0  # an equality constraint holds initially
         initial: list[float | str] = list(state)

@@ -37,7 +37,7 @@ from slmpcgen.codegen.emit import folder_sources, generate
 from slmpcgen.codegen.templates import render
 from slmpcgen.formulations.choice import with_backend
 from slmpcgen.formulations.layout import make_layout
-from slmpcgen.model.spec import Backend
+from slmpcgen.model.spec import Backend, SoftPenalty
 from slmpcgen.native.loader import GeneratedController
 from slmpcgen.tools.simulate import initial_conditions
 
@@ -57,6 +57,8 @@ SANITIZED: tuple[tuple[str, Backend, int], ...] = (
     ("cartpole", "osqp", 100),
     ("vsa_reaction_wheel", "ipm", 300),
     ("cartpole", "ipm", 300),
+    # the sparse formulation with the actuator speeds soft (slacks as stage states)
+    ("vsa_reaction_wheel", "ipm-soft", 300),
     # osqp on the sparse formulation (the stacked stage-wise QP), as few steps as osqp's
     ("vsa_reaction_wheel", "osqp-sparse", 100),
     ("cartpole", "osqp-sparse", 100),
@@ -147,6 +149,10 @@ def folders(tmp_path_factory: pytest.TempPathFactory) -> dict[tuple[str, str], P
         solver, _, variant = backend.partition("-")
         if variant == "sparse":
             spec = with_backend(spec, solver, "sparse")
+        elif variant == "soft":
+            spec = with_backend(replace(spec, constraints=tuple(
+                replace(c, soft=SoftPenalty(1000.0, 10.0)) if c.name in ("dth1", "dth2") else c
+                for c in spec.constraints)), solver, "sparse")
         elif variant:
             spec = replace(spec, mpc=replace(spec.mpc, mode=variant, sqp_iterations=2,
                                              integrator="rk4"))

@@ -24,6 +24,7 @@ from slmpcgen.cli import main
 from slmpcgen.codegen.creal import PRECISION_OF, Real
 from slmpcgen.codegen.emit import Generated, folder_sources, generate
 from slmpcgen.formulations.choice import with_backend
+from slmpcgen.formulations.layout import make_layout
 from slmpcgen.model.spec import Backend, FormulationKind, load_spec
 from slmpcgen.native import crossbuild
 from slmpcgen.native.crossbuild import CrossBuild, cross_build, tool
@@ -64,6 +65,8 @@ CASES: tuple[tuple[Backend, Real, FormulationKind | None], ...] = (
     ("active_set", "double", None), ("osqp", "double", None), ("active_set", "float", None),
     ("osqp", "float", None), ("ipm", "double", None), ("ipm", "float", None),
     ("osqp", "double", "sparse"), ("osqp", "float", "sparse"))
+#: Built with the VSA's actuator speeds soft (the sparse formulation's slacks as stage states).
+SOFT_CASES: tuple[tuple[Backend, Real, FormulationKind | None], ...] = (("ipm", "float", None),)
 
 
 @dataclass(frozen=True)
@@ -75,21 +78,33 @@ class Built:
     generated: Generated
     cross: CrossBuild
     library: Path
+    model: Path
 
 
-@pytest.fixture(scope="module", params=CASES,
-                ids=[f"{b}-{r}" + (f"-{k}" if k else "") for b, r, k in CASES])
+@pytest.fixture(scope="module",
+                params=[(*c, False) for c in CASES] + [(*c, True) for c in SOFT_CASES],
+                ids=[f"{b}-{r}" + (f"-{k}" if k else "") for b, r, k in CASES]
+                + [f"{b}-{r}-soft" for b, r, _ in SOFT_CASES])
 def built(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Built:
-    backend, real, kind = request.param
-    spec = with_backend(load_spec(VSA), backend, kind)
-    root = tmp_path_factory.mktemp(f"cortex_m_{backend}_{real}_{kind}")
+    backend, real, kind, soft = request.param
+    root = tmp_path_factory.mktemp(f"cortex_m_{backend}_{real}_{kind}_{soft}")
+    model = VSA
+    if soft:
+        model = root / VSA.name
+        text = VSA.read_text(encoding="utf-8")
+        soft_bound = "{bounds: [-5, 5], soft: {linear: 1000, quadratic: 10}}"
+        for name in ("dth1", "dth2"):
+            text = text.replace(f"  {name}: [-5, 5]", f"  {name}: {soft_bound}")
+        model.write_text(text, encoding="utf-8")
+    spec = with_backend(load_spec(model), backend, kind)
+    assert bool(make_layout(spec, sizes_only=True).n_soft) == soft
     generated = generate(spec, root / spec.name, real=real)
     cross = cross_build(generated.folder, spec.name, out_dir=root / "obj")
     assert cross is not None
     library = root / f"lib{spec.name}.a"
     subprocess.run([tool("ar"), "rcs", str(library), *(str(o.obj) for o in cross.objects)],
                    check=True, capture_output=True)
-    return Built(backend, real, kind, spec.name, generated, cross, library)
+    return Built(backend, real, kind, spec.name, generated, cross, library, model)
 
 
 def _undefined(obj: Path) -> set[str]:
@@ -183,7 +198,7 @@ def test_the_library_links_into_example_main(built: Built, tmp_path: Path) -> No
 
 def test_build_prints_flash_and_ram(built: Built, tmp_path: Path) -> None:
     kind = ["--formulation", built.formulation] if built.formulation else []
-    result = CliRunner().invoke(main, ["build", str(VSA), "-o", str(tmp_path / "out"),
+    result = CliRunner().invoke(main, ["build", str(built.model), "-o", str(tmp_path / "out"),
                                        "--backend", built.backend, "--precision",
                                        PRECISION_OF[built.real], *kind])
     assert result.exit_code == 0, result.output

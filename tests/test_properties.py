@@ -132,33 +132,37 @@ class Minimizer:
 
 
 def exact_minimizer(qp: CondensedQP) -> Minimizer | None:
-    """The second solver: OSQP at :data:`ORACLE_EPS`, polished; when it does not give a
-    solution (its infeasibility test, at OSQP's default 1e-4, misfires on some feasible,
-    badly conditioned QPs: measured, with the active-set solution feasible to 1e-19 and KKT
-    to 5e-14), the numpy active-set solver. Whichever answers, its KKT residuals
-    (:func:`slmpcgen.backends.qp_dense.kkt`) must be at most :data:`ORACLE_KKT`: necessary and
-    sufficient for a convex QP, so the certificate does not depend on who found the point.
-    ``None`` when neither gives a certified solution (an infeasible QP)."""
+    """The second solver: OSQP at :data:`ORACLE_EPS`, polished, and the numpy active-set
+    solver; of their answers whose KKT residuals (:func:`slmpcgen.backends.qp_dense.kkt`) are
+    at most :data:`ORACLE_KKT` (necessary and sufficient for a convex QP, so the certificate
+    does not depend on who found the point) the one with the smaller residuals. Both are
+    needed: OSQP's infeasibility test, at its default 1e-4, misfires on some feasible, badly
+    conditioned QPs (measured, with the active-set solution feasible to 1e-19 and KKT to
+    5e-14), and its polished point is exact only to its polishing's regularization (on random
+    models with soft constraints: stationarity 1.5e-10 to 2.6e-10, where the active-set
+    solution's is 1e-21; the active-set C and the oracle then differed by 1e-11 in ``P``'s
+    metric, all of it OSQP's). ``None`` when neither gives a certified solution (an
+    infeasible QP)."""
     solver = osqp.OSQP()
     solver.setup(sparse.csc_matrix(np.triu(qp.P)), qp.q, sparse.csc_matrix(qp.A),
                  np.maximum(qp.l, -OSQP_INFTY), np.minimum(qp.u, OSQP_INFTY),
                  eps_abs=ORACLE_EPS, eps_rel=ORACLE_EPS, max_iter=20_000, polishing=True,
                  verbose=False)
     result = solver.solve(raise_error=False)
+    found: list[tuple[float, Minimizer]] = []
 
-    def certified(name: str, x: Array, y: Array) -> Minimizer | None:
+    def certify(name: str, x: Array, y: Array) -> None:
         r = kkt(qp.P, qp.q, qp.A, qp.l, qp.u, x, y)
         worst = max(r.primal, r.dual_sign, r.complementarity, r.stationarity)
-        return Minimizer(x, y, name, r.primal) if worst <= ORACLE_KKT else None
+        if worst <= ORACLE_KKT:
+            found.append((worst, Minimizer(x, y, name, r.primal)))
 
     if str(result.info.status) == "solved":
-        found = certified("OSQP", np.asarray(result.x, dtype=float),
-                          np.asarray(result.y, dtype=float))
-        if found is not None:
-            return found
+        certify("OSQP", np.asarray(result.x, dtype=float), np.asarray(result.y, dtype=float))
     twin = solve_qp_dual(qp.P, qp.q, qp.A, qp.l, qp.u, max_iter=100_000)
-    return certified("the numpy active-set solver", twin.x, twin.y) \
-        if twin.status == QpStatus.OK else None
+    if twin.status == QpStatus.OK:
+        certify("the numpy active-set solver", twin.x, twin.y)
+    return min(found, key=lambda pair: pair[0])[1] if found else None
 
 
 #: OSQP's ``y_i`` of a row whose side is not active is zero only up to rounding (its update

@@ -290,3 +290,37 @@ def test_osqp_sparse_refuses_soft_constraints_and_names_ipm(tmp_path: Path) -> N
         load_spec(path)
     assert caught.value.key == "constraints.dth1.soft"
     assert "solver.backend: ipm" in str(caught.value)
+
+
+def test_auto_builds_a_soft_unstable_plant_sparse_and_it_balances(tmp_path: Path) -> None:
+    """The double pendulum (condensed Hessian ~1e35 at N = 100: the condensed build fails on
+    every step) with its track limits soft: ``auto`` now picks the sparse formulation (it kept
+    a soft model condensed before), and the generated C balances through the position steps
+    with every step solved, the cart within its limits (the slack reports no violation)."""
+    from slmpcgen.formulations.choice import choose
+
+    source = (EXAMPLES / "double_pendulum.yaml").read_text(encoding="utf-8")
+    old = "  x: [-1.0, 1.0]"
+    assert old in source
+    path = tmp_path / "double_pendulum.yaml"
+    path.write_text(source.replace(old, "  x: {bounds: [-1.0, 1.0], soft: {linear: 100, "
+                                        "quadratic: 1}}", 1), encoding="utf-8")
+    spec = load_spec(path)
+    assert spec.mpc.auto_formulation
+    choice = choose(spec, "double")
+    assert choice.kind == "sparse" and choice.condition > 1e30, choice
+    folder = generate(spec, tmp_path / spec.name).folder
+    c = GeneratedController(folder, tmp_path / "build")
+    assert c.n_soft == 1 and hasattr(c.ws, "vs")
+    model = example("double_pendulum")[1]
+    reference = load_reference(EXAMPLES / "double_pendulum_reference.csv", spec, None)
+    x0, u0 = initial_conditions(spec)
+    from test_soft_constraints import _Recorder
+
+    recorder = _Recorder(c)
+    result = simulate(spec, model, recorder, reference, x0, u0)
+    assert result.metrics.failures == 0, result.statuses[:5]
+    assert np.max(np.abs(result.x[:, 1:3])) < np.radians(20.0)
+    assert result.metrics.rmse[0] < 0.5
+    assert result.metrics.max_violation[0] <= 1e-6
+    assert np.all(np.array(recorder.slack) <= 1e-6)
