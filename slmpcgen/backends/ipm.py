@@ -60,15 +60,15 @@ GAMMA = 1e-3
 #: right-hand side; it is kept when it is at least ``CORRECT_GAIN * CORRECT_BY`` longer.
 #: Measured on the QPs of the reference closed loops (every second step) and of the 36 steps
 #: after the VSA's 20 rad/s impulse with soft actuator speeds (tests/test_sparse_soft.py),
-#: iterations mean / max and correctors per iteration: without, double pendulum 5.16 / 6,
-#: cart-pole 6.08 / 13, SEA arm 9.01 / 16, VSA 10.04 / 16, the impulse 37.6 / 61 (the stall of
-#: a blocked pair: steps of 0.01-0.1 for 30 iterations, the blocking row moving one stage at a
-#: time); with two while the step is below 0.9: 5.15 / 6, 6.07 / 13, 8.95 / 16, 9.90 / 16 and
-#: 28.3 / 41, at 0.00, 0.03, 0.08, 0.15 and 1.28 correctors per iteration. On every short
-#: step (below 1): 25.3 / 36 on the impulse, but 0.6-1.1 correctors per iteration on the
-#: closed loops (the double pendulum's C step 23% slower, for no fewer iterations); only on
-#: steps below 0.3: 35.2 / 57 (the correctors keep the iterates centred before a stall, not
-#: after); three below 0.9: 28.4 / 39.
+#: iterations mean / max: without, double pendulum 5.15 / 6, cart-pole 6.09 / 13, SEA arm
+#: 9.02 / 16, VSA 10.04 / 16, the impulse 39.9 / 65 (the stall of a blocked pair: steps of
+#: 0.01-0.1 for 30 iterations, the blocking row moving one stage at a time); with two while
+#: the step is below 0.9: 5.15 / 6, 6.07 / 13, 8.95 / 16, 9.90 / 16 and 28.1 / 44, at 0.00,
+#: 0.03, 0.08, 0.15 and 1.28 correctors per iteration. Sampled differently (every fourth step,
+#: a quarter of the impulse's), on every short step (below 1): 25.3 / 36 on the impulse, but
+#: 0.6-1.1 correctors per iteration on the closed loops (the double pendulum's C step 23%
+#: slower, for no fewer iterations); only on steps below 0.3: 35.2 / 57 (the correctors keep
+#: the iterates centred before a stall, not after); three below 0.9: 28.4 / 39.
 CORRECTORS = 2
 CORRECT_BELOW = 0.9
 CORRECT_BY = 0.1
@@ -77,7 +77,7 @@ CORRECT_HIGH = 10.0
 CORRECT_GAIN = 0.1
 #: The iteration bound of the generated C (and its twin): the method needs 5-16 on the
 #: examples' closed loops (VSA 8-15, cart-pole 4-12, SEA arm 7-15, the double pendulum at
-#: N = 100 5), and up to 37 after the VSA's 20 rad/s impulse with soft actuator speeds
+#: N = 100 5), and up to 44 after the VSA's 20 rad/s impulse with soft actuator speeds
 #: (tests/test_sparse_soft.py; 30 failed there and the loop was lost); 50 bounds the worst case
 #: at 50 factorizations (an infeasible QP ends there).
 MAX_ITER = 50
