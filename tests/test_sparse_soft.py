@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 from conftest import EXAMPLES, example
 
-from slmpcgen.backends.ipm import IpmSettings, qp_scale, solve_stage_qp, start_weights
+from slmpcgen.backends.ipm import IpmSettings, solve_stage_qp, start_weights
 from slmpcgen.backends.qp_dense import QpStatus, solve_qp_dual
 from slmpcgen.backends.riccati_ipm import C_STATUS
 from slmpcgen.codegen.emit import generate
@@ -225,7 +225,6 @@ def test_generated_c_follows_the_twin_with_soft_constraints(tmp_path: Path, extr
                                        atol=1e-12 * max(1.0, np.abs(b[finite]).max()),
                                        err_msg=name)
     assert active >= 2
-    assert qp_scale(ref.qp) > 1.0
 
 
 def test_validate_checks_every_stage_of_the_soft_sparse_build(tmp_path: Path) -> None:

@@ -358,12 +358,12 @@ class _Method:
         factorization ``f``, and its distance to the boundary; ``rc`` the corrector's
         complementarity right-hand sides, ``target`` its centre ``centre * mu``."""
         rc_lo, rc_hi = rc
+        low, high = CORRECT_LOW * target, CORRECT_HIGH * target
         for _ in range(count):
             alpha = min(1.0, TAU * boundary)
             if alpha >= CORRECT_BELOW:
                 break
             trial = it.moved(step, min(1.0, alpha + CORRECT_BY))
-            low, high = CORRECT_LOW * target, CORRECT_HIGH * target
             shift = []
             for t, lam, has in ((trial.t_lo, trial.l_lo, self.has_lo),
                                 (trial.t_hi, trial.l_hi, self.has_hi)):
