@@ -188,7 +188,13 @@ from slmpcgen.formulations.condensed import (
 from slmpcgen.formulations.integrators import rk4_discretize
 from slmpcgen.formulations.layout import QpLayout, make_layout
 from slmpcgen.formulations.scaling import physical_increments, scale_condensed
-from slmpcgen.formulations.stages import CondensedQP, Discretization, Linearization, Prediction
+from slmpcgen.formulations.stages import (
+    CondensedQP,
+    Discretization,
+    Linearization,
+    Prediction,
+    StageQP,
+)
 from slmpcgen.formulations.terminal import condensed_terms
 from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.spec import Integrator, ModelSpec, SolverSettings
@@ -212,6 +218,11 @@ class Plan:
     #: The state it predicts at the next sample, ``A_d,0 x_k + B_d,0 u[0] + K_d,0`` (interval
     #: 0's discretization of the step that made it): the next step's first operating state.
     x_next: Array
+    #: The sparse formulation's plan also keeps the states its QP solution predicts,
+    #: ``x_{k+1} .. x_{k+N}`` (``(N, n_x)``; ``states[0]`` is ``x_next``): the next step's
+    #: operating states (:mod:`slmpcgen.formulations.sparse`). None in the condensed one, which
+    #: re-simulates them.
+    states: Array | None = None
 
 
 @dataclass(frozen=True)
@@ -250,8 +261,9 @@ class LtvStepResult:
     points: OperatingPoints
     linearizations: tuple[Linearization, ...]  # one per interval, at points.x[i], points.u[i]
     discretizations: tuple[Discretization, ...]
-    prediction: LtvPrediction
-    qp: CondensedQP
+    #: The condensed prediction (None in the sparse formulation, which keeps the stages).
+    prediction: LtvPrediction | None
+    qp: CondensedQP | StageQP
     du: Array  # the solution used (zeros when the solver returned nothing usable)
     status: str
     iterations: int
@@ -448,8 +460,84 @@ def build_ltv_qp_at(layout: QpLayout, model: NumericModel, x: Array, u_prev: Arr
     return points, lins, discs, pred, condense_ltv(layout, pred, preview, u_prev, terminal)
 
 
+class AlongPlanQp(Protocol):
+    """One formulation's stages 1-5 along a plan: the QP of the time-varying model, solved (the
+    condensed one here; the stage-wise one in :mod:`slmpcgen.formulations.sparse`). It keeps
+    only its solver's warm start. ``plan`` None is the cold start; ``shift`` says whether the
+    plan is the previous step's (shifted by a sample, from the state it predicted) or one of
+    this step (mode sqp's later iterations: as it is, from the measurement)."""
+
+    def reset(self, u_prev: Array) -> None:
+        """Forget the solver's warm start."""
+
+    def build(self, x: Array, u_prev: Array, preview: Array, plan: Plan | None, shift: bool
+              ) -> tuple[Linearization, Discretization, Prediction | None,
+                         CondensedQP | StageQP]:
+        """Stages 1-4 as :meth:`LtvReferenceController.build_qp` returns them."""
+
+    def attempt(self, x: Array, u_prev: Array, preview: Array, plan: Plan | None,
+                shift: bool) -> LtvStepResult:
+        """Stages 1-5 at the measured state ``x``; the plan of a usable solution."""
+
+
+def operating_inputs(layout: QpLayout, u_prev: Array, plan: Plan | None, shift: bool = True
+                     ) -> tuple[Array, bool, Array | None]:
+    """A step's operating inputs, whether they are a plan's, and the operating state to start
+    from: the held input from the measurement (None) without a plan; along the previous step's
+    plan shifted, from its predicted state; along a plan of this step as it is, from the
+    measurement."""
+    if plan is None:
+        return np.tile(np.asarray(u_prev, dtype=float), (layout.horizon, 1)), False, None
+    if shift:
+        return shift_inputs(plan), True, plan.x_next
+    return plan.u, True, None
+
+
+class CondensedAlongPlan:
+    """The condensed LTV QP, solved by the SLMPC reference's own OSQP code path (same pattern,
+    set-up, warm start and fallback), so both references solve identical QPs identically."""
+
+    def __init__(self, spec: ModelSpec, model: NumericModel, layout: QpLayout,
+                 solver: SolverSettings | None = None) -> None:
+        self.model, self.layout = model, layout
+        self._qp_solver = ReferenceController(spec, solver=solver, model=model)
+
+    def reset(self, u_prev: Array) -> None:
+        self._qp_solver.reset(u_prev)
+
+    def build(self, x: Array, u_prev: Array, preview: Array, plan: Plan | None, shift: bool
+              ) -> tuple[Linearization, Discretization, Prediction | None,
+                         CondensedQP | StageQP]:
+        inputs, warm, start = operating_inputs(self.layout, u_prev, plan, shift)
+        _, lins, discs, pred, qp = build_ltv_qp_at(self.layout, self.model, x, u_prev,
+                                                   preview, inputs, warm, start)
+        return lins[0], discs[0], pred.dense(), qp
+
+    def attempt(self, x: Array, u_prev: Array, preview: Array, plan: Plan | None,
+                shift: bool) -> LtvStepResult:
+        layout = self.layout
+        inputs, warm, start = operating_inputs(layout, u_prev, plan, shift)
+        try:
+            points, lins, discs, pred, qp = build_ltv_qp_at(layout, self.model, x, u_prev,
+                                                            preview, inputs, warm, start)
+        except np.linalg.LinAlgError:
+            raise SimulationError("the mass matrix is singular at an operating point of the "
+                                  "horizon") from None
+        check_qp_finite(qp, "(the model is undefined at an operating point of the horizon)")
+        begin = time.perf_counter()
+        du, status, iterations = self._qp_solver.solve_qp(qp)
+        du = physical_increments(layout, du)  # mpc.scaling: the QP's du_hat
+        elapsed = time.perf_counter() - begin
+        u = np.clip(u_prev + du[: layout.nu], layout.u_lower, layout.u_upper)
+        plan_next = plan_from(du[: layout.n_du], u_prev, np.asarray(layout.u_lower),
+                              np.asarray(layout.u_upper), x, discs[0]) \
+            if status in USABLE else None
+        return LtvStepResult(points, lins, discs, pred, qp, du, status, iterations, u.copy(),
+                             plan_next, elapsed)
+
+
 class LtvReferenceController:
-    """Stateful LTV reference controller: the last input, the plan and OSQP's warm start.
+    """Stateful LTV reference controller: the last input, the plan and the solver's warm start.
 
     Parameters
     ----------
@@ -458,17 +546,22 @@ class LtvReferenceController:
     model
         Its numeric model; built from ``spec`` when omitted.
     solver
-        OSQP settings; default: the spec's ``solver`` section.
+        OSQP settings of the condensed QP; default: the spec's ``solver`` section.
+    along
+        The formulation's QP along the plan: built for ``spec`` from :func:`make_along` when
+        omitted (the condensed one).
     """
 
     def __init__(self, spec: ModelSpec, model: NumericModel | None = None,
-                 solver: SolverSettings | None = None) -> None:
+                 solver: SolverSettings | None = None,
+                 along: Callable[[ModelSpec, NumericModel, QpLayout], AlongPlanQp] | None = None
+                 ) -> None:
         self.spec = spec
         self.model = model if model is not None else NumericModel(build_symbolic(spec))
         self.layout = make_layout(spec, self.model)
-        # The QP is solved by the SLMPC reference's own OSQP code path (same pattern, set-up,
-        # warm start and fallback), so both references solve identical QPs identically.
-        self._qp_solver = ReferenceController(spec, solver=solver, model=self.model)
+        self.along: AlongPlanQp = (
+            CondensedAlongPlan(spec, self.model, self.layout, solver) if along is None
+            else along(spec, self.model, self.layout))
         self.u_lower = np.asarray(self.layout.u_lower)
         self.u_upper = np.asarray(self.layout.u_upper)
         self.u_prev = np.zeros(spec.nu)
@@ -476,19 +569,19 @@ class LtvReferenceController:
 
     def reset(self, u_prev: Array) -> None:
         """Forget the plan and the warm start and set the previously applied input."""
-        self._qp_solver.reset(u_prev)
+        self.along.reset(u_prev)
         self.u_prev = np.array(u_prev, dtype=float)
         self.plan = None
 
-    def build_qp(self, x: Array, preview: Array) -> tuple[Linearization, Discretization,
-                                                          Prediction, CondensedQP]:
+    def build_qp(self, x: Array, preview: Array
+                 ) -> tuple[Linearization, Discretization, Prediction | None,
+                            CondensedQP | StageQP]:
         """Stages 1-4 at ``x`` along the stored plan (none after :meth:`reset`: the cold
         start), shaped as :meth:`ReferenceController.build_qp`'s: the first interval's
-        linearization and discretization, the prediction stacked, the QP (for validate)."""
-        _, lins, discs, pred, qp = build_ltv_qp(self.layout, self.model, np.asarray(x, float),
-                                                self.u_prev, np.asarray(preview, float),
-                                                self.plan)
-        return lins[0], discs[0], pred.dense(), qp
+        linearization and discretization, the prediction stacked (None for the stage-wise
+        QP), the QP (for validate)."""
+        return self.along.build(np.asarray(x, float), self.u_prev, np.asarray(preview, float),
+                                self.plan, True)
 
     def step(self, x: Array, preview: Array) -> LtvStepResult:
         """One control step: ``preview`` holds the references at ``k+1..k+N`` (N x n_y).
@@ -511,26 +604,11 @@ class LtvReferenceController:
                 result = attempt(x, preview, self.plan)
             except SimulationError:
                 result = None
-        if result is None or result.status not in USABLE:
+        if result is None or result.plan is None:  # no plan: its solution was not usable
             result = attempt(x, preview, None)
         self.u_prev, self.plan = result.u.copy(), result.plan
         return result
 
     def _attempt(self, x: Array, preview: Array, plan: Plan | None) -> LtvStepResult:
         """Stages 1-5 along ``plan`` (None: cold), without changing the controller's state."""
-        try:
-            points, lins, discs, pred, qp = build_ltv_qp(self.layout, self.model, x,
-                                                         self.u_prev, preview, plan)
-        except np.linalg.LinAlgError:
-            raise SimulationError("the mass matrix is singular at an operating point of the "
-                                  "horizon") from None
-        check_qp_finite(qp, "(the model is undefined at an operating point of the horizon)")
-        start = time.perf_counter()
-        du, status, iterations = self._qp_solver.solve_qp(qp)
-        du = physical_increments(self.layout, du)  # mpc.scaling: the QP's du_hat
-        elapsed = time.perf_counter() - start
-        u = np.clip(self.u_prev + du[: self.layout.nu], self.u_lower, self.u_upper)
-        plan = plan_from(du[: self.layout.n_du], self.u_prev, self.u_lower, self.u_upper, x,
-                         discs[0]) if status in USABLE else None
-        return LtvStepResult(points, lins, discs, pred, qp, du, status, iterations, u.copy(),
-                             plan, elapsed)
+        return self.along.attempt(x, self.u_prev, preview, plan, True)

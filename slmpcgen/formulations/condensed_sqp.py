@@ -27,23 +27,20 @@ that iteration's), since it is a solution of a QP of this step.
 
 from __future__ import annotations
 
-import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from slmpcgen.arrays import Array
-from slmpcgen.errors import SimulationError
-from slmpcgen.formulations.condensed import USABLE, check_qp_finite
 from slmpcgen.formulations.condensed_ltv import (
+    AlongPlanQp,
     LtvReferenceController,
     LtvStepResult,
     Plan,
-    build_ltv_qp_at,
-    plan_from,
-    shift_inputs,
+    operating_inputs,
 )
-from slmpcgen.formulations.scaling import physical_increments
+from slmpcgen.formulations.layout import QpLayout
 from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.spec import ModelSpec, SolverSettings
 
@@ -83,11 +80,14 @@ class SqpStepResult:
 
 
 class SqpReferenceController(LtvReferenceController):
-    """Stateful SQP reference: the LTV reference's plan and OSQP, iterated per step."""
+    """Stateful SQP reference: the LTV reference's plan and QP (``along``), iterated per
+    step."""
 
     def __init__(self, spec: ModelSpec, model: NumericModel | None = None,
-                 solver: SolverSettings | None = None) -> None:
-        super().__init__(spec, model=model, solver=solver)
+                 solver: SolverSettings | None = None,
+                 along: Callable[[ModelSpec, NumericModel, QpLayout], AlongPlanQp] | None = None
+                 ) -> None:
+        super().__init__(spec, model=model, solver=solver, along=along)
         self.max_iterations = spec.mpc.sqp_iterations
         self.tolerance = spec.mpc.sqp_tolerance
 
@@ -99,44 +99,26 @@ class SqpReferenceController(LtvReferenceController):
     def _iterate(self, x: Array, preview: Array, previous: Plan | None) -> SqpStepResult:
         """The iterations along the ``previous`` step's plan (None: cold), without changing the
         controller's state."""
-        layout, n = self.layout, self.layout.horizon
-        origin: Array | None = None  # iteration 0 from the plan's predicted state, then x
-        if previous is None:
-            inputs, warm = np.tile(self.u_prev, (n, 1)), False
-        else:
-            inputs, warm, origin = shift_inputs(previous), True, previous.x_next
+        # iteration 0 along the previous step's plan shifted, then along the last iterate's
+        current, shift = previous, True
         results: list[LtvStepResult] = []
         changes: list[float] = []
         plan: Plan | None = None
         status, u = "", np.clip(self.u_prev, self.u_lower, self.u_upper)
         elapsed = 0.0
         for _ in range(self.max_iterations):
-            try:
-                points, lins, discs, pred, qp = build_ltv_qp_at(
-                    layout, self.model, x, self.u_prev, preview, inputs, warm, origin)
-            except np.linalg.LinAlgError:
-                raise SimulationError("the mass matrix is singular at an operating point of "
-                                      "the horizon") from None
-            check_qp_finite(qp, "(the model is undefined at an operating point of the "
-                            "horizon)")
-            start = time.perf_counter()
-            du, solved, iterations = self._qp_solver.solve_qp(qp)
-            elapsed += time.perf_counter() - start
-            du = physical_increments(layout, du)
-            if solved not in USABLE:
+            inputs = operating_inputs(self.layout, self.u_prev, current, shift)[0]
+            result = self.along.attempt(x, self.u_prev, preview, current, shift)
+            elapsed += result.solve_seconds
+            if result.plan is None:  # its solution is not used
                 if not results:  # the LTV mode's failure: hold the input, no plan
-                    status = solved
-                    results.append(LtvStepResult(points, lins, discs, pred, qp, du, solved,
-                                                 iterations, u.copy(), None, elapsed))
+                    status = result.status
+                    results.append(result)
                 break  # a later failure keeps the previous iteration's plan and input
-            plan = plan_from(du[: layout.n_du], self.u_prev, self.u_lower, self.u_upper, x,
-                             discs[0])
-            u = np.clip(self.u_prev + du[: layout.nu], self.u_lower, self.u_upper)
-            status = solved
-            results.append(LtvStepResult(points, lins, discs, pred, qp, du, solved, iterations,
-                                         u.copy(), plan, elapsed))
+            plan, u, status = result.plan, result.u, result.status
+            results.append(result)
             changes.append(plan_change(plan.u, inputs))
-            inputs, warm, origin = plan.u, True, None
+            current, shift = plan, False
             if changes[-1] <= self.tolerance:
                 break
         return SqpStepResult(tuple(results), tuple(changes), status, u.copy(), plan, elapsed)

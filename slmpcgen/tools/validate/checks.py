@@ -406,6 +406,8 @@ def _qp_terms(subject: Subject, p: Point) -> tuple[CondensedQP, dict[str, tuple[
     layout = subject.layout
     subject.reference.reset(p.u)
     _, _, pred, qp = subject.reference.build_qp(p.x, p.preview)
+    if pred is None or not isinstance(qp, CondensedQP):  # a condensed build's reference
+        raise TypeError(f"{subject.spec.name}: the condensed qp stage of a stage-wise QP")
     weights = output_weight_diagonal(layout)
     references = p.preview[:, :layout.ny].reshape(-1)
     bounded = list(layout.bounded_inputs)
