@@ -64,6 +64,8 @@ SANITIZED: tuple[tuple[str, Backend, int], ...] = (
     ("cartpole", "osqp-sparse", 100),
     # mode sqp (K = 2) with the RK4 intervals: the along-plan path, prepare and feedback
     ("vsa_reaction_wheel", "active_set-sqp", 600),
+    # the same on the sparse formulation: every interval's stage data, the plan's states
+    ("vsa_reaction_wheel", "ipm-sqp", 200),
 )
 MODELS = ("vsa_reaction_wheel", "cartpole")
 SEED = 5

@@ -65,8 +65,10 @@ CASES: tuple[tuple[Backend, Real, FormulationKind | None], ...] = (
     ("active_set", "double", None), ("osqp", "double", None), ("active_set", "float", None),
     ("osqp", "float", None), ("ipm", "double", None), ("ipm", "float", None),
     ("osqp", "double", "sparse"), ("osqp", "float", "sparse"))
-#: Built with the VSA's actuator speeds soft (the sparse formulation's slacks as stage states).
-SOFT_CASES: tuple[tuple[Backend, Real, FormulationKind | None], ...] = (("ipm", "float", None),)
+#: Built with the VSA's actuator speeds soft (the sparse formulation's slacks as stage states),
+#: and in mode sqp (the sparse formulation's stages along the plan, every interval's own).
+EXTRA_CASES: tuple[tuple[Backend, Real, FormulationKind | None, str], ...] = (
+    ("ipm", "float", None, "soft"), ("ipm", "float", None, "sqp"))
 
 
 @dataclass(frozen=True)
@@ -82,13 +84,19 @@ class Built:
 
 
 @pytest.fixture(scope="module",
-                params=[(*c, False) for c in CASES] + [(*c, True) for c in SOFT_CASES],
+                params=[(*c, "") for c in CASES] + list(EXTRA_CASES),
                 ids=[f"{b}-{r}" + (f"-{k}" if k else "") for b, r, k in CASES]
-                + [f"{b}-{r}-soft" for b, r, _ in SOFT_CASES])
+                + [f"{b}-{r}-{extra}" for b, r, _, extra in EXTRA_CASES])
 def built(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Built:
-    backend, real, kind, soft = request.param
-    root = tmp_path_factory.mktemp(f"cortex_m_{backend}_{real}_{kind}_{soft}")
+    backend, real, kind, extra = request.param
+    soft = extra == "soft"
+    root = tmp_path_factory.mktemp(f"cortex_m_{backend}_{real}_{kind}_{extra}")
     model = VSA
+    if extra == "sqp":
+        model = root / VSA.name
+        model.write_text(VSA.read_text(encoding="utf-8").replace(
+            "\n  horizon:", "\n  mode: sqp\n  sqp_iterations: 2\n  horizon:", 1),
+            encoding="utf-8")
     if soft:
         model = root / VSA.name
         text = VSA.read_text(encoding="utf-8")
@@ -98,6 +106,7 @@ def built(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFacto
         model.write_text(text, encoding="utf-8")
     spec = with_backend(load_spec(model), backend, kind)
     assert bool(make_layout(spec, sizes_only=True).n_soft) == soft
+    assert (spec.mpc.mode == "sqp") == (extra == "sqp")
     generated = generate(spec, root / spec.name, real=real)
     cross = cross_build(generated.folder, spec.name, out_dir=root / "obj")
     assert cross is not None

@@ -202,9 +202,7 @@ def test_sqp_keys_and_their_mode(tmp_path: Path) -> None:
         "  mode: sqp\n  sqp_iterations: 0\n": "mpc.sqp_iterations: expected an integer in "
                                               "[1, 50], got 0",
         "  mode: sqp\n  sqp_tolerance: -1\n": "mpc.sqp_tolerance: expected a positive number",
-        "  mode: sqp\n  formulation: sparse\n": "mpc.formulation: sparse is not built for mode "
-                                                "'sqp' yet",
-    }
+    }  # mode sqp in the sparse formulation (and osqp's refusal of it): tests/test_sparse_ltv.py
     for i, (extra, reason) in enumerate(cases.items()):
         path = tmp_path / f"m{i}" / "cartpole.yaml"
         path.parent.mkdir()

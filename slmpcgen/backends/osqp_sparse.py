@@ -73,7 +73,7 @@ from slmpcgen.formulations.condensed import (
     steady_preview,
 )
 from slmpcgen.formulations.layout import QpLayout
-from slmpcgen.formulations.sparse import stacked_size, stage_data_members, stage_qp
+from slmpcgen.formulations.sparse import stacked_size, stage_qp
 from slmpcgen.formulations.stages import StageQP, StageSolution
 from slmpcgen.model.numeric import NumericModel, initial_conditions
 from slmpcgen.model.spec import ModelSpec, SolverSettings
@@ -346,7 +346,7 @@ class OsqpSparseBackend(SolverBackend):
 
     def members(self, prefix: str, layout: QpLayout) -> tuple[Member, ...]:
         shape = structure(layout)
-        return stage_data_members(prefix, layout) + reals(prefix, [
+        return reals(prefix, [
             ("P_x", shape.p_nnz, "osqp: the stacked Hessian's CSC values (upper triangle)"),
             ("A_x", shape.a_nnz, "osqp: the stacked constraint matrix's CSC values"),
             ("q", shape.n_var, "osqp: the stacked gradient"),
@@ -414,4 +414,5 @@ OSQP_SPARSE = OsqpSparseBackend(
     exact_iterations=True,
     float_may_stop_early=True,
     serves="sparse",
+    along_plan=False,
 )

@@ -40,7 +40,6 @@ from slmpcgen.backends.ipm import (
 from slmpcgen.codegen.creal import Real, literal
 from slmpcgen.codegen.workspace import Member, reals
 from slmpcgen.formulations.layout import QpLayout
-from slmpcgen.formulations.sparse import stage_data_members
 from slmpcgen.formulations.stages import StageQP
 from slmpcgen.model.spec import ModelSpec
 from slmpcgen.model.symbolic import SymbolicModel
@@ -94,7 +93,7 @@ class RiccatiIpmBackend(SolverBackend):
         rows = n * m
         soft = [("vs", n * nu, "ipm: the iterate's v = [du; e] (e_0: the slacks)")] \
             if layout.n_soft else []
-        return stage_data_members(prefix, layout) + reals(prefix, [
+        return reals(prefix, [
             *soft,
             ("z", n * nz, "ipm: stages z_1..z_N"),
             ("pi", n * nz, "ipm: costates"),

@@ -339,10 +339,15 @@ def phase_lines(formulation: Formulation, backend: SolverBackend,
         return ("prepare: nothing (this mode linearizes at the measured state);",
                 "feedback: the whole step: linearize and discretize at x, condense, solve.")
     factor = (" and the solver's Cholesky factorization of P" if backend.prepares else "")
-    lines = ["prepare: every interval linearized and discretized along the shifted plan from",
-             "    the state it predicted, the blocks of the prediction and P" + factor + ";",
-             "feedback: the free response from x, q and the bounds, the solve"
-             + ("" if backend.prepares else " (with its factorization)") + ", the plan;"]
+    if formulation.kind == "sparse":
+        lines = ["prepare: every interval linearized and discretized along the shifted plan, at",
+                 "    the states it predicted, and every stage's data;",
+                 "feedback: z_0 from x, the gradients and the bounds, the solve, the plan;"]
+    else:
+        lines = ["prepare: every interval linearized and discretized along the shifted plan from",
+                 "    the state it predicted, the blocks of the prediction and P" + factor + ";",
+                 "feedback: the free response from x, q and the bounds, the solve"
+                 + ("" if backend.prepares else " (with its factorization)") + ", the plan;"]
     if formulation.iterates and sqp_iterations > 1:
         lines.append(f"    then up to {sqp_iterations - 1} more SQP iterations, each a "
                      "prepare and a feedback at x;")
@@ -386,6 +391,10 @@ def generate(spec: ModelSpec, folder: Path, real: Real | None = None,
                              f"{chosen.serves} QP, which is not built for mode {chosen_mode!r} "
                              "yet")
     formulation = formulation_of(chosen_mode, chosen.serves)
+    if formulation.along_plan and not chosen.along_plan:
+        raise ModelFileError(spec.file, "mpc.mode", f"backend {chosen.name} does not solve the "
+                             f"{chosen.serves} QP of mode {chosen_mode!r} (linearized along the "
+                             "plan) yet: use mode slmpc, or another backend")
     layout = make_layout(spec, sizes_only=True)
     if (refusal := chosen.refuse(spec, layout)) is not None:
         raise ModelFileError(spec.file, *refusal)

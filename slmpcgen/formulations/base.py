@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 
 from slmpcgen.codegen.workspace import Member, ints, reals
 from slmpcgen.formulations.layout import QpLayout
+from slmpcgen.formulations.sparse import stage_data_members
 from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.spec import FormulationKind, Mode, ModelSpec
 
@@ -63,8 +64,6 @@ class Formulation:
         every interval's are kept, and this group is left unused)."""
         nx, nu, n = layout.nx, layout.nu, layout.horizon
         t = f"{prefix}_real"
-        if self.kind == "sparse":  # its stage data are the backend's members
-            return ()
         nz = nx + nu
         rk4 = (("rk4", (Member(t, "state", nx, "RK4: the state"),
                         Member(t, "point", nx, "RK4: a stage's point"),
@@ -75,17 +74,36 @@ class Formulation:
                         Member(t, "dk", nx * nz, "RK4: d slope / d [x0; u]"),
                         Member(t, "dacc", nx * nz, "RK4: their weighted sum"))),) \
             if self.along_plan and layout.integrator == "rk4" else ()
+        if self.kind == "sparse":  # its stage data are members (see members)
+            return rk4
         return (("condense", (Member(t, "gamma", n * nx * nu,
                                      "step responses Gamma_j, j = 0..N-1"),
                               Member(t, "xfree", n * nx, "free response x_{k+1..k+N}"))),
                 *rk4)
 
     def members(self, prefix: str, layout: QpLayout) -> tuple[Member, ...]:
-        """Its own arrays of the workspace (reals, then ints)."""
-        if not self.along_plan:
-            return ()
+        """Its own arrays of the workspace (reals, then ints): the sparse formulation's stage
+        data (one stage, or one per interval along a plan), and along a plan the plan and the
+        operating points (the condensed one also every interval's matrices and the blocks'
+        work; the stage-wise one keeps its intervals' matrices in the stage data, and the
+        plan's predicted states)."""
         nx, nu, n = layout.nx, layout.nu, layout.horizon
         ny, ng = layout.ny, layout.ng
+        if self.kind == "sparse":
+            stages = stage_data_members(prefix, layout, n if self.along_plan else 1)
+            if not self.along_plan:
+                return stages
+            return stages + reals(prefix, [
+                ("plan_u", n * nu, "LTV: the last solution's inputs u_k .. u_{k+N-1}"),
+                ("plan_x", nx, "LTV: the state they predict at k+1 (the next first operating "
+                 "state)"),
+                ("xbar", n * nx, "LTV: the intervals' operating states"),
+                ("ubar", n * nu, "LTV: the intervals' operating inputs"),
+                ("plan_xs", n * nx, "LTV: the states its stages predict at k+1 .. k+N (the "
+                 "next operating states)"),
+            ]) + self._plan_flags()
+        if not self.along_plan:
+            return ()
         return reals(prefix, [
             ("plan_u", n * nu, "LTV: the last solution's inputs u_k .. u_{k+N-1}"),
             ("plan_x", nx, "LTV: the state they predict at k+1 (the next first operating state)"),
@@ -103,9 +121,14 @@ class Formulation:
             ("cg", n * ng * nx, "LTV: every interval's G_c"),
             ("hg", n * ng * nu, "LTV: every interval's H_c"),
             ("gc", n * ng, "LTV: every interval's g_c"),
-        ]) + ints([("plan_warm", 1, "LTV: 1 when plan_u holds a plan"),
-                   ("prepared", 1, "LTV: 1 when prepare left this step's QP parts, < 0 its "
-                    "error, 0 none")]) + (ints([
-            ("plan_shift", 1, "SQP: 1 when the plan is the previous step's (shift it)"),
-            ("sqp_iterations", 1, "SQP: the iterations the last step ran")])
-            if self.iterates else ())
+        ]) + self._plan_flags()
+
+    def _plan_flags(self) -> tuple[Member, ...]:
+        """The ints of a formulation along a plan."""
+        return ints([("plan_warm", 1, "LTV: 1 when plan_u holds a plan"),
+                     ("prepared", 1, "LTV: 1 when prepare left this step's QP parts, < 0 its "
+                      "error, 0 none")]) + (ints([
+                         ("plan_shift", 1, "SQP: 1 when the plan is the previous step's (shift "
+                          "it)"),
+                         ("sqp_iterations", 1, "SQP: the iterations the last step ran")])
+                         if self.iterates else ())

@@ -11,7 +11,7 @@ precisions: the float32 build of the sparse path is not yet validated as the con
 so a float32 model between the float limit (1e7) and 1e10 stays condensed and ``check`` and
 ``build`` warn about it, as before. The size alone does not decide: on the
 VSA the condensed path stays the faster at N = 80 (measured: 1.7 ms median against ~4 ms).
-A model the sparse formulation cannot serve (an equality constraint, mode ltv) stays condensed, and
+A model the sparse formulation cannot serve (an equality constraint) stays condensed, and
 ``check`` and ``build`` warn about its condition.
 """
 
@@ -77,10 +77,10 @@ class FormulationChoice:
 
 
 def _sparse_serves(spec: ModelSpec) -> bool:
-    """The sparse formulation can build this model (mode slmpc, no equality constraint)."""
+    """The sparse formulation can build this model (no equality constraint)."""
     from slmpcgen.backends.riccati_ipm import sparse_refusal  # backends import formulations
 
-    return spec.mpc.mode == "slmpc" and sparse_refusal(spec) is None
+    return sparse_refusal(spec) is None
 
 
 @lru_cache(maxsize=64)

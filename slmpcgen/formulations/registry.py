@@ -6,7 +6,7 @@ from slmpcgen.formulations.base import Formulation
 from slmpcgen.formulations.condensed import ReferenceController
 from slmpcgen.formulations.condensed_ltv import LtvReferenceController
 from slmpcgen.formulations.condensed_sqp import SqpReferenceController
-from slmpcgen.formulations.sparse import SparseReferenceController
+from slmpcgen.formulations.sparse import SparseAlongPlan, SparseReferenceController
 from slmpcgen.model.spec import FormulationKind, Mode
 
 #: Every formulation, by its name (the manifest's ``formulation``).
@@ -21,6 +21,12 @@ FORMULATIONS: dict[str, Formulation] = {f.name: f for f in (
     Formulation("sparse", "slmpc", "sparse.c.j2", along_plan=False,
                 reference=lambda spec, model: SparseReferenceController(spec, model=model),
                 kind="sparse"),
+    Formulation("sparse_ltv", "ltv", "sparse.c.j2", along_plan=True,
+                reference=lambda spec, model: LtvReferenceController(
+                    spec, model=model, along=SparseAlongPlan), kind="sparse"),
+    Formulation("sparse_sqp", "sqp", "sparse.c.j2", along_plan=True,
+                reference=lambda spec, model: SqpReferenceController(
+                    spec, model=model, along=SparseAlongPlan), kind="sparse", iterates=True),
 )}
 
 

@@ -34,6 +34,7 @@ iteration); for ``osqp`` OSQP's Python solver on the stacked QP (:func:`stacked_
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -43,11 +44,21 @@ from slmpcgen.backends.ipm import USABLE, IpmSettings, solve_stage_qp
 from slmpcgen.codegen.workspace import Member, reals
 from slmpcgen.errors import SimulationError
 from slmpcgen.formulations.condensed import check_step_inputs, discretize, linearize, terminal_at
+from slmpcgen.formulations.condensed_ltv import (
+    LtvStepResult,
+    OperatingPoints,
+    Plan,
+    linearize_intervals,
+    rollout_intervals,
+    shift_inputs,
+)
 from slmpcgen.formulations.layout import QpLayout, make_layout
 from slmpcgen.formulations.scaling import scale_stage_qp, stage_scales
 from slmpcgen.formulations.stages import (
+    CondensedQP,
     Discretization,
     Linearization,
+    Prediction,
     StageQP,
     StageSolution,
     StageSolver,
@@ -75,42 +86,64 @@ def stage_rows(layout: QpLayout, lin: Linearization) -> tuple[Array, Array, Arra
     return rows, lo, hi
 
 
-def stage_data_members(prefix: str, layout: QpLayout) -> tuple[Member, ...]:
-    """The workspace arrays ``<p>_condense`` of ``sparse.c.j2`` writes (the one stage's data:
-    every backend of the sparse formulation reads them; ``<P>_STAGE_M`` rows, at least 1)."""
+def stage_data_members(prefix: str, layout: QpLayout, stages: int = 1) -> tuple[Member, ...]:
+    """The workspace arrays ``<p>_condense`` of ``sparse.c.j2`` writes: the stage data every
+    backend of the sparse formulation reads (``<P>_STAGE_M`` rows, at least 1). ``stages`` is
+    how many copies are kept: 1, shared by every stage (mode slmpc), or ``N``, one per interval
+    of the horizon (modes ltv and sqp: dynamics stage ``i`` and the Hessian, outputs and rows
+    of stage ``i + 1`` at index ``i``)."""
     n, ny = layout.horizon, layout.ny
     nz, nv, m = layout.stage_size, layout.stage_inputs, max(layout.stage_rows, 1)
+    each = " (one per interval)" if stages > 1 else ""
     scaled = [("rs", nv, "sparse: R of the stages i >= 1 (mpc.scaling: s_u^2 R; soft: 1 on e)")] \
         if layout.input_scales is not None or layout.n_soft else []
     soft = [("bz0", nz * nv, "sparse, soft: stage 0's Bz, e setting the slacks s")] \
         if layout.n_soft else []
+    last = [("qn", nz * nz, "sparse: last stage's Hessian (terminal weights)")] \
+        if stages == 1 else []
+    affine = [("yc", stages * ny, "sparse: every interval's y_c, for the gradients"),
+              ("gc", stages * max(layout.ng, 1), "sparse: every interval's g_c, for the bounds")] \
+        if stages > 1 else []
     return reals(prefix, [
         *scaled,
-        ("az", nz * nz, "sparse: Az = [[A_d, B_d], [0, I]]"),
-        ("bz", nz * nv, "sparse: Bz = [B_d; I]"),
+        ("az", stages * nz * nz, f"sparse: Az = [[A_d, B_d], [0, I]]{each}"),
+        ("bz", stages * nz * nv, f"sparse: Bz = [B_d; I]{each}"),
         *soft,
-        ("bzc", nz, "sparse: bz = [K_d; 0]"),
+        ("bzc", stages * nz, f"sparse: bz = [K_d; 0]{each}"),
         ("z0", nz, "sparse: z_0 = [x; u_prev]"),
-        ("cz", ny * nz, "sparse: Cz = [C_c, D_c], the outputs on z_i"),
-        ("qs", nz * nz, "sparse: stage Hessian Q"),
-        ("qn", nz * nz, "sparse: last stage's Hessian (terminal weights)"),
+        ("cz", stages * ny * nz, f"sparse: Cz = [C_c, D_c], the outputs on z_i{each}"),
+        ("qs", stages * nz * nz, "sparse: stage Hessian Q" + (
+            " of stages 1..N (the terminal weights on N's)" if stages > 1 else "")),
+        *last,
         ("qv", n * nz, "sparse: stage gradients q_1..q_N"),
-        ("drow", m * nz, "sparse: the rows of a stage on z_i"),
-        ("dlo", m, "sparse: their lower bounds (-INFTY: absent)"),
-        ("dhi", m, "sparse: their upper bounds"),
+        ("drow", stages * m * nz, f"sparse: the rows of a stage on z_i{each}"),
+        ("dlo", stages * m, "sparse: their lower bounds (-INFTY: absent)"),
+        ("dhi", stages * m, "sparse: their upper bounds"),
+        *affine,
     ])
 
 
 def stage_qp(layout: QpLayout, lin: Linearization, disc: Discretization, x0: Array,
              u_prev: Array, preview: Array) -> StageQP:
     """The stage-wise QP of one step linearized once at ``(x0, u_prev)`` (SLMPC)."""
+    n = layout.horizon
+    terminal = terminal_at(layout, lin, disc, preview, np.concatenate([x0, u_prev]))
+    return stage_qp_along(layout, (lin,) * n, (disc,) * n, x0, u_prev, preview, terminal)
+
+
+def stage_qp_along(layout: QpLayout, lins: Sequence[Linearization],
+                   discs: Sequence[Discretization], x0: Array, u_prev: Array, preview: Array,
+                   terminal: tuple[Array, Array] | None) -> StageQP:
+    """The stage-wise QP of one step with interval ``i``'s own linearization and
+    discretization (``i = 0..N-1``): stage ``i``'s dynamics are interval ``i``'s, and the
+    outputs, rows and Hessian of stage ``i = 1..N`` (which sees ``z_i``) interval ``i - 1``'s,
+    as in the condensed LTV QP (:mod:`slmpcgen.formulations.condensed_ltv`, 3). ``terminal`` is
+    the LQR term ``(H, h)`` on ``z_N`` (None without one)."""
     n, nx, nu, ny = layout.horizon, layout.nx, layout.nu, layout.ny
     nz = nx + nu
     preview = np.asarray(preview, dtype=float).reshape(n, layout.nr)
-    a, b, c = augmented(disc)
-    cz = np.hstack([lin.C_c, lin.D_c])
-    rows, lo, hi = stage_rows(layout, lin)
-    m = rows.shape[0]
+    dynamics = [augmented(d) for d in discs]
+    m = stage_rows(layout, lins[0])[0].shape[0]
     Q = np.zeros((n + 1, nz, nz))
     q = np.zeros((n + 1, nz))
     D = np.zeros((n + 1, m, nz))
@@ -118,21 +151,23 @@ def stage_qp(layout: QpLayout, lin: Linearization, disc: Discretization, x0: Arr
     up = np.zeros((n + 1, m))
     w_out = np.asarray(layout.output_weights, dtype=float)
     for i in range(1, n + 1):
+        lin = lins[i - 1]
+        cz = np.hstack([lin.C_c, lin.D_c])
         w = w_out + (np.asarray(layout.terminal_weights) if (
             i == n and layout.terminal_weights is not None) else 0.0)
         Q[i] = stage_hessian(lin, w, layout.input_weights)
         q[i] = cz.T @ (w * (lin.y_c - preview[i - 1, :ny]))
         if layout.input_weights is not None:
             q[i, nx:] -= np.asarray(layout.input_weights, dtype=float) * preview[i - 1, ny:]
-        D[i], low[i], up[i] = rows, lo, hi
-    terminal = terminal_at(layout, lin, disc, preview, np.concatenate([x0, u_prev]))
+        D[i], low[i], up[i] = stage_rows(layout, lin)
     if terminal is not None:  # the LQR cost-to-go beyond the horizon, on z_N
         Q[n] += terminal[0]
         q[n] += terminal[1]
     R = np.tile(np.diag(np.asarray(layout.input_rate_weights, dtype=float)), (n, 1, 1))
     hard = scale_stage_qp(layout, StageQP(
-        z0=np.concatenate([x0, u_prev]), A=np.tile(a, (n, 1, 1)), B=np.tile(b, (n, 1, 1)),
-        b=np.tile(c, (n, 1)), Q=Q, q=q, R=R, D=D, lo=low, hi=up))
+        z0=np.concatenate([x0, u_prev]), A=np.array([d[0] for d in dynamics]),
+        B=np.array([d[1] for d in dynamics]), b=np.array([d[2] for d in dynamics]), Q=Q, q=q,
+        R=R, D=D, lo=low, hi=up))
     return soften_stages(layout, hard) if layout.n_soft else hard
 
 
@@ -254,7 +289,8 @@ class IpmStageSolver:
     def solve(self, qp: StageQP) -> StageSolution:
         result = solve_stage_qp(qp, self.settings)
         usable = result.status in USABLE and bool(np.all(np.isfinite(result.v)))
-        return StageSolution(np.asarray(result.v), result.status, result.iterations, usable)
+        return StageSolution(np.asarray(result.v), result.status, result.iterations, usable,
+                             np.asarray(result.z))
 
 
 def backend_stage_solver(spec: ModelSpec, layout: QpLayout) -> StageSolver | None:
@@ -307,9 +343,7 @@ class SparseReferenceController:
             lin, disc, qp = self.build_qp(x, preview)
         except np.linalg.LinAlgError:
             raise SimulationError("the mass matrix is singular at the measured state") from None
-        for name in ("A", "B", "b", "Q", "q", "R", "D"):
-            if not np.all(np.isfinite(getattr(qp, name))):
-                raise SimulationError(f"the QP array {name} is not finite at the measured state")
+        check_stage_finite(qp, "at the measured state")
         start = time.perf_counter()
         result = self.solver.solve(qp)
         elapsed = time.perf_counter() - start
@@ -320,3 +354,103 @@ class SparseReferenceController:
         self.u_prev = u
         return SparseStepResult(lin, disc, qp, result, du, result.status, result.iterations,
                                 u.copy(), elapsed)
+
+
+def check_stage_finite(qp: StageQP, where: str) -> None:
+    """A :class:`SimulationError` when an array of ``qp`` is not finite (``where``: at which
+    point the model was evaluated)."""
+    for name in ("A", "B", "b", "Q", "q", "R", "D"):
+        if not np.all(np.isfinite(getattr(qp, name))):
+            raise SimulationError(f"the QP array {name} is not finite {where}")
+
+
+class SparseAlongPlan:
+    """The stage-wise QP along the plan (modes ltv and sqp of the sparse formulation, the
+    :class:`~slmpcgen.formulations.condensed_ltv.AlongPlanQp` of their references).
+
+    Operating points (:func:`plan_points`): the inputs are the condensed LTV mode's (the
+    plan's, shifted by a sample), but the states are the ones the plan's QP solution
+    predicted, ``x_{k+1+i|k}``, not a re-simulation of its inputs: the stages keep every
+    interval's model apart (multiple shooting: ``bz_i`` carries each interval's own offset),
+    so its points need not be a trajectory of the model, and on an unstable plant an open-loop
+    run of the plan's inputs over the horizon diverges (the double inverted pendulum, N = 100:
+    states of 26 rad within 20 steps, NaN soon after) where the predicted states stay on the
+    stabilized trajectory. Every interval is linearized and discretized at its point, the
+    stages built from them (:func:`stage_qp_along`) and solved by the backend's stage solver,
+    cold-started. No product of the intervals' ``A_d,i`` is formed."""
+
+    def __init__(self, spec: ModelSpec, model: NumericModel, layout: QpLayout,
+                 solver: StageSolver | None = None) -> None:
+        self.model, self.layout = model, layout
+        if solver is None:
+            solver = backend_stage_solver(spec, layout)
+        self.solver: StageSolver = solver if solver is not None \
+            else IpmStageSolver(IpmSettings())
+
+    def reset(self, u_prev: Array) -> None:
+        """Forget the solver's warm start (the interior-point method keeps none)."""
+        self.solver.reset()
+
+    def _stages(self, x: Array, u_prev: Array, preview: Array, plan: Plan | None, shift: bool
+                ) -> tuple[OperatingPoints, tuple[Linearization, ...],
+                           tuple[Discretization, ...], StageQP]:
+        layout = self.layout
+        try:
+            if plan is None:  # cold: every interval at (x, u_prev), SLMPC's model
+                points, lins, discs = rollout_intervals(
+                    self.model, layout.sample_time, x, np.tile(u_prev, (layout.horizon, 1)),
+                    False, layout.integrator, layout.rk4_steps)
+            else:
+                points = plan_points(x, plan, shift)
+                lins, discs = linearize_intervals(self.model, layout.sample_time, points,
+                                                  layout.integrator, layout.rk4_steps)
+        except np.linalg.LinAlgError:
+            raise SimulationError("the mass matrix is singular at an operating point of the "
+                                  "horizon") from None
+        # the terminal term about the last operating point, with its interval's model
+        terminal = terminal_at(layout, lins[-1], discs[-1], preview,
+                               np.concatenate([points.x[-1], points.u[-1]]))
+        return points, lins, discs, stage_qp_along(layout, lins, discs, x, u_prev, preview,
+                                                   terminal)
+
+    def build(self, x: Array, u_prev: Array, preview: Array, plan: Plan | None, shift: bool
+              ) -> tuple[Linearization, Discretization, Prediction | None,
+                         CondensedQP | StageQP]:
+        _, lins, discs, qp = self._stages(x, u_prev, preview, plan, shift)
+        return lins[0], discs[0], None, qp
+
+    def attempt(self, x: Array, u_prev: Array, preview: Array, plan: Plan | None,
+                shift: bool) -> LtvStepResult:
+        layout = self.layout
+        points, lins, discs, qp = self._stages(x, u_prev, preview, plan, shift)
+        check_stage_finite(qp, "(the model is undefined at an operating point of the horizon)")
+        begin = time.perf_counter()
+        result = self.solver.solve(qp)
+        elapsed = time.perf_counter() - begin
+        sx, su = stage_scales(layout)  # mpc.scaling: the QP's v_hat, z_hat
+        du = (increments(layout, result.v) * su).reshape(-1) if result.usable \
+            else np.zeros(layout.n_du)
+        u = np.clip(u_prev + du[: layout.nu], layout.u_lower, layout.u_upper)
+        following = None
+        if result.usable and result.z is not None:
+            inputs = np.clip(u_prev + np.cumsum(du.reshape(layout.horizon, -1), axis=0),
+                             layout.u_lower, layout.u_upper)
+            states = result.z[1:, :layout.nx] * sx[:layout.nx]
+            following = Plan(u=inputs, x_next=states[0].copy(), states=states)
+        return LtvStepResult(points, lins, discs, None, qp, du, result.status,
+                             result.iterations, u.copy(), following, elapsed)
+
+
+def plan_points(x: Array, plan: Plan, shift: bool) -> OperatingPoints:
+    """The operating points along a sparse plan (:class:`SparseAlongPlan`): shifted (the
+    previous step's plan), interval ``i`` at the state the plan predicted for it,
+    ``plan.states[i]``, and the input ``plan.u[i+1]`` (the last repeated); as it is (mode
+    sqp's later iterations), interval 0 at the measurement ``x`` and interval ``i`` at
+    ``plan.states[i-1]``, with ``plan.u[i]``."""
+    if plan.states is None:
+        raise ValueError("plan_points: a plan without its predicted states (a condensed one)")
+    if shift:
+        return OperatingPoints(x=np.array(plan.states, dtype=float), u=shift_inputs(plan),
+                               warm=True)
+    return OperatingPoints(x=np.vstack([np.asarray(x, dtype=float), plan.states[:-1]]),
+                           u=np.array(plan.u, dtype=float), warm=True)

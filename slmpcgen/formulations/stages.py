@@ -89,12 +89,15 @@ class StageQP:
 @dataclass(frozen=True)
 class StageSolution:
     """A stage-wise QP solver's answer: the increments ``v`` (``(N, nv)``), its status and
-    iterations, and whether ``v`` is to be applied (``usable``)."""
+    iterations, whether ``v`` is to be applied (``usable``), and the stages."""
 
     v: Array
     status: str
     iterations: int
     usable: bool
+    #: The stages ``z_0 .. z_N`` (``(N+1, nz)``) when the solver keeps them (the
+    #: interior-point method; None: OSQP's increments only).
+    z: Array | None = None
 
 
 class StageSolver(Protocol):

@@ -523,9 +523,14 @@ class _Validator:
             from slmpcgen.backends.registry import kinds  # backends import this module
 
             mpc = replace(mpc, formulation=kinds(solver.backend)[0], auto_formulation=False)
-            if mpc.formulation == "sparse" and mpc.mode != "slmpc":
-                raise self.fail("solver.backend", f"{solver.backend} solves the sparse QP, "
-                                f"which is not built for mode {mpc.mode!r} yet (only slmpc)")
+
+        if mpc.mode != "slmpc" and not mpc.auto_formulation:
+            from slmpcgen.backends.registry import backend_for  # backends import this module
+
+            if not backend_for(solver.backend, mpc.formulation).along_plan:
+                raise self.fail("solver.backend", f"{solver.backend} does not solve the "
+                                f"{mpc.formulation} QP of mode {mpc.mode!r} (linearized along "
+                                "the plan) yet: use mode slmpc, or another backend")
         codegen = self.codegen(top.get("codegen"))
         if mpc.terminal is not None and "weights" in codegen.runtime:
             raise self.fail("mpc.terminal", "the LQR terminal cost is designed at build time "
@@ -930,9 +935,6 @@ class _Validator:
         if not isinstance(formulation, str) or formulation not in ("auto", *FORMULATION_KINDS):
             raise self.fail("mpc.formulation", f"unknown formulation {formulation!r} (allowed: "
                             f"auto, {', '.join(FORMULATION_KINDS)})")
-        if formulation == "sparse" and mode != "slmpc":
-            raise self.fail("mpc.formulation", f"sparse is not built for mode {mode!r} yet "
-                            "(only slmpc): use formulation condensed, or mode slmpc")
         if formulation == "auto":  # chosen at build time, unless a backend decides it
             return MpcSettings(ts, horizon, q, r, mode, terminal, inputs, "condensed",
                                terminal=lqr, auto_formulation=True, **sqp)

@@ -293,31 +293,38 @@ class GeneratedController:
     def stage_qp(self, x: Array, preview: Array, rate_weights: Array) -> StageQP:
         """``<name>_condense`` of the sparse formulation after linearize and discretize: the
         stage data the C's solver reads (its one stage's ``Az``, ``Bz``, ``bz``, Hessians and
-        rows, repeated over the stages as :class:`StageQP` holds them; bounds at +-INFTY
-        become +-inf). ``R`` is ``diag(rate_weights)`` (the model file's: compiled in, not
-        readable here) unless the build keeps its weights in the workspace."""
+        rows, repeated over the stages as :class:`StageQP` holds them, or along a plan every
+        interval's; bounds at +-INFTY become +-inf). ``R`` is ``diag(rate_weights)`` (the model
+        file's: compiled in, not readable here) unless the build keeps its weights in the
+        workspace."""
         xb, _ = self._in(x, self.nx)
         rb, _ = self._in(preview, self.horizon * self.nr)
         self._check(int(self._fn("condense")(self.ws, xb, rb)), "condense")
         n, nu = self.horizon, self.nu
         nz, nv = self._stage_sizes()
+        stages = int(getattr(self.c.lib, f"{self.prefix.upper()}_STAGES"))  # 1 or N
         stored = int(getattr(self.c.lib, f"{self.prefix.upper()}_STAGE_M"))  # at least 1
         m = self.ng + sum(1 for b in self.bounded_index if b >= 0) + 2 * self.n_soft
         infty = self._absent()
 
+        def each(name: str, *shape: int) -> Array:
+            """A stage array over the stages: its one copy repeated, or one per interval."""
+            size = int(np.prod(shape))
+            value = self._ws(name, stages * size, (stages, *shape))
+            return np.broadcast_to(value, (n, *shape)).copy()
+
         def bound(name: str) -> Array:
-            value = self._ws(name, stored)[:m]
+            value = each(name, stored)[:, :m]
             return np.where(value <= -infty, -np.inf, np.where(value >= infty, np.inf, value))
 
-        rows = self._ws("drow", stored * nz, (stored, nz))[:m]
-        q_stage, q_last = self._ws("qs", nz * nz, (nz, nz)), self._ws("qn", nz * nz, (nz, nz))
         Q = np.zeros((n + 1, nz, nz))
-        Q[1:] = q_stage
-        Q[n] = q_last
+        Q[1:] = each("qs", nz, nz)
+        if stages == 1:  # the last stage's own Hessian
+            Q[n] = self._ws("qn", nz * nz, (nz, nz))
         q = np.zeros((n + 1, nz))
         q[1:] = self._ws("qv", n * nz, (n, nz))
         D = np.zeros((n + 1, m, nz))
-        D[1:] = rows
+        D[1:] = each("drow", stored, nz)[:, :m]
         lo, hi = np.zeros((n + 1, m)), np.zeros((n + 1, m))
         lo[1:], hi[1:] = bound("dlo"), bound("dhi")
         members = dir(self.ws)
@@ -327,13 +334,12 @@ class GeneratedController:
             r = np.diag(self._ws("r_weight", nu) if "r_weight" in members
                         else np.asarray(rate_weights, float))
         R = np.tile(r, (n, 1, 1))
-        B = np.tile(self._ws("bz", nz * nv, (nz, nv)), (n, 1, 1))
+        B = each("bz", nz, nv)
         if self.n_soft:  # stage 0: its own Bz (e sets the slacks), no weight on e
             B[0] = self._ws("bz0", nz * nv, (nz, nv))
             R[0, nu:, nu:] = 0.0
-        return StageQP(
-            z0=self._ws("z0", nz), A=np.tile(self._ws("az", nz * nz, (nz, nz)), (n, 1, 1)),
-            B=B, b=np.tile(self._ws("bzc", nz), (n, 1)), Q=Q, q=q, R=R, D=D, lo=lo, hi=hi)
+        return StageQP(z0=self._ws("z0", nz), A=each("az", nz, nz), B=B, b=each("bzc", nz),
+                       Q=Q, q=q, R=R, D=D, lo=lo, hi=hi)
 
     def constraint_matrix(self, a_mask: Any) -> Array:
         """The constraint matrix of the QP in the workspace (after ``<name>_condense``) as the
@@ -406,8 +412,14 @@ class GeneratedController:
         self.ws.plan_warm[0] = 0 if plan is None else 1
         self.ws.prepared[0] = 0
         if plan is not None:
-            for name, values, n in (("plan_u", plan.u, self.horizon * self.nu),
-                                    ("plan_x", plan.x_next, self.nx)):
+            arrays = [("plan_u", plan.u, self.horizon * self.nu),
+                      ("plan_x", plan.x_next, self.nx)]
+            if self.formulation.kind == "sparse":  # its plan keeps the predicted states
+                if plan.states is None:
+                    raise ValueError("set_plan: a sparse build's plan needs its predicted "
+                                     "states")
+                arrays.append(("plan_xs", plan.states, self.horizon * self.nx))
+            for name, values, n in arrays:
                 buf, _ = self._in(values, n)
                 self.c.ffi.memmove(getattr(self.ws, name), buf, self.c.ffi.sizeof(buf))
 
@@ -421,5 +433,7 @@ class GeneratedController:
         """LTV: the plan the last step left (``None`` when it left none)."""
         if not self.ltv or not self.ws.plan_warm[0]:
             return None
+        states = self._ws("plan_xs", self.horizon * self.nx, (self.horizon, self.nx)) \
+            if self.formulation.kind == "sparse" else None
         return Plan(u=self._ws("plan_u", self.horizon * self.nu, (self.horizon, self.nu)),
-                    x_next=self._ws("plan_x", self.nx))
+                    x_next=self._ws("plan_x", self.nx), states=states)
