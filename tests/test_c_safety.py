@@ -59,9 +59,12 @@ SANITIZED: tuple[tuple[str, Backend, int], ...] = (
     ("cartpole", "ipm", 300),
     # the sparse formulation with the actuator speeds soft (slacks as stage states)
     ("vsa_reaction_wheel", "ipm-soft", 300),
+    ("vsa_reaction_wheel", "osqp-soft", 100),
     # osqp on the sparse formulation (the stacked stage-wise QP), as few steps as osqp's
     ("vsa_reaction_wheel", "osqp-sparse", 100),
     ("cartpole", "osqp-sparse", 100),
+    # and along the plan (mode ltv: every interval's stage data into OSQP's matrices)
+    ("cartpole", "osqp-sparse-ltv", 100),
     # mode sqp (K = 2) with the RK4 intervals: the along-plan path, prepare and feedback
     ("vsa_reaction_wheel", "active_set-sqp", 600),
     # the same on the sparse formulation: every interval's stage data, the plan's states
@@ -151,6 +154,9 @@ def folders(tmp_path_factory: pytest.TempPathFactory) -> dict[tuple[str, str], P
         solver, _, variant = backend.partition("-")
         if variant == "sparse":
             spec = with_backend(spec, solver, "sparse")
+        elif variant == "sparse-ltv":
+            spec = with_backend(replace(spec, mpc=replace(spec.mpc, mode="ltv")), solver,
+                                "sparse")
         elif variant == "soft":
             spec = with_backend(replace(spec, constraints=tuple(
                 replace(c, soft=SoftPenalty(1000.0, 10.0)) if c.name in ("dth1", "dth2") else c

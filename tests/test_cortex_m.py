@@ -68,7 +68,8 @@ CASES: tuple[tuple[Backend, Real, FormulationKind | None], ...] = (
 #: Built with the VSA's actuator speeds soft (the sparse formulation's slacks as stage states),
 #: and in mode sqp (the sparse formulation's stages along the plan, every interval's own).
 EXTRA_CASES: tuple[tuple[Backend, Real, FormulationKind | None, str], ...] = (
-    ("ipm", "float", None, "soft"), ("ipm", "float", None, "sqp"))
+    ("ipm", "float", None, "soft"), ("ipm", "float", None, "sqp"),
+    ("osqp", "float", "sparse", "soft"), ("osqp", "float", "sparse", "sqp"))
 
 
 @dataclass(frozen=True)

@@ -31,7 +31,6 @@ from slmpcgen.backends.qp_dense import QpStatus, solve_qp_dual
 from slmpcgen.backends.registry import backend, kinds
 from slmpcgen.cli import main
 from slmpcgen.codegen.emit import folder_digest, generate
-from slmpcgen.errors import ModelFileError
 from slmpcgen.formulations.choice import with_backend
 from slmpcgen.formulations.condensed import ReferenceController, csc_pattern
 from slmpcgen.formulations.layout import make_layout
@@ -91,9 +90,10 @@ def test_osqp_serves_both_kinds_and_the_condensed_stays_its_default(tmp_path: Pa
     assert (spec.mpc.formulation, spec.solver.backend) == ("sparse", "osqp")
 
 
-def test_soft_constraints_are_refused_and_equalities_accepted(tmp_path: Path) -> None:
-    """The sparse formulation has no soft constraints (the key named); OSQP, unlike the
-    interior-point method, solves equality rows, so ``lower == upper`` is accepted."""
+def test_soft_constraints_and_equalities_are_accepted(tmp_path: Path) -> None:
+    """Soft constraints (the slacks as stage states; its stacked pattern's counts are those of
+    the pattern formed) and, unlike the interior-point method, equality rows ``lower ==
+    upper``: OSQP solves both."""
     source = (EXAMPLES / "cartpole.yaml").read_text(encoding="utf-8")
     model = tmp_path / "cartpole.yaml"
     sparse = "  input_rate_weights: [1.0e-3]\n  formulation: sparse\n"
@@ -101,9 +101,14 @@ def test_soft_constraints_are_refused_and_equalities_accepted(tmp_path: Path) ->
                           "  p: {bounds: [-1.0, 1.0], soft: {linear: 10.0, quadratic: 1.0}}", 1)
     model.write_text(soft.replace("  input_rate_weights: [1.0e-3]\n", sparse)
                      + "\nsolver:\n  backend: osqp\n", encoding="utf-8")
-    with pytest.raises(ModelFileError) as caught:
-        load_spec(model)
-    assert caught.value.key == "constraints.p.soft", str(caught.value)
+    spec = load_spec(model)
+    assert (spec.mpc.formulation, spec.solver.backend) == ("sparse", "osqp")
+    layout = make_layout(spec, sizes_only=True)
+    shape = structure(layout)
+    assert layout.n_soft == 1 and (shape.nz, shape.nv) == (layout.stage_size,
+                                                            layout.stage_inputs)
+    assert (int(shape.p_pattern.sum()), int(shape.a_pattern.sum())) == (shape.p_nnz,
+                                                                        shape.a_nnz)
     equality = source.replace("  p: [-1.0, 1.0]", "  p: [0.0, 0.0]", 1)
     model.write_text(equality.replace("  input_rate_weights: [1.0e-3]\n", sparse)
                      + "\nsolver:\n  backend: osqp\n", encoding="utf-8")

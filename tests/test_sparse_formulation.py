@@ -328,8 +328,6 @@ def test_equality_constraints_are_refused_and_soft_ones_accepted(tmp_path: Path)
 
 @pytest.mark.parametrize(("text", "key"), [
     ("  formulation: sparse\nsolver:\n  backend: active_set\n", "solver.backend"),
-    # osqp's sparse backend has no stage data along the plan (ipm has)
-    ("  formulation: sparse\n  mode: ltv\nsolver:\n  backend: osqp\n", "solver.backend"),
     ("  formulation: dense\n", "mpc.formulation"),
 ])
 def test_inconsistent_formulation_is_refused(tmp_path: Path, text: str, key: str) -> None:

@@ -12,7 +12,8 @@
   the pendulum and VSA, mode sqp with 3 iterations on VSA).
 * Closed loops of the C: the unstable double pendulum at N = 100 along the plan solves every
   step and tracks as the SLMPC build; VSA tracks as the condensed LTV build.
-* A backend without the along-plan stage data (osqp on the sparse QP) is refused, naming the key.
+* Backend osqp on the stage-wise QP along the plan: the C step against OSQP's Python solver set
+  up as the generated one, on the C's own QPs; its closed loop against the ipm build's.
 """
 
 from __future__ import annotations
@@ -28,7 +29,6 @@ from test_c_ltv import RTOL, _rel
 from slmpcgen.backends.ipm import IpmSettings, qp_scale, solve_stage_qp
 from slmpcgen.backends.qp_dense import QpStatus, solve_qp_dual
 from slmpcgen.codegen.emit import generate
-from slmpcgen.errors import ModelFileError
 from slmpcgen.formulations.condensed import discretize, linearize, terminal_at
 from slmpcgen.formulations.condensed_ltv import (
     LtvReferenceController,
@@ -309,19 +309,54 @@ def test_vsa_along_the_plan_tracks_as_the_condensed_ltv_build(tmp_path: Path) ->
     assert abs(psi["sparse"] - psi["condensed"]) <= 0.01, psi
 
 
-def test_osqp_on_the_sparse_qp_refuses_the_modes_along_the_plan(tmp_path: Path) -> None:
-    source = (EXAMPLES / "cartpole.yaml").read_text(encoding="utf-8")
-    model = tmp_path / "cartpole.yaml"
-    model.write_text(source.replace("\n  horizon:", "\n  formulation: sparse\n  mode: ltv\n"
-                                    "  horizon:", 1) + "\nsolver:\n  backend: osqp\n",
-                     encoding="utf-8")
-    with pytest.raises(ModelFileError) as caught:
-        load_spec(model)
-    assert caught.value.key == "solver.backend" and "ltv" in str(caught.value)
-    spec, _ = _sparse("cartpole", "slmpc")
-    with pytest.raises(ModelFileError) as built_error:
-        generate(spec, tmp_path / "out", backend="osqp", mode="ltv")
-    assert built_error.value.key == "mpc.mode" and "osqp" in str(built_error.value)
+def test_osqp_on_the_sparse_qp_along_the_plan(tmp_path: Path) -> None:
+    """Backend osqp on the stage-wise QP along the plan: at states and plans of the reference's
+    closed loop (VSA, 1 s), the C step, given the plan, solves the QP its own condense built
+    (every interval's stage data, read back) as OSQP's Python solver set up exactly like it
+    (the mirror validate uses, given the same QPs in the same order) does: the same status and
+    iterations, the same first input to 1e-9, and it keeps the solution's stages as the plan's
+    states. Then the C's own closed loop over 4 s solves every step (warn_not_solved allowed:
+    OSQP at its max_iter applies its iterate) and tracks as the ipm build (psi RMSE within 5 %)."""
+    spec, model = _sparse("vsa_reaction_wheel", "ltv")
+    layout = make_layout(spec, model)
+    reference = load_reference(_reference_file("vsa_reaction_wheel"), spec, 1.0)
+    x0, u0 = initial_conditions(spec)
+    recorder = _Recorder(LtvReferenceController(spec, model=model, along=SparseAlongPlan))
+    simulate(spec, model, recorder, reference, x0, u0)
+    chosen = replace(spec, solver=replace(spec.solver, backend="osqp"))
+    folder = generate(chosen, tmp_path / "osqp" / spec.name).folder
+    c = GeneratedController(folder, tmp_path / "osqp" / "build")
+    from slmpcgen.backends.osqp_sparse import StageMirror
+    from slmpcgen.model.symbolic import build_symbolic
+    mirror = StageMirror(chosen, build_symbolic(chosen), layout)
+    for x, preview, u_prev, plan, _ in recorder.seen[1::10]:
+        assert plan is not None
+        c.reset(u_prev)
+        c.set_plan(plan)
+        qp = c.stage_qp(x, preview, np.asarray(layout.input_rate_weights))
+        c.set_plan(plan)  # condense kept it; the step prepares again from it
+        out = c.step(x, preview)
+        found = mirror.solve_stage(qp)
+        assert out.status == found.status and out.iterations == found.iterations, \
+            (out.status, found.said, out.iterations, found.iterations)
+        assert found.du is not None
+        expected = np.clip(u_prev + found.du[: layout.nu], layout.u_lower, layout.u_upper)
+        np.testing.assert_allclose(out.u, expected, rtol=0, atol=1e-9)
+        kept = c.plan()
+        assert kept is not None and kept.states is not None
+        nz = layout.stage_size
+        stages = c._ws("zs", layout.horizon * nz, (layout.horizon, nz))
+        np.testing.assert_array_equal(kept.states, stages[:, :layout.nx])
+    long = load_reference(_reference_file("vsa_reaction_wheel"), spec, 4.0)
+    psi = {}
+    for backend in ("osqp", "ipm"):
+        picked = replace(spec, solver=replace(spec.solver, backend=backend))
+        where = tmp_path / f"loop_{backend}"
+        run = simulate(picked, model, GeneratedController(
+            generate(picked, where / spec.name).folder, where / "build"), long, x0, u0)
+        assert all(s in ("solved", "warn_not_solved") for s in run.statuses), backend
+        psi[backend] = float(run.metrics.rmse[0])
+    assert abs(psi["osqp"] - psi["ipm"]) <= 0.05 * psi["ipm"], psi
 
 
 @pytest.mark.parametrize("real", ["double", "float"])

@@ -26,7 +26,6 @@ from slmpcgen.backends.ipm import IpmSettings, solve_stage_qp, start_weights
 from slmpcgen.backends.qp_dense import QpStatus, solve_qp_dual
 from slmpcgen.backends.riccati_ipm import C_STATUS
 from slmpcgen.codegen.emit import generate
-from slmpcgen.errors import ModelFileError
 from slmpcgen.formulations.condensed import ReferenceController
 from slmpcgen.formulations.layout import make_layout
 from slmpcgen.formulations.sparse import (
@@ -280,15 +279,46 @@ def test_impulse_rides_through_on_the_sparse_build(tmp_path: Path) -> None:
     assert np.abs(slack - dense_slack).max() <= 0.02 * dense_slack.max()
 
 
-def test_osqp_sparse_refuses_soft_constraints_and_names_ipm(tmp_path: Path) -> None:
-    path = soft_vsa(tmp_path)
+def test_osqp_on_the_soft_sparse_qp(tmp_path: Path) -> None:
+    """Backend osqp on the soft stage-wise QP (the slacks as stage states, e_0 setting them):
+    validate's solver stage gives the C step and OSQP's Python solver set up as the generated
+    one the C's own QPs, and they agree exactly at every near point, all solved; at the box
+    points the only failures are those both share (OSQP's infeasibility detection on QPs HiGHS
+    certifies feasible: the method's, not the C's). The C's 4 s closed loop on VSA tracks as
+    the ipm build's (psi RMSE within 1 %; measured 3.47016 against 3.46975 deg), and its
+    slacks are reported where the condensed build keeps them."""
+    path = soft_vsa(tmp_path, extra="")
     path.write_text(path.read_text(encoding="utf-8").replace("\nsolver:\n",
                                                              "\nsolver:\n  backend: osqp\n", 1),
                     encoding="utf-8")
-    with pytest.raises(ModelFileError) as caught:
-        load_spec(path)
-    assert caught.value.key == "constraints.dth1.soft"
-    assert "solver.backend: ipm" in str(caught.value)
+    spec = load_spec(path)
+    assert (spec.mpc.formulation, spec.solver.backend) == ("sparse", "osqp")
+    report = validate_model(path, count=6)
+    by_stage = {(c.stage, c.point_class): c for c in report.checks}
+    near, box = by_stage[("solver", "near")], by_stage[("solver", "box")]
+    assert near.passed and near.max_abs == 0.0, format_report(report)
+    assert near.statuses.count("solved") == near.points >= 6, format_report(report)
+    assert all("the same algorithm fails there too" in problem for problem in box.problems), \
+        format_report(report)
+    assert all(c.passed for c in report.checks if c.stage != "solver"), format_report(report)
+    _, model = example("vsa_reaction_wheel")
+    reference = load_reference(EXAMPLES / "vsa_reference_16s.csv", spec, 4.0)
+    x0, u0 = initial_conditions(spec)
+    psi = {}
+    for backend in ("osqp", "ipm"):
+        chosen = replace(spec, solver=replace(spec.solver, backend=backend))
+        c = GeneratedController(generate(chosen, tmp_path / backend / spec.name).folder,
+                                tmp_path / backend / "build")
+        run = simulate(chosen, model, c, reference, x0, u0)
+        assert all(s in ("solved", "warn_not_solved") for s in run.statuses), backend
+        psi[backend] = float(run.metrics.rmse[0])
+        layout = make_layout(chosen, model)
+        slacks = c._ws("du", layout.n_var)[layout.n_du:]
+        stages = c._ws("zs" if backend == "osqp" else "z", layout.horizon * layout.stage_size,
+                       (layout.horizon, layout.stage_size))
+        np.testing.assert_allclose(slacks, stages[0, layout.nx + layout.nu:], rtol=0,
+                                   atol=1e-12)
+    assert abs(psi["osqp"] - psi["ipm"]) <= 0.01 * psi["ipm"], psi
 
 
 def test_auto_builds_a_soft_unstable_plant_sparse_and_it_balances(tmp_path: Path) -> None:

@@ -167,9 +167,9 @@ class SolverBackend(ABC):
     #: ``<p>_prepare`` along a plan), and ``<p>_solve_prepared(ws)``, the rest; ``<p>_solve`` is
     #: the two. Without it ``<p>_solve`` is all of a solve, in the feedback.
     prepares: bool = False
-    #: Its C solves the QP of the modes linearized along the plan (ltv, sqp): for the sparse
-    #: formulation, it reads every interval's stage data (``<P>_STAGE_AZ(ws, i)`` ...).
-    along_plan: bool = True
+    #: A backend of the sparse formulation: the workspace member holding the last solution's
+    #: stages ``z_1 .. z_N`` (``<P>_SZ`` each), from which a plan keeps its predicted states.
+    stage_states: str = ""
 
     @abstractmethod
     def members(self, prefix: str, layout: QpLayout) -> tuple[Member, ...]:

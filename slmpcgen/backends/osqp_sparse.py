@@ -23,6 +23,11 @@ not sent drift by rounding (measured with OSQP's Python solver on the VSA replay
 QPs, only the changing entries sent: from step ~500 on 75-390 iterations a step, block
 medians, where the full update keeps 25), and the matrix work is the whole matrix either way.
 
+Soft constraints are the stage-wise QP's (the slacks as stage states, ``e_0`` setting them:
+:mod:`slmpcgen.formulations.sparse`), and along the plan (modes ltv, sqp) every stage's data
+are its interval's; the pattern is the same either way, built from one stage's block masks
+(:class:`StageStructure`), which the C reads too.
+
 Its numpy reference is OSQP's Python solver on the same stacked QP with the same settings and
 the same warm start (:class:`OsqpStageSolver`); ``validate`` compares the C with
 :class:`StageMirror`, the Python solver set up exactly as the generated one.
@@ -83,50 +88,108 @@ from slmpcgen.model.symbolic import SymbolicModel
 @dataclass(frozen=True)
 class StageStructure:
     """The stacked QP's sizes and structural patterns for one layout (see the module
-    docstring)."""
+    docstring). The patterns are built from the structural masks of one stage's blocks
+    (:attr:`az_mask`, :attr:`bz_mask`, :attr:`bz0_mask`, :attr:`d_mask`), which the C also
+    reads (``<p>_osqp_*_mask``): both visit the same entries in the same order."""
 
     horizon: int
     nx: int
     nu: int
-    #: Rows of one stage (NG, then the bounded inputs).
+    #: Rows of one stage (NG, then the bounded inputs, then the soft upper sides and s >= 0).
     m: int
     ng: int
     bounded: tuple[int, ...]
+    #: The soft constraints (their rows ``g`` among the NG): the stage's slack states.
+    soft: tuple[int, ...] = ()
+
+    @property
+    def ns(self) -> int:
+        return len(self.soft)
 
     @property
     def nz(self) -> int:
-        return self.nx + self.nu
+        """The stage ``z_i = [x; u; s]``."""
+        return self.nx + self.nu + self.ns
+
+    @property
+    def nv(self) -> int:
+        """The stage input ``v_i = [du_i; e_i]``."""
+        return self.nu + self.ns
 
     @property
     def n_var(self) -> int:
-        return stacked_size(self.horizon, self.nz, self.nu, self.m)[0]
+        return stacked_size(self.horizon, self.nz, self.nv, self.m)[0]
 
     @property
     def n_con(self) -> int:
-        return stacked_size(self.horizon, self.nz, self.nu, self.m)[1]
+        return stacked_size(self.horizon, self.nz, self.nv, self.m)[1]
 
     @property
     def p_nnz(self) -> int:
         """Structural entries of P (without forming the pattern: the spec's size bound asks
         before anything is allocated)."""
-        return self.horizon * (self.nu + self.nz * (self.nz + 1) // 2)
+        return self.horizon * (self.nv + self.nz * (self.nz + 1) // 2)
 
     @property
     def a_nnz(self) -> int:
-        """Structural entries of A: ``B_d`` and ``Bz``'s identity in each ``v_i`` column; the
-        identity of the step to ``z_i``, ``A_d``, ``B_d`` and ``Az``'s identity (but in the last
-        stage) and ``[G_c, H_c]`` and the input-bound selections in each ``z_i`` column."""
-        n, nx, nu, nz = self.horizon, self.nx, self.nu, self.nz
-        return (n * (nx + 1) * nu + n * nz + (n - 1) * (nx * nz + nu)
-                + n * (self.ng * nz + len(self.bounded)))
+        """Structural entries of A: ``Bz0`` in ``v_0``'s columns and ``Bz`` in the other
+        ``v_i``'s; the identity of the step to ``z_i``, ``Az`` (but in the last stage) and the
+        stage's rows ``D`` in each ``z_i``'s (counted from the masks' sizes, see
+        :attr:`a_pattern`)."""
+        n, nx, nu, nz, ns = self.horizon, self.nx, self.nu, self.nz, self.ns
+        bz = (nx + 1) * nu
+        az = nx * (nx + nu) + nu + ns
+        d = self.ng * (nx + nu) + len(self.bounded) + 3 * ns + ns * (nx + nu)
+        return bz * n + ns + n * nz + (n - 1) * az + n * d
+
+    @cached_property
+    def bz_mask(self) -> Mask:
+        """``Bz = [B_d, 0; I, 0; 0, 0]`` of the stages ``i >= 1`` (their ``e_i`` enter nothing)."""
+        mask = np.zeros((self.nz, self.nv), dtype=bool)
+        mask[:self.nx, :self.nu] = True
+        mask[range(self.nx, self.nx + self.nu), range(self.nu)] = True
+        return mask
+
+    @cached_property
+    def bz0_mask(self) -> Mask:
+        """Stage 0's ``Bz0``: ``Bz`` and ``e_0`` setting the slacks ``s_1``."""
+        mask = self.bz_mask.copy()
+        mask[range(self.nx + self.nu, self.nz), range(self.nu, self.nv)] = True
+        return mask
+
+    @cached_property
+    def az_mask(self) -> Mask:
+        """``Az = [A_d, B_d, 0; 0, I, 0; 0, 0, I]``."""
+        mask = np.zeros((self.nz, self.nz), dtype=bool)
+        mask[:self.nx, :self.nx + self.nu] = True
+        mask[range(self.nx, self.nz), range(self.nx, self.nz)] = True
+        return mask
+
+    @cached_property
+    def d_mask(self) -> Mask:
+        """One stage's rows: ``[G_c, H_c]`` (a soft constraint's with ``+1`` on its slack), the
+        bounded inputs' selections, the soft upper sides (the constraint's ``[G_c, H_c]`` and
+        ``-1`` on its slack) and ``s >= 0``."""
+        nx, nu, ng, ns = self.nx, self.nu, self.ng, self.ns
+        mask = np.zeros((max(self.m, 1), self.nz), dtype=bool)[:self.m]
+        mask[:ng, :nx + nu] = True
+        for k, inp in enumerate(self.bounded):
+            mask[ng + k, nx + inp] = True
+        upper = ng + len(self.bounded)
+        for k, c in enumerate(self.soft):
+            mask[c, nx + nu + k] = True
+            mask[upper + k, :nx + nu] = True
+            mask[upper + k, nx + nu + k] = True
+            mask[upper + ns + k, nx + nu + k] = True
+        return mask
 
     def v(self, i: int) -> int:
         """The first column of ``v_i`` (``i = 0..N-1``)."""
-        return i * self.nu
+        return i * self.nv
 
     def z(self, i: int) -> int:
         """The first column of ``z_i`` (``i = 1..N``)."""
-        return self.horizon * self.nu + (i - 1) * self.nz
+        return self.horizon * self.nv + (i - 1) * self.nz
 
     def stage_row(self, i: int) -> int:
         """The first row of stage ``i``'s rows (``i = 1..N``)."""
@@ -138,7 +201,7 @@ class StageStructure:
         mask = np.zeros((self.n_var, self.n_var), dtype=bool)
         for i in range(self.horizon):
             c = self.v(i)
-            mask[range(c, c + self.nu), range(c, c + self.nu)] = True
+            mask[range(c, c + self.nv), range(c, c + self.nv)] = True
         for i in range(1, self.horizon + 1):
             c = self.z(i)
             mask[c:c + self.nz, c:c + self.nz] = np.triu(np.ones((self.nz, self.nz), bool))
@@ -147,29 +210,31 @@ class StageStructure:
     @cached_property
     def a_pattern(self) -> Mask:
         """``A``'s structural pattern (rows: dynamics, then stage rows)."""
-        n, nx, nu, nz = self.horizon, self.nx, self.nu, self.nz
+        n, nz, nv = self.horizon, self.nz, self.nv
         pattern = np.zeros((self.n_con, self.n_var), dtype=bool)
-        for i in range(n):  # v_i enters the dynamics row block i through -Bz = -[B_d; I]
-            pattern[i * nz:i * nz + nx, self.v(i):self.v(i) + nu] = True
-            pattern[range(i * nz + nx, (i + 1) * nz), range(self.v(i), self.v(i) + nu)] = True
+        for i in range(n):  # v_i enters the dynamics row block i through -Bz
+            pattern[i * nz:(i + 1) * nz, self.v(i):self.v(i) + nv] = \
+                self.bz0_mask if i == 0 else self.bz_mask
         for i in range(1, n + 1):
             c = self.z(i)
             # +I: z_i is the left-hand side of the dynamics row block i - 1
             pattern[range((i - 1) * nz, i * nz), range(c, c + nz)] = True
-            if i < n:  # -Az = -[[A_d, B_d], [0, I]] in row block i
-                pattern[i * nz:i * nz + nx, c:c + nz] = True
-                pattern[range(i * nz + nx, (i + 1) * nz), range(c + nx, c + nz)] = True
+            if i < n:  # -Az in row block i
+                pattern[i * nz:(i + 1) * nz, c:c + nz] = self.az_mask
             r = self.stage_row(i)
-            pattern[r:r + self.ng, c:c + nz] = True  # [G_c, H_c]
-            for k, inp in enumerate(self.bounded):  # the bounded input's selection
-                pattern[r + self.ng + k, c + nx + inp] = True
+            pattern[r:r + self.m, c:c + nz] = self.d_mask
         return pattern
+
+
+def _mask_literal(mask: Mask) -> str:
+    """A structural mask as a C initializer, row-major."""
+    return ", ".join("1" if v else "0" for v in np.asarray(mask).reshape(-1))
 
 
 def structure(layout: QpLayout) -> StageStructure:
     """The stacked QP's structure of ``layout``."""
     return StageStructure(layout.horizon, layout.nx, layout.nu, layout.stage_rows, layout.ng,
-                          tuple(layout.bounded_inputs))
+                          tuple(layout.bounded_inputs), tuple(layout.soft))
 
 
 @dataclass(frozen=True)
@@ -187,7 +252,7 @@ class StackedData:
 def stacked_data(shape: StageStructure, qp: StageQP) -> StackedData:
     """:class:`StackedData` of ``qp``, computed as the C computes it (``Az z_0 + bz`` summed
     left to right, so both give OSQP the same bits)."""
-    n, nu, nz, m = shape.horizon, shape.nu, shape.nz, shape.m
+    n, nv, nz, m = shape.horizon, shape.nv, shape.nz, shape.m
     P = np.zeros((shape.n_var, shape.n_var))
     A = np.zeros((shape.n_con, shape.n_var))
     q = np.zeros(shape.n_var)
@@ -195,8 +260,8 @@ def stacked_data(shape: StageStructure, qp: StageQP) -> StackedData:
     up = np.zeros(shape.n_con)
     for i in range(n):
         c = shape.v(i)
-        P[c:c + nu, c:c + nu] = qp.R[i]
-        A[i * nz:(i + 1) * nz, c:c + nu] = -qp.B[i]
+        P[c:c + nv, c:c + nv] = qp.R[i]
+        A[i * nz:(i + 1) * nz, c:c + nv] = -qp.B[i]
     for i in range(1, n + 1):
         c = shape.z(i)
         P[c:c + nz, c:c + nz] = qp.Q[i]
@@ -267,8 +332,9 @@ def seeded_stage_solver(spec: ModelSpec, model: SymbolicModel,
 
 
 def _increments(shape: StageStructure, x: Array) -> Array:
-    return np.asarray(x[:shape.horizon * shape.nu], dtype=float).reshape(shape.horizon,
-                                                                          shape.nu)
+    """The stage inputs ``v`` (N, nv) of a stacked solution (``v_i = [du_i; e_i]``)."""
+    return np.asarray(x[:shape.horizon * shape.nv], dtype=float).reshape(shape.horizon,
+                                                                          shape.nv)
 
 
 class OsqpStageSolver:
@@ -289,7 +355,7 @@ class OsqpStageSolver:
     def solve(self, qp: StageQP) -> StageSolution:
         shape = self.shape
         data = stacked_data(shape, qp)
-        zeros = np.zeros((shape.horizon, shape.nu))
+        zeros = np.zeros((shape.horizon, shape.nv))
         if osqp_refuses(data.q, data.low, data.up, data.px, data.ax):  # the C's ERR_SOLVER
             self._warm = None
             return StageSolution(zeros, DATA_INVALID, 0, False)
@@ -313,8 +379,10 @@ class OsqpStageSolver:
             self._warm = None
             return StageSolution(zeros, status, int(result.info.iter), False)
         self._warm = (np.array(x, dtype=float), np.array(y, dtype=float))
+        stages = np.vstack([qp.z0, np.asarray(x[shape.horizon * shape.nv:], dtype=float)
+                            .reshape(shape.horizon, shape.nz)])
         return StageSolution(_increments(shape, np.asarray(x)), status, int(result.info.iter),
-                             True)
+                             True, stages)
 
 
 class StageMirror:
@@ -352,13 +420,18 @@ class OsqpSparseBackend(SolverBackend):
             ("q", shape.n_var, "osqp: the stacked gradient"),
             ("l", shape.n_con, "osqp: the stacked lower bounds"),
             ("u", shape.n_con, "osqp: the stacked upper bounds"),
+            ("zs", shape.horizon * shape.nz, "osqp: the last solution's stages z_1..z_N"),
         ]) + ints([("warm", 1, "osqp: 1 when OSQP's last solution is a warm start")])
 
     def context(self, build: BackendBuild) -> Mapping[str, object]:
         shape = structure(build.layout)
         return {"osqp_n": shape.n_var, "osqp_m": shape.n_con,
                 "osqp_p_nnz": shape.p_nnz, "osqp_a_nnz": shape.a_nnz,
-                "osqp_stage_m": shape.m}
+                "osqp_stage_m": shape.m,
+                "osqp_bz_mask": _mask_literal(shape.bz_mask),
+                "osqp_bz0_mask": _mask_literal(shape.bz0_mask),
+                "osqp_az_mask": _mask_literal(shape.az_mask),
+                "osqp_d_mask": _mask_literal(shape.d_mask) if shape.m else "0"}
 
     def reference_solver(self, spec: ModelSpec, model: SymbolicModel,
                          layout: QpLayout) -> NoCondensedSolver:
@@ -375,11 +448,6 @@ class OsqpSparseBackend(SolverBackend):
         symbol = name_clash(spec.name)
         if symbol is not None:
             return ("name", clash_reason(spec.name, symbol))
-        for c in spec.constraints:
-            if c.soft is not None:
-                return (f"constraints.{c.name}.soft", "soft constraints are not in OSQP's "
-                        "sparse backend yet: use solver.backend: ipm (the sparse "
-                        "formulation's default) or mpc.formulation: condensed")
         return None
 
     def vendor_sources(self, real: Real) -> tuple[VendorSource, ...]:
@@ -414,5 +482,5 @@ OSQP_SPARSE = OsqpSparseBackend(
     exact_iterations=True,
     float_may_stop_early=True,
     serves="sparse",
-    along_plan=False,
+    stage_states="zs",
 )

@@ -163,4 +163,5 @@ IPM = RiccatiIpmBackend(
     constraint_access=ConstraintAccess.STAGEWISE,
     header_template="ipm_api.h.j2",
     serves="sparse",
+    stage_states="z",
 )

@@ -76,6 +76,7 @@ class EmissionContext:
     state_scales: str  # its factors as C literals ("" without it)
     input_scales: str
     r_stage: str  # where the sparse solver reads R: "ws->rs" (scaled, or soft) or the weights
+    stage_states: str  # the sparse backend's member of the last solution's stages z_1..z_N
     r_columns: str  # the macro of the columns of a row of r: <NAME>_NY, or <NAME>_NR
     np: int  # runtime parameters (arguments of the model functions, ws->p)
     runtime_parameters: tuple[str, ...]  # their names, in order

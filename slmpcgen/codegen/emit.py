@@ -313,7 +313,7 @@ def emission_context(spec: ModelSpec, model: SymbolicModel, layout: QpLayout,
         solver_prepares=chosen.prepares,
         solve_prepared=f"{p}_solve_prepared" if chosen.prepares else f"{p}_solve",
         phase_lines=phase_lines(formulation, chosen, spec.mpc.sqp_iterations),
-        sparse=formulation.kind == "sparse",
+        sparse=formulation.kind == "sparse", stage_states=chosen.stage_states,
         stage_rows=max(layout.stage_rows, 1),
         stage_size=layout.stage_size, stage_inputs=layout.stage_inputs,
         backend=chosen.name, backend_summary=chosen.summary,
@@ -391,10 +391,6 @@ def generate(spec: ModelSpec, folder: Path, real: Real | None = None,
                              f"{chosen.serves} QP, which is not built for mode {chosen_mode!r} "
                              "yet")
     formulation = formulation_of(chosen_mode, chosen.serves)
-    if formulation.along_plan and not chosen.along_plan:
-        raise ModelFileError(spec.file, "mpc.mode", f"backend {chosen.name} does not solve the "
-                             f"{chosen.serves} QP of mode {chosen_mode!r} (linearized along the "
-                             "plan) yet: use mode slmpc, or another backend")
     layout = make_layout(spec, sizes_only=True)
     if (refusal := chosen.refuse(spec, layout)) is not None:
         raise ModelFileError(spec.file, *refusal)

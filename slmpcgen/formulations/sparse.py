@@ -25,6 +25,12 @@ at the optimum, exactly). Each stage carries ``s``'s penalty divided by ``N``
 condensed one's again (same minimizer, ``s`` included), and its structure is stage-wise: the
 Riccati recursion treats stage 0's wider input like any other.
 
+Along the plan (modes ltv and sqp, :class:`SparseAlongPlan`, :func:`stage_qp_along`) every
+interval of the horizon has its own linearization and discretization, and each stage keeps its
+interval's: stage ``i``'s dynamics are interval ``i``'s, the outputs, Hessian and rows of stage
+``i + 1`` interval ``i``'s (the condensed LTV QP's placement). The operating states are the
+states the previous solution predicted (multiple shooting), not a re-simulation of its inputs.
+
 The numpy reference solves it with its backend's :class:`~slmpcgen.formulations.stages.StageSolver`:
 for ``ipm`` (the default) :mod:`slmpcgen.backends.ipm`, a primal-dual interior-point method whose
 Newton systems are solved by a Riccati recursion over the stages (``O(N (nx + nu)^3)`` per

@@ -524,13 +524,6 @@ class _Validator:
 
             mpc = replace(mpc, formulation=kinds(solver.backend)[0], auto_formulation=False)
 
-        if mpc.mode != "slmpc" and not mpc.auto_formulation:
-            from slmpcgen.backends.registry import backend_for  # backends import this module
-
-            if not backend_for(solver.backend, mpc.formulation).along_plan:
-                raise self.fail("solver.backend", f"{solver.backend} does not solve the "
-                                f"{mpc.formulation} QP of mode {mpc.mode!r} (linearized along "
-                                "the plan) yet: use mode slmpc, or another backend")
         codegen = self.codegen(top.get("codegen"))
         if mpc.terminal is not None and "weights" in codegen.runtime:
             raise self.fail("mpc.terminal", "the LQR terminal cost is designed at build time "
