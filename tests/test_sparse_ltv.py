@@ -27,6 +27,7 @@ from conftest import EXAMPLES, example, random_points
 from test_c_ltv import RTOL, _rel
 
 from slmpcgen.backends.ipm import IpmSettings, qp_scale, solve_stage_qp
+from slmpcgen.backends.osqp_sparse import StageMirror
 from slmpcgen.backends.qp_dense import QpStatus, solve_qp_dual
 from slmpcgen.codegen.emit import generate
 from slmpcgen.formulations.condensed import discretize, linearize, terminal_at
@@ -51,6 +52,7 @@ from slmpcgen.formulations.sparse import (
 from slmpcgen.formulations.stages import CondensedQP, StageQP
 from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.spec import ModelSpec, load_spec
+from slmpcgen.model.symbolic import build_symbolic
 from slmpcgen.native.loader import GeneratedController
 from slmpcgen.tools.simulate import initial_conditions, load_reference, simulate
 from slmpcgen.tools.validate import format_report, validate_model
@@ -326,8 +328,6 @@ def test_osqp_on_the_sparse_qp_along_the_plan(tmp_path: Path) -> None:
     chosen = replace(spec, solver=replace(spec.solver, backend="osqp"))
     folder = generate(chosen, tmp_path / "osqp" / spec.name).folder
     c = GeneratedController(folder, tmp_path / "osqp" / "build")
-    from slmpcgen.backends.osqp_sparse import StageMirror
-    from slmpcgen.model.symbolic import build_symbolic
     mirror = StageMirror(chosen, build_symbolic(chosen), layout)
     for x, preview, u_prev, plan, _ in recorder.seen[1::10]:
         assert plan is not None

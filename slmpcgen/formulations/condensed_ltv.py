@@ -424,11 +424,17 @@ def condense_ltv(layout: QpLayout, pred: LtvPrediction, preview: Array,
 
 def plan_from(du: Array, u_prev: Array, u_lower: Array, u_upper: Array, x: Array,
               first: Discretization) -> Plan:
-    """The inputs of a solution, ``u_{k+i} = clip(u_prev + du_0 + ... + du_i)``, and the state
-    they predict at the next sample from ``x`` by interval 0's discretization ``first``."""
-    steps = du.reshape(-1, len(u_prev))
-    inputs = np.clip(u_prev + np.cumsum(steps, axis=0), u_lower, u_upper)
+    """The inputs of a solution (:func:`planned_inputs`), and the state they predict at the
+    next sample from ``x`` by interval 0's discretization ``first``."""
+    inputs = planned_inputs(du, u_prev, u_lower, u_upper)
     return Plan(u=inputs, x_next=first.A_d @ x + first.B_d @ inputs[0] + first.K_d)
+
+
+def planned_inputs(du: Array, u_prev: Array, u_lower: Array, u_upper: Array) -> Array:
+    """The inputs of a solution's increments, ``u_{k+i} = clip(u_prev + du_0 + ... + du_i)``
+    (``N x n_u``; the clipping removes only the solver's tolerance-sized violations)."""
+    steps = np.asarray(du, dtype=float).reshape(-1, len(u_prev))
+    return np.asarray(np.clip(u_prev + np.cumsum(steps, axis=0), u_lower, u_upper), dtype=float)
 
 
 def build_ltv_qp(layout: QpLayout, model: NumericModel, x: Array, u_prev: Array,

@@ -55,6 +55,7 @@ from slmpcgen.formulations.condensed_ltv import (
     OperatingPoints,
     Plan,
     linearize_intervals,
+    planned_inputs,
     rollout_intervals,
     shift_inputs,
 )
@@ -149,7 +150,7 @@ def stage_qp_along(layout: QpLayout, lins: Sequence[Linearization],
     nz = nx + nu
     preview = np.asarray(preview, dtype=float).reshape(n, layout.nr)
     dynamics = [augmented(d) for d in discs]
-    m = stage_rows(layout, lins[0])[0].shape[0]
+    m = layout.ng + len(layout.bounded_inputs)  # stage_rows' rows (the soft ones come later)
     Q = np.zeros((n + 1, nz, nz))
     q = np.zeros((n + 1, nz))
     D = np.zeros((n + 1, m, nz))
@@ -439,8 +440,8 @@ class SparseAlongPlan:
         u = np.clip(u_prev + du[: layout.nu], layout.u_lower, layout.u_upper)
         following = None
         if result.usable and result.z is not None:
-            inputs = np.clip(u_prev + np.cumsum(du.reshape(layout.horizon, -1), axis=0),
-                             layout.u_lower, layout.u_upper)
+            inputs = planned_inputs(du, u_prev, np.asarray(layout.u_lower),
+                                    np.asarray(layout.u_upper))
             states = result.z[1:, :layout.nx] * sx[:layout.nx]
             following = Plan(u=inputs, x_next=states[0].copy(), states=states)
         return LtvStepResult(points, lins, discs, None, qp, du, result.status,
