@@ -254,8 +254,7 @@ def random_models(draw: st.DrawFn) -> RandomModel:
     keys = list(dict.fromkeys([*states, *defs, *outputs]))
     constrained = draw(st.lists(st.sampled_from(keys), max_size=3, unique=True))
     if constrained:
-        # the sparse formulation refuses equality rows (docs/sparse.md): none with ipm
-        data["constraints"] = {k: _constraint(draw, features, equality=backend != "ipm")
+        data["constraints"] = {k: _constraint(draw, features, equality=True)
                                for k in constrained}
     features.append(f"ng={len(constrained)}")
     bounded = draw(st.lists(st.sampled_from(inputs), max_size=nu, unique=True))

@@ -37,7 +37,7 @@ from slmpcgen.codegen.emit import folder_sources, generate
 from slmpcgen.codegen.templates import render
 from slmpcgen.formulations.choice import with_backend
 from slmpcgen.formulations.layout import make_layout
-from slmpcgen.model.spec import Backend, SoftPenalty
+from slmpcgen.model.spec import Backend, Bound, SoftPenalty
 from slmpcgen.native.loader import GeneratedController
 from slmpcgen.tools.simulate import initial_conditions
 
@@ -69,6 +69,8 @@ SANITIZED: tuple[tuple[str, Backend, int], ...] = (
     ("vsa_reaction_wheel", "active_set-sqp", 600),
     # the same on the sparse formulation: every interval's stage data, the plan's states
     ("vsa_reaction_wheel", "ipm-sqp", 200),
+    # an equality row (the cart's speed held at 0): no slacks, a free multiplier
+    ("cartpole", "ipm-equality", 300),
 )
 MODELS = ("vsa_reaction_wheel", "cartpole")
 SEED = 5
@@ -157,6 +159,11 @@ def folders(tmp_path_factory: pytest.TempPathFactory) -> dict[tuple[str, str], P
         elif variant == "sparse-ltv":
             spec = with_backend(replace(spec, mpc=replace(spec.mpc, mode="ltv")), solver,
                                 "sparse")
+        elif variant == "equality":
+            spec = with_backend(replace(spec, constraints=tuple(
+                replace(c, bound=Bound(0.0, 0.0)) if c.name == "dp" else c
+                for c in spec.constraints)), solver, "sparse")
+            assert make_layout(spec).equalities
         elif variant == "soft":
             spec = with_backend(replace(spec, constraints=tuple(
                 replace(c, soft=SoftPenalty(1000.0, 10.0)) if c.name in ("dth1", "dth2") else c

@@ -69,6 +69,7 @@ CASES: tuple[tuple[Backend, Real, FormulationKind | None], ...] = (
 #: and in mode sqp (the sparse formulation's stages along the plan, every interval's own).
 EXTRA_CASES: tuple[tuple[Backend, Real, FormulationKind | None, str], ...] = (
     ("ipm", "float", None, "soft"), ("ipm", "float", None, "sqp"),
+    ("ipm", "float", None, "equality"),
     ("osqp", "float", "sparse", "soft"), ("osqp", "float", "sparse", "sqp"))
 
 
@@ -98,6 +99,10 @@ def built(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFacto
         model.write_text(VSA.read_text(encoding="utf-8").replace(
             "\n  horizon:", "\n  mode: sqp\n  sqp_iterations: 2\n  horizon:", 1),
             encoding="utf-8")
+    if extra == "equality":  # an equality row: the ipm's free multipliers
+        model = root / VSA.name
+        model.write_text(VSA.read_text(encoding="utf-8").replace(
+            "  dth2: [-5, 5]", "  dth2: [0, 0]", 1), encoding="utf-8")
     if soft:
         model = root / VSA.name
         text = VSA.read_text(encoding="utf-8")
@@ -108,6 +113,7 @@ def built(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFacto
     spec = with_backend(load_spec(model), backend, kind)
     assert bool(make_layout(spec, sizes_only=True).n_soft) == soft
     assert (spec.mpc.mode == "sqp") == (extra == "sqp")
+    assert make_layout(spec, sizes_only=True).equalities == (extra == "equality")
     generated = generate(spec, root / spec.name, real=real)
     cross = cross_build(generated.folder, spec.name, out_dir=root / "obj")
     assert cross is not None

@@ -63,11 +63,13 @@ INF = 1e30  # beyond OSQP_INFTY: an absent side
 TIGHT = SolverSettings(max_iter=200_000, eps_abs=1e-10, eps_rel=1e-10)
 
 
-def _spec(tmp_path: Path, name: str, values: dict[str, float], runtime: str) -> ModelSpec:
+def _spec(tmp_path: Path, name: str, values: dict[str, float], runtime: str,
+          formulation: str = "auto") -> ModelSpec:
     folder = tmp_path / name
     folder.mkdir()
     path = folder / "rt.yaml"
-    path.write_text(MODEL.format(runtime=runtime, **values))
+    path.write_text(MODEL.format(runtime=runtime, **values).replace(
+        "  horizon: 12\n", f"  horizon: 12\n  formulation: {formulation}\n"))
     (folder / "rt_reference.csv").write_text(REFERENCE)
     return load_spec(path)
 
@@ -130,6 +132,22 @@ def test_setters_equal_the_values_compiled_in(tmp_path: Path, mode: str) -> None
     unchanged = _run(plain, _controller(tmp_path, plain, "plain", mode))
     np.testing.assert_allclose(default.u, unchanged.u, rtol=0, atol=1e-12)
     assert np.abs(default.u - ours.u).max() > 0.1  # the retuning did change the inputs
+
+
+def test_sparse_bounds_made_an_equality_at_run_time(tmp_path: Path) -> None:
+    """The sparse build (backend ipm) with the speed bound set to ``[0.2, 0.2]`` by the setter,
+    the other values retuned: the inputs of the build with those values in the model file (the
+    same arithmetic: 1e-12), every step solved, and the speed held at 0.2 from the first step
+    on (to 1e-3: the controller's model is linearized, the plant is not)."""
+    held = dict(RETUNED, v_lo=0.2, v_hi=0.2)
+    runtime = _spec(tmp_path, "runtime", DEFAULT, "[weights, bounds]", "sparse")
+    compiled = _spec(tmp_path, "compiled", held, "[]", "sparse")
+    assert runtime.solver.backend == compiled.solver.backend == "ipm"
+    ours = _run(runtime, _Switched(_controller(tmp_path, runtime, "runtime"), held))
+    theirs = _run(compiled, _controller(tmp_path, compiled, "compiled"))
+    assert ours.metrics.failures == 0 and theirs.metrics.failures == 0
+    np.testing.assert_allclose(ours.u, theirs.u, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ours.x[1:, 1], 0.2, atol=1e-3)
 
 
 def test_retuned_mid_run_matches_the_reference_given_the_same_change(tmp_path: Path) -> None:

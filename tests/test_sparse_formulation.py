@@ -26,14 +26,16 @@ from slmpcgen.backends import ipm
 from slmpcgen.backends.ipm import TAU, IpmSettings, qp_scale, solve_stage_qp
 from slmpcgen.backends.qp_dense import QpStatus, solve_qp_dual
 from slmpcgen.backends.riccati_ipm import C_STATUS, ipm_settings
+from slmpcgen.codegen.creal import Real
 from slmpcgen.codegen.emit import generate
 from slmpcgen.errors import ModelFileError
 from slmpcgen.formulations.condensed import ReferenceController, steady_preview
-from slmpcgen.formulations.layout import make_layout
+from slmpcgen.formulations.layout import QpLayout, make_layout
 from slmpcgen.formulations.sparse import SparseReferenceController, stage_objective, stage_qp
 from slmpcgen.formulations.stages import CondensedQP, StageQP
 from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.spec import ModelSpec, load_spec
+from slmpcgen.model.symbolic import build_symbolic
 from slmpcgen.native.loader import GeneratedController
 from slmpcgen.tools.simulate import initial_conditions, load_reference, simulate
 from slmpcgen.tools.validate import format_report, validate_model
@@ -305,25 +307,121 @@ def test_pendulum_balances_through_the_position_steps(pendulum: GeneratedControl
     assert result.metrics.rmse[0] < 0.5
 
 
-def test_equality_constraints_are_refused_and_soft_ones_accepted(tmp_path: Path) -> None:
-    """An equality constraint names its key (auto keeps such a model condensed); a soft one
-    is built (tests/test_sparse_soft.py)."""
+def _with_equalities(qp: CondensedQP, stages: StageQP, solution: tuple[np.ndarray, np.ndarray],
+                     layout: QpLayout, rng: np.random.Generator) -> tuple[CondensedQP, StageQP]:
+    """The same QP in both forms with one row ``j`` made an equality at a third of the stages,
+    at its value at ``solution`` (increments and stages) shifted by up to 1% of the row's
+    range: the condensed row of step ``s`` is stage ``s + 1``'s row (see
+    test_stage_qp_is_the_condensed_qp), so both hold the same equalities."""
+    n, m = layout.horizon, stages.D.shape[1]
+    ng = layout.ng
+    j = int(rng.integers(m))
+    lo, hi, low, high = stages.lo.copy(), stages.hi.copy(), qp.l.copy(), qp.u.copy()
+    du, z = solution
+    values = qp.A @ du
+    for s in rng.choice(n, size=max(1, n // 3), replace=False):
+        span = hi[s + 1, j] - lo[s + 1, j]
+        shift = 0.01 * (span if np.isfinite(span) else 1.0) * rng.uniform(-1.0, 1.0)
+        r = s * ng + j if j < ng else layout.n_g_rows + s * (m - ng) + (j - ng)
+        lo[s + 1, j] = hi[s + 1, j] = stages.D[s + 1, j] @ z[s + 1] + shift
+        low[r] = high[r] = values[r] + shift
+    return replace(qp, l=low, u=high), replace(stages, lo=lo, hi=hi)
+
+
+@pytest.mark.parametrize("name", WELL_CONDITIONED)
+def test_ipm_solves_equality_rows_exactly(name: str) -> None:
+    """Equality rows (lower == upper) have no interior: the method gives them no slacks but a
+    free multiplier, its Newton systems regularized by ``tol * scale`` (ipm.py). Against the
+    exact dual active-set solution of the same QP with the same equalities: the twin solves it
+    if and only if the exact method finds it feasible (some are not: a shifted equality can
+    contradict the rate bounds), with the objective within the stopping
+    bound (as test_ipm_twin_reaches_the_exact_optimum) and the equalities to the tolerance."""
+    spec, model = example(name)
+    spec = _with_cost_terms(spec)
+    layout = make_layout(spec)
+    condensed = ReferenceController(spec, model=model)
+    rng = np.random.default_rng(1)
+    settings = IpmSettings()
+    outcomes = []
+    for x, u, preview in _points(spec, model, 8, seed=5):
+        condensed.reset(u)
+        lin, disc, _pred, qp = condensed.build_qp(x, preview)
+        plain = stage_qp(layout, lin, disc, x, u, preview)
+        free = solve_stage_qp(plain, settings)
+        assert free.status == "solved"
+        qp, stages = _with_equalities(qp, plain, (free.v.reshape(-1), free.z), layout, rng)
+        assert np.any(qp.l == qp.u) and np.any(stages.lo[1:] == stages.hi[1:])
+        exact = solve_qp_dual(qp.P, qp.q, qp.A, qp.l, qp.u)
+        ours = solve_stage_qp(stages, settings)
+        outcomes.append((exact.status.name, ours.status, ours.iterations))
+        assert (exact.status == QpStatus.OK) == (ours.status == "solved"), outcomes
+        if exact.status != QpStatus.OK:
+            continue
+        du = ours.v.reshape(-1)
+        scale = qp_scale(stages)
+
+        def objective(d: np.ndarray, qp: CondensedQP = qp) -> float:
+            return float(0.5 * d @ qp.P @ d + qp.q @ d)
+
+        best = objective(exact.x)
+        gap = objective(du) - best
+        assert -1e-9 * abs(best) <= gap <= settings.tol * scale + 1e-12 * abs(best), gap
+        equal = qp.l == qp.u
+        assert np.max(np.abs((qp.A @ du - qp.l)[equal])) <= settings.tol * scale
+    assert sum(o[1] == "solved" for o in outcomes) >= 4, outcomes
+
+
+def test_generated_c_solves_an_equality_constraint(tmp_path: Path) -> None:
+    """The cart-pole with its speed held at 0 (``dp: [0, 0]``, every stage), sparse: the C
+    follows the twin (status, iterations, increments to 1e-9 of their size) and the twin's
+    increments are the exact condensed minimizer with the same equality (objective within the
+    stopping bound)."""
+    source = (EXAMPLES / "cartpole.yaml").read_text(encoding="utf-8")
+    model_file = tmp_path / "cartpole.yaml"
+    model_file.write_text(source.replace("  dp: [-1.0, 1.0]", "  dp: [0.0, 0.0]", 1).replace(
+        "  input_rate_weights: [1.0e-3]\n",
+        "  input_rate_weights: [1.0e-3]\n  formulation: sparse\n"), encoding="utf-8")
+    spec = load_spec(model_file)
+    assert (spec.mpc.formulation, spec.solver.backend) == ("sparse", "ipm")
+    model = NumericModel(build_symbolic(spec))
+    generate(spec, tmp_path / spec.name)
+    c = GeneratedController(tmp_path / spec.name, tmp_path / "build")
+    twin = SparseReferenceController(spec, model=model)
+    condensed = ReferenceController(replace(spec, mpc=replace(spec.mpc, formulation="condensed")),
+                                    model=model)
+    for x, u, preview in _points(spec, model, 4, seed=2):
+        c.reset(u)
+        twin.reset(u)
+        condensed.reset(u)
+        out = c.step(x, preview)
+        ref = twin.step(x, preview)
+        assert (out.status, ref.status) == ("solved", "solved")
+        assert int(c.ws.iterations) == ref.iterations
+        du = c._ws("du", c.n_var)
+        np.testing.assert_allclose(du, ref.du, atol=1e-9 * max(1.0, np.abs(ref.du).max()))
+        *_, qp = condensed.build_qp(x, preview)
+        assert np.count_nonzero(qp.l == qp.u) == spec.mpc.horizon
+        exact = solve_qp_dual(qp.P, qp.q, qp.A, qp.l, qp.u)
+        assert exact.status == QpStatus.OK
+        stages = twin.build_qp(x, preview)[2]
+        gap = (0.5 * ref.du @ qp.P @ ref.du + qp.q @ ref.du
+               - 0.5 * exact.x @ qp.P @ exact.x - qp.q @ exact.x)
+        assert abs(gap) <= ipm_settings("double").tol * qp_scale(stages) + 1e-12 * abs(
+            exact.x @ qp.q), gap
+
+
+def test_soft_constraints_are_accepted(tmp_path: Path) -> None:
+    """A soft constraint is built sparse (tests/test_sparse_soft.py)."""
     source = (EXAMPLES / "cartpole.yaml").read_text(encoding="utf-8")
     model = tmp_path / "cartpole.yaml"
-    for bound, key in (("p: [0.0, 0.0]", "constraints.p"),
-                       ("p: {bounds: [-1.0, 1.0], soft: {linear: 10.0, quadratic: 1.0}}", None)):
-        text = source.replace("  p: [-1.0, 1.0]", f"  {bound}", 1)
-        model.write_text(text.replace("  input_rate_weights: [1.0e-3]\n",
-                                      "  input_rate_weights: [1.0e-3]\n  formulation: sparse\n"),
-                         encoding="utf-8")
-        if key is None:
-            spec = load_spec(model)
-            assert (spec.mpc.formulation, spec.solver.backend) == ("sparse", "ipm")
-            assert make_layout(spec).n_soft == 1
-            continue
-        with pytest.raises(ModelFileError) as caught:
-            load_spec(model)
-        assert caught.value.key == key, str(caught.value)
+    text = source.replace("  p: [-1.0, 1.0]",
+                          "  p: {bounds: [-1.0, 1.0], soft: {linear: 10.0, quadratic: 1.0}}", 1)
+    model.write_text(text.replace("  input_rate_weights: [1.0e-3]\n",
+                                  "  input_rate_weights: [1.0e-3]\n  formulation: sparse\n"),
+                     encoding="utf-8")
+    spec = load_spec(model)
+    assert (spec.mpc.formulation, spec.solver.backend) == ("sparse", "ipm")
+    assert make_layout(spec).n_soft == 1
 
 
 @pytest.mark.parametrize(("text", "key"), [
@@ -395,6 +493,24 @@ def test_validate_judges_the_float32_sparse_solution(name: str) -> None:
         assert all("err_solver" in problem for problem in box.problems), format_report(report)
     else:
         assert report.passed, format_report(report)
+
+
+@pytest.mark.parametrize("real", ["double", "float"])
+def test_validate_passes_the_equality_constrained_build(real: Real, tmp_path: Path) -> None:
+    """The cart-pole with its speed held at 0, sparse, in both precisions: every stage of
+    validate passes at 20 points per class. In float32 the solver stage is the test of the
+    equality rows' regularization (ipm.EQ_DELTA): with delta = tol * scale the worst box
+    point's objective excess was 17.7 against the 10 allowed, with 0.01 of it 0.61."""
+    source = (EXAMPLES / "cartpole.yaml").read_text(encoding="utf-8")
+    model_file = tmp_path / "cartpole.yaml"
+    model_file.write_text(source.replace("  dp: [-1.0, 1.0]", "  dp: [0.0, 0.0]", 1),
+                          encoding="utf-8")
+    report = validate_model(model_file, count=20, real=real,
+                            formulation="sparse")
+    assert report.passed, format_report(report)
+    solver = [c for c in report.checks if c.stage == "solver"]
+    assert all(c.points == 20 and c.statuses.count("solved") == 20 for c in solver), \
+        format_report(report)
 
 
 def test_float32_pendulum_tracks_as_the_double_build(tmp_path: Path) -> None:

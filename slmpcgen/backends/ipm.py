@@ -11,8 +11,13 @@ Method (Mehrotra's predictor-corrector, as in Rao, Wright and Rawlings 1998 and 
   equality-constrained LQ problem with stage Hessians ``Q_i + D_i' Sigma_i D_i``,
   ``Sigma = lam / t``: one Riccati factorization per iteration (a Cholesky of
   ``R_i + B_i' P_{i+1} B_i``, ``nv x nv``, per stage), used by two solves (predictor and
-  corrector). Because the LQ problem is solved for the new point (not the step), the dynamics
-  hold exactly at every iterate and the equality residual is zero by construction;
+  corrector). The LQ problem is solved for the step from a zero start with no affine term, so
+  the dynamics hold at every iterate (the start solves them);
+* an equality row (``lo == hi``: no interior) has no slacks but a free multiplier ``y``, its
+  Newton rows regularized by ``delta = EQ_DELTA tol scale``: ``d'dz - delta dy = -(d'z - lo)``.
+  Eliminated, that is a row of fixed weight ``1 / delta`` in the stage Hessian (as an
+  inequality's ``lam / t``) and ``dy = (d'dz + d'z - lo) / delta``; a fixed point is exact
+  (``dy = 0`` needs ``d'z = lo``) and after a full step the row misses by ``delta dy``;
 * up to :data:`CORRECTORS` centrality correctors (Gondzio) lengthen a short step (below
   :data:`CORRECT_BELOW`), one more solve each on the same factorization;
 * the step length keeps a fraction :data:`TAU` of the distance to the boundary, or
@@ -91,6 +96,14 @@ T_START = 1.0
 #: fewest iterations at the worst QP (15; 1: 27, 3: 24, and an unscaled 10: 45) for one more at
 #: the median.
 MU_START = 10.0
+#: An equality row's Newton rows are regularized by ``delta = EQ_DELTA tol scale`` (see the
+#: module). After a full step the row misses by ``delta dy``, which moves the objective by
+#: about ``y delta dy``: delta must sit well below the stopping tolerance, but the weight
+#: ``1 / delta`` it puts into the stage Hessians costs digits. Measured on the float32 cart-pole
+#: with its speed held at 0 (validate's solver stage, the worst box point's objective excess in
+#: units of the float method's stopping bound, 10 allowed): 17.7 at delta = tol scale, 4.4 at
+#: 0.1, 0.61 at 0.01, 1.7 at 1e-3 and 1.4 at 1e-4 (rounding of the larger weight).
+EQ_DELTA = 0.01
 #: The statuses whose iterate a controller applies.
 USABLE = frozenset({"solved", "inaccurate"})
 
@@ -258,10 +271,11 @@ class _Point:
     t_hi: Array
     l_lo: Array
     l_hi: Array
+    y: Array  # the equality rows' multipliers (0 on the other rows)
 
     def arrays(self) -> tuple[Array, ...]:
         """Its arrays in field order (``dataclasses.astuple`` would copy them)."""
-        return (self.v, self.z, self.pi, self.t_lo, self.t_hi, self.l_lo, self.l_hi)
+        return (self.v, self.z, self.pi, self.t_lo, self.t_hi, self.l_lo, self.l_hi, self.y)
 
     def moved(self, step: _Point, alpha: float) -> _Point:
         """``self + alpha step``."""
@@ -283,27 +297,32 @@ class _Residuals:
     grad_v: Array
     r_lo: Array
     r_hi: Array
+    r_eq: Array  # d'z - lo on the equality rows (0 on the others)
     mu: float
 
     def norm(self) -> float:
         return max(float(np.max(np.abs(self.grad_z))), float(np.max(np.abs(self.grad_v))),
                    float(np.max(np.abs(self.r_lo), initial=0.0)),
-                   float(np.max(np.abs(self.r_hi), initial=0.0)))
+                   float(np.max(np.abs(self.r_hi), initial=0.0)),
+                   float(np.max(np.abs(self.r_eq), initial=0.0)))
 
 
 class _Method:
     """The QP's rows and masks, and the operations of one iteration on them."""
 
-    def __init__(self, qp: StageQP) -> None:
+    def __init__(self, qp: StageQP, tol: float) -> None:
         self.qp = qp
         self.n, self.nz, self.nv = qp.B.shape
         self.D = qp.D[1:]  # (N, m, nz): stage i + 1
-        self.has_lo: Mask = np.isfinite(qp.lo[1:])
-        self.has_hi: Mask = np.isfinite(qp.hi[1:])
-        self.lo = np.where(self.has_lo, qp.lo[1:], 0.0)
+        self.eq: Mask = np.isfinite(qp.lo[1:]) & (qp.lo[1:] == qp.hi[1:])
+        self.has_lo: Mask = np.isfinite(qp.lo[1:]) & ~self.eq
+        self.has_hi: Mask = np.isfinite(qp.hi[1:]) & ~self.eq
+        self.lo = np.where(self.has_lo | self.eq, qp.lo[1:], 0.0)
         self.hi = np.where(self.has_hi, qp.hi[1:], 0.0)
         self.rows = int(self.has_lo.sum() + self.has_hi.sum())
         self.scale = qp_scale(qp)
+        #: The equality rows' weight 1 / delta, delta = EQ_DELTA * tol * scale
+        self.eq_weight = 1.0 / (EQ_DELTA * tol * self.scale)
 
     def values(self, z: Array) -> Array:
         """``D_i z_i`` of stages 1..N."""
@@ -314,13 +333,14 @@ class _Method:
         qp, D = self.qp, self.D
         dz = self.values(it.z)
         grad_z = (np.einsum("iab,ib->ia", qp.Q[1:], it.z[1:]) + qp.q[1:] - it.pi[1:]
-                  + np.einsum("imz,im->iz", D, it.l_hi - it.l_lo))
+                  + np.einsum("imz,im->iz", D, it.l_hi - it.l_lo + it.y))
         grad_z[:-1] += np.einsum("iba,ib->ia", qp.A[1:], it.pi[2:])
         grad_v = np.einsum("iab,ib->ia", qp.R, it.v) + np.einsum("iba,ib->ia", qp.B, it.pi[1:])
         r_lo = np.where(self.has_lo, dz - self.lo - it.t_lo, 0.0)
         r_hi = np.where(self.has_hi, self.hi - dz - it.t_hi, 0.0)
+        r_eq = np.where(self.eq, dz - self.lo, 0.0)
         mu = float((it.l_lo * it.t_lo).sum() + (it.l_hi * it.t_hi).sum()) / max(self.rows, 1)
-        return _Residuals(grad_z, grad_v, r_lo, r_hi, mu)
+        return _Residuals(grad_z, grad_v, r_lo, r_hi, r_eq, mu)
 
     def direction(self, it: _Point, res: _Residuals, f: Factor, rc_lo: Array, rc_hi: Array
                   ) -> _Point:
@@ -330,7 +350,8 @@ class _Method:
         s_lo = np.where(has_lo, it.l_lo / it.t_lo, 0.0)
         s_hi = np.where(has_hi, it.l_hi / it.t_hi, 0.0)
         bracket = (np.where(has_hi, rc_hi / it.t_hi, 0.0) - s_hi * res.r_hi
-                   - np.where(has_lo, rc_lo / it.t_lo, 0.0) + s_lo * res.r_lo)
+                   - np.where(has_lo, rc_lo / it.t_lo, 0.0) + s_lo * res.r_lo
+                   + self.eq_weight * res.r_eq)
         gz = np.zeros((self.n + 1, self.nz))
         gz[1:] = res.grad_z + np.einsum("imz,im->iz", self.D, bracket)
         dv, dz, dpi = lq_solve(self.qp, f, gz, res.grad_v, np.zeros((self.n, self.nz)),
@@ -340,7 +361,8 @@ class _Method:
         dt_hi = np.where(has_hi, -ddz + res.r_hi, 0.0)
         dl_lo = np.where(has_lo, (rc_lo - it.l_lo * dt_lo) / it.t_lo, 0.0)
         dl_hi = np.where(has_hi, (rc_hi - it.l_hi * dt_hi) / it.t_hi, 0.0)
-        return _Point(dv, dz, dpi, dt_lo, dt_hi, dl_lo, dl_hi)
+        dy = np.where(self.eq, self.eq_weight * (ddz + res.r_eq), 0.0)
+        return _Point(dv, dz, dpi, dt_lo, dt_hi, dl_lo, dl_hi, dy)
 
     def centred(self, it: _Point, gamma: float) -> bool:
         """Every pair's complementarity at least ``gamma`` times their mean (the wide
@@ -389,7 +411,7 @@ def solve_stage_qp(qp: StageQP, settings: IpmSettings,
                    trace: list[tuple[float, float, float, float]] | None = None) -> IpmResult:
     """Solve ``qp`` by the predictor-corrector interior-point method (see the module);
     ``trace`` receives ``(residual, mu, predictor step, step)`` of every iteration."""
-    method = _Method(qp)
+    method = _Method(qp, settings.tol)
     n, _, nv = qp.B.shape
     has_lo, has_hi = method.has_lo, method.has_hi
     f0 = factorize(replace(qp, R=start_weights(qp.R)), qp.Q)
@@ -404,7 +426,7 @@ def solve_stage_qp(qp: StageQP, settings: IpmSettings,
     t_hi = np.where(has_hi, np.maximum(method.hi - dz, floor), 1.0)
     mu0 = settings.mu_start * method.scale
     it = _Point(v, z, pi, t_lo, t_hi, np.where(has_lo, mu0 / t_lo, 0.0),
-                  np.where(has_hi, mu0 / t_hi, 0.0))
+                np.where(has_hi, mu0 / t_hi, 0.0), np.zeros_like(t_lo))
     tol = settings.tol * method.scale
     iterations, res, norm = 0, method.residuals(it), float("nan")
     fast = True  # the adaptive fraction is allowed (until a back-off, see below)
@@ -430,7 +452,8 @@ def solve_stage_qp(qp: StageQP, settings: IpmSettings,
             break
         Qt = qp.Q.copy()
         sigma = (np.where(has_lo, it.l_lo / it.t_lo, 0.0)
-                 + np.where(has_hi, it.l_hi / it.t_hi, 0.0))
+                 + np.where(has_hi, it.l_hi / it.t_hi, 0.0)
+                 + np.where(method.eq, method.eq_weight, 0.0))
         Qt[1:] += np.einsum("imz,im,imy->izy", method.D, sigma, method.D)
         f = factorize(qp, Qt)
         if f is None:  # a breakdown near the solution: its iterate, on the bound's terms

@@ -28,6 +28,7 @@ from slmpcgen.backends.ipm import (
     CORRECT_HIGH,
     CORRECT_LOW,
     CORRECTORS,
+    EQ_DELTA,
     FAST,
     GAMMA,
     MAX_ITER,
@@ -51,18 +52,6 @@ TOLERANCE: dict[Real, float] = {"double": 1.0e-10, "float": 1.0e-5}
 #: The C status a twin's outcome implies.
 C_STATUS = {"solved": "solved", "inaccurate": "warn_not_solved", "not_solved": "err_solver",
             "failed": "err_solver"}
-
-
-def sparse_refusal(spec: ModelSpec) -> tuple[str, str] | None:
-    """``(key, reason)`` when the interior-point method cannot build ``spec`` yet: an equality
-    constraint (lower == upper: its two sides leave the interior-point method no interior,
-    their slacks and multipliers degenerate)."""
-    for c in spec.constraints:
-        if c.bound.lower is not None and c.bound.lower == c.bound.upper:
-            return (f"constraints.{c.name}", "an equality constraint (lower == upper) is not "
-                    "in the sparse formulation yet (the interior-point method needs an "
-                    "interior): use mpc.formulation: condensed")
-    return None
 
 
 def ipm_settings(real: Real) -> IpmSettings:
@@ -93,12 +82,15 @@ class RiccatiIpmBackend(SolverBackend):
         rows = n * m
         soft = [("vs", n * nu, "ipm: the iterate's v = [du; e] (e_0: the slacks)")] \
             if layout.n_soft else []
+        equalities = [("ye", rows, "ipm: the equality rows' multipliers"),
+                      ("dye", rows, "ipm: step in ye")] if layout.equalities else []
         return reals(prefix, [
             *soft,
             ("z", n * nz, "ipm: stages z_1..z_N"),
             ("pi", n * nz, "ipm: costates"),
             ("tl", rows, "ipm: lower slacks"), ("th", rows, "ipm: upper slacks"),
             ("ll", rows, "ipm: lower multipliers"), ("lh", rows, "ipm: upper multipliers"),
+            *equalities,
             ("sl", rows, "ipm: lam_lo / t_lo"), ("sh", rows, "ipm: lam_hi / t_hi"),
             ("rl", rows, "ipm: lower slack residuals"), ("rh", rows, "ipm: upper slack residuals"),
             ("gz", n * nz, "ipm: stationarity in z"), ("gv", n * nu, "ipm: stationarity in v"),
@@ -137,7 +129,9 @@ class RiccatiIpmBackend(SolverBackend):
                 "correct_low": literal(CORRECT_LOW, real),
                 "correct_high": literal(CORRECT_HIGH, real),
                 "correct_gain": literal(CORRECT_GAIN, real),
-                "ipm_v": "vs" if build.layout.n_soft else "du"}
+                "eq_delta": literal(EQ_DELTA, real),
+                "ipm_v": "vs" if build.layout.n_soft else "du",
+                "ipm_equalities": build.layout.equalities}
 
     def reference_solver(self, spec: ModelSpec, model: SymbolicModel,
                          layout: QpLayout) -> StageTwin:
@@ -146,9 +140,6 @@ class RiccatiIpmBackend(SolverBackend):
     def stage_reference_solver(self, spec: ModelSpec, model: SymbolicModel,
                                layout: QpLayout) -> StageTwin:
         return StageTwin(ipm_settings(spec.codegen.real))
-
-    def refuse(self, spec: ModelSpec, layout: QpLayout) -> tuple[str, str] | None:
-        return sparse_refusal(spec)
 
 
 IPM = RiccatiIpmBackend(

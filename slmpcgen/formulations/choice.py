@@ -11,8 +11,6 @@ precisions: the float32 build of the sparse path is not yet validated as the con
 so a float32 model between the float limit (1e7) and 1e10 stays condensed and ``check`` and
 ``build`` warn about it, as before. The size alone does not decide: on the
 VSA the condensed path stays the faster at N = 80 (measured: 1.7 ms median against ~4 ms).
-A model the sparse formulation cannot serve (an equality constraint) stays condensed, and
-``check`` and ``build`` warn about its condition.
 """
 
 from __future__ import annotations
@@ -76,13 +74,6 @@ class FormulationChoice:
                 f"{'above' if above else 'within'} {self.limit:.0e})")
 
 
-def _sparse_serves(spec: ModelSpec) -> bool:
-    """The sparse formulation can build this model (no equality constraint)."""
-    from slmpcgen.backends.riccati_ipm import sparse_refusal  # backends import formulations
-
-    return sparse_refusal(spec) is None
-
-
 @lru_cache(maxsize=64)
 def choose(spec: ModelSpec, real: Real) -> FormulationChoice:
     """The formulation of ``spec`` built in ``real`` (cached: a spec is immutable; ``real``
@@ -91,7 +82,7 @@ def choose(spec: ModelSpec, real: Real) -> FormulationChoice:
     if not spec.mpc.auto_formulation:
         return FormulationChoice(spec.mpc.formulation, "model file", float("nan"), limit)
     condition = initial_condition_number(spec, NumericModel(build_symbolic(spec)))
-    sparse = limit < condition < float("inf") and _sparse_serves(spec)
+    sparse = limit < condition < float("inf")
     return FormulationChoice("sparse" if sparse else "condensed", "auto", condition, limit)
 
 

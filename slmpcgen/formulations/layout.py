@@ -77,11 +77,24 @@ class QpLayout:
     #: (``mpc.integrator``), and the RK4 steps per interval.
     integrator: Integrator = "exact"
     rk4_steps: int = 1
+    #: ``codegen.runtime: bounds``: the bounds are set at run time (any row may be made an
+    #: equality there).
+    runtime_bounds: bool = False
 
     @property
     def nr(self) -> int:
         """Columns of a reference row: the outputs, then the inputs when they have weights."""
         return self.ny + (self.nu if self.input_weights is not None else 0)
+
+    @property
+    def equalities(self) -> bool:
+        """A stage row may be an equality (``lower == upper``): a hard constraint or an input
+        bound of the model file is one, or the bounds are set at run time (a soft
+        constraint's rows are one-sided)."""
+        hard = [(lo, hi) for i, (lo, hi) in enumerate(zip(self.g_lower, self.g_upper))
+                if i not in self.soft]
+        return self.runtime_bounds or any(
+            lo == hi for lo, hi in (*hard, *zip(self.u_lower, self.u_upper)))
 
     @property
     def n_soft(self) -> int:
@@ -197,4 +210,5 @@ def make_layout(spec: ModelSpec, model: NumericModel | None = None, *,
         input_scales=None if spec.mpc.scaling is None else spec.mpc.scaling.inputs,
         terminal_cost=terminal_cost,
         integrator=spec.mpc.integrator, rk4_steps=spec.mpc.rk4_steps,
+        runtime_bounds="bounds" in spec.codegen.runtime,
     )
