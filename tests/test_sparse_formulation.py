@@ -15,6 +15,7 @@ Independent references:
 
 from __future__ import annotations
 
+import functools
 from dataclasses import replace
 from pathlib import Path
 
@@ -233,6 +234,107 @@ def test_generated_c_follows_the_twin(name: str, tmp_path: Path,
     assert solved >= 3
 
 
+@functools.cache
+def _closed_loop_qps(name: str, steps: int) -> tuple[StageQP, ...]:
+    """The QPs the sparse reference controller (warm-started, mode slmpc) solves on the first
+    ``steps`` steps of the example's reference closed loop (computed once per module)."""
+    spec, model = example(name)
+    run = load_reference(EXAMPLES / f"{name}_reference.csv", spec,
+                         (steps - 1) * spec.mpc.sample_time)
+    controller = SparseReferenceController(spec, model=model)
+    qps: list[StageQP] = []
+    solve = controller.solver.solve
+
+    def recording(qp: StageQP):  # type: ignore[no-untyped-def]
+        qps.append(qp)
+        return solve(qp)
+
+    controller.solver.solve = recording  # type: ignore[method-assign]
+    x0, u0 = initial_conditions(spec)
+    assert simulate(spec, model, controller, run, x0, u0).metrics.failures == 0
+    return tuple(qps)
+
+
+@pytest.mark.parametrize("name", ["double_pendulum", "cartpole"])
+def test_warm_start_solves_as_cold_in_fewer_iterations(name: str) -> None:
+    """Mode slmpc's warm start (the last solution shifted by one stage and rolled out through
+    the start factorization's gains, ``ipm.warm_point``) against the cold start on the QPs of
+    the reference closed loop: both solve every QP, their objectives within twice the stopping
+    bound tol * scale of each other (each is within it of the optimum), and the warm start
+    takes at most 0.8 of the cold iterations in all (measured over whole loops: cart-pole 3.6
+    against 6.7 per QP, double pendulum 3.0 against 5.1)."""
+    settings = IpmSettings()
+    last = None
+    cold_total = warm_total = 0
+    for qp in _closed_loop_qps(name, 45):
+        cold = solve_stage_qp(qp, settings)
+        warm = solve_stage_qp(qp, settings, warm_from=last)
+        assert cold.status == warm.status == "solved"
+        best = stage_objective(qp, cold.v, cold.z)
+        assert abs(stage_objective(qp, warm.v, warm.z) - best) <= (
+            2 * settings.tol * qp_scale(qp) + 1e-12 * abs(best))
+        cold_total += cold.iterations
+        warm_total += warm.iterations
+        last = warm
+    assert warm_total <= 0.8 * cold_total, (warm_total, cold_total)
+
+
+def test_rollout_keeps_the_warm_start_near_the_shifted_plan() -> None:
+    """On the unstable pendulum (poles at +10.6 and +4.5 rad/s, 100 stages of 0.04 s), during
+    the reference's position step, the shifted increments run open loop through the new QP's
+    dynamics leave the last solution's shifted stages by more than 1e6 (measured 3e12-4e14 at
+    steps 30-44: the new linearization differs a little, and |lambda_max(A_d)|^100 amplifies it);
+    the rollout through the start factorization's gains stays within 0.05 of them (measured
+    4e-3 to 1.3e-2; positions in m and angles in rad)."""
+    settings = IpmSettings()
+    qps = _closed_loop_qps("double_pendulum", 45)
+    last = solve_stage_qp(qps[39], settings)
+    qp = qps[40]
+    method = ipm._Method(qp, settings.tol)
+    f0 = ipm.factorize(replace(qp, R=ipm.start_weights(qp.R)), qp.Q)
+    assert f0 is not None
+    start = ipm.warm_point(qp, method, f0, last, settings.t_start)
+    shifted = np.vstack([last.z[1:], last.z[-1:]])
+    open_loop = _rollout(qp, np.vstack([last.v[1:], np.zeros((1, last.v.shape[1]))]))
+    assert float(np.max(np.abs(start.z - shifted))) <= 0.05
+    assert float(np.max(np.abs(open_loop - shifted))) > 1e6
+
+
+def test_init_makes_the_next_c_step_cold(pendulum: GeneratedController) -> None:
+    """The C of mode slmpc keeps its last solution for the next step's warm start, as the twin
+    does: along a closed loop the same iterations and inputs; ``<name>_init`` forgets it, so
+    the step after it takes the cold start's iterations."""
+    spec, model = example("double_pendulum")
+    run = load_reference(EXAMPLES / "double_pendulum_reference.csv", spec,
+                         9 * spec.mpc.sample_time)
+    x0, u0 = initial_conditions(spec)
+    counts: dict[str, list[int]] = {"c": [], "twin": []}
+    twin = SparseReferenceController(spec, model=model)
+    for side, controller in (("c", pendulum), ("twin", twin)):
+        step = controller.step
+
+        def counting(x, preview, side=side, step=step):  # type: ignore[no-untyped-def]
+            out = step(x, preview)
+            counts[side].append(out.iterations)
+            return out
+
+        controller.step = counting  # type: ignore[method-assign]
+        try:
+            result = simulate(spec, model, controller, run, x0, u0)
+        finally:
+            del controller.step
+        assert result.metrics.failures == 0
+    assert counts["c"] == counts["twin"]
+    x, u = result.x[-1], result.u[-2]
+    preview = run.preview(len(result.t) - 1, spec.mpc.horizon)
+    pendulum.reset(u)
+    twin.reset(u)
+    out, ref = pendulum.step(x, preview), twin.step(x, preview)
+    cold = solve_stage_qp(ref.qp, IpmSettings())
+    assert out.iterations == ref.iterations == cold.iterations
+    np.testing.assert_allclose(out.u, ref.u, atol=1e-9 * max(1.0, np.abs(ref.u).max()))
+
+
 def _max_violation(qp: StageQP) -> float:
     """The least largest row violation over the QP's feasible dynamics (HiGHS: an LP in the
     stages and one bound s on every row's violation): 0 when the QP is feasible."""
@@ -427,6 +529,10 @@ def test_soft_constraints_are_accepted(tmp_path: Path) -> None:
 @pytest.mark.parametrize(("text", "key"), [
     ("  formulation: sparse\nsolver:\n  backend: active_set\n", "solver.backend"),
     ("  formulation: dense\n", "mpc.formulation"),
+    ("  formulation: sparse\nsolver:\n  warm_start: 1\n", "solver.warm_start"),
+    ("  formulation: sparse\nsolver:\n  warm_start: \"no\"\n", "solver.warm_start"),
+    ("solver:\n  backend: active_set\n  warm_start: true\n", "solver.warm_start"),
+    ("  formulation: condensed\nsolver:\n  warm_start: false\n", "solver.warm_start"),
 ])
 def test_inconsistent_formulation_is_refused(tmp_path: Path, text: str, key: str) -> None:
     source = (EXAMPLES / "cartpole.yaml").read_text()
@@ -436,6 +542,46 @@ def test_inconsistent_formulation_is_refused(tmp_path: Path, text: str, key: str
     with pytest.raises(ModelFileError) as caught:
         load_spec(model)
     assert caught.value.key == key, str(caught.value)
+
+
+def test_warm_start_false_starts_every_c_solve_cold(tmp_path: Path) -> None:
+    """``solver: {warm_start: false}``: the generated C has no warm start and every step of a
+    closed loop takes the cold start's iterations (the twin, set up from the same spec, starts
+    cold too), where the default build takes fewer."""
+    source = (EXAMPLES / "cartpole.yaml").read_text()
+    counts = {}
+    for warm in (True, False):
+        model = tmp_path / f"warm_{warm}" / "cartpole.yaml"
+        model.parent.mkdir()
+        model.write_text(source + f"\nsolver:\n  backend: ipm\n  warm_start: {str(warm).lower()}\n")
+        spec = load_spec(model)
+        assert spec.solver.warm_start is warm
+        folder = generate(spec, tmp_path / f"warm_{warm}" / spec.name).folder
+        assert ("ipm_warm_start" in (folder / "cartpole_solver.c").read_text()) is warm
+        numeric = NumericModel(build_symbolic(spec))
+        run = load_reference(EXAMPLES / "cartpole_reference.csv", spec,
+                             29 * spec.mpc.sample_time)
+        x0, u0 = initial_conditions(spec)
+        per_side = {}
+        for side, controller in (
+                ("c", GeneratedController(folder, tmp_path / f"warm_{warm}" / "build")),
+                ("twin", SparseReferenceController(spec, model=numeric))):
+            seen: list[int] = []
+            step = controller.step
+
+            def counting(x, preview, step=step, seen=seen):  # type: ignore[no-untyped-def]
+                out = step(x, preview)
+                seen.append(out.iterations)
+                return out
+
+            controller.step = counting  # type: ignore[method-assign]
+            assert simulate(spec, numeric, controller, run, x0, u0).metrics.failures == 0
+            per_side[side] = seen
+        assert per_side["c"] == per_side["twin"]
+        counts[warm] = per_side["c"]
+    cold_qps = _closed_loop_qps("cartpole", 30)  # the warm loop's QPs, each solved cold here
+    assert counts[False][:1] == [solve_stage_qp(cold_qps[0], IpmSettings()).iterations]
+    assert sum(counts[True]) < sum(counts[False])
 
 
 def test_backend_ipm_implies_the_sparse_formulation(tmp_path: Path) -> None:

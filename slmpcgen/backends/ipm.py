@@ -29,11 +29,12 @@ Method (Mehrotra's predictor-corrector, as in Rao, Wright and Rawlings 1998 and 
   every iteration costs the same (one factorization, two solves). At the bound the iterate is
   used only when it is near a solution (:class:`IpmResult`).
 
-The start is the unconstrained minimizer (``Sigma = 0``, :func:`start_weights`), slacks
+The cold start is the unconstrained minimizer (``Sigma = 0``, :func:`start_weights`), slacks
 ``max(slack, floor)`` with ``floor = max(1, its largest row violation)`` and multipliers
-``MU_START scale / t``: the same on
-every step (an interior-point method gains little from a warm start, and a cold start makes
-the worst case the typical case).
+``MU_START scale / t``. The warm start (:func:`warm_point`: mode ``slmpc``, after a usable
+solve) is the last solution shifted by one stage, its inputs rolled out through the start
+factorization's feedback (an open-loop run of them diverges on an unstable plant), its
+multipliers kept, at least :data:`WARM_LAMBDA` ``scale``.
 """
 
 from __future__ import annotations
@@ -80,11 +81,13 @@ CORRECT_BY = 0.1
 CORRECT_LOW = 0.1
 CORRECT_HIGH = 10.0
 CORRECT_GAIN = 0.1
-#: The iteration bound of the generated C (and its twin): the method needs 5-16 on the
-#: examples' closed loops (VSA 8-15, cart-pole 4-12, SEA arm 7-15, the double pendulum at
-#: N = 100 5), and up to 44 after the VSA's 20 rad/s impulse with soft actuator speeds
-#: (tests/test_sparse_soft.py; 30 failed there and the loop was lost); 50 bounds the worst case
-#: at 50 factorizations (an infeasible QP ends there).
+#: The iteration bound of the generated C (and its twin): cold-started the method needs 5-16
+#: on the examples' closed loops (VSA 8-15, cart-pole 4-12, SEA arm 7-15, the double pendulum
+#: at N = 100 5), and up to 44 after the VSA's 20 rad/s impulse with soft actuator speeds
+#: (tests/test_sparse_soft.py; 30 failed there and the loop was lost); warm-started (mode
+#: slmpc) at most 15 on the closed loops and 31 after the impulse (15.4 on average over the 36
+#: steps after it, against 28.1 cold). 50 bounds the worst case at 50 factorizations (an
+#: infeasible QP ends there).
 MAX_ITER = 50
 #: Slacks start at least this large, and at least as large as the unconstrained minimizer's
 #: largest row violation (a start far outside makes the first steps short: on the VSA's
@@ -96,6 +99,23 @@ T_START = 1.0
 #: fewest iterations at the worst QP (15; 1: 27, 3: 24, and an unscaled 10: 45) for one more at
 #: the median.
 MU_START = 10.0
+#: The warm start's multipliers are at least ``WARM_LAMBDA scale`` (its slacks at least
+#: :data:`T_START`, the cold start's floor without the violation). Measured on the QPs of the
+#: reference closed loops, iterations mean / max, cold against warm: VSA (first 100 steps)
+#: N = 20 9.72 / 16 against 6.75 / 13, N = 80 14.93 / 20 against 10.84 / 14, cart-pole
+#: 6.71 / 13 against 3.58 / 7, SEA arm 8.45 / 10 against 5.46 / 8, double pendulum (N = 100)
+#: 5.15 / 6 against 3.01 / 5, every QP solved, the solutions the cold start's to its tolerance
+#: (a flat QP's within 1e-3). The rollout matters: the shifted inputs run open loop took the
+#: double pendulum 12.7 / 28 iterations. A floor of 0.1 for the slacks saved a few more
+#: iterations on the VSA at N = 20 (5.94) but one N = 80 QP failed; 0.1 scale for the
+#: multipliers gave 7.82 / 16 there.
+WARM_LAMBDA = 1.0e-3
+#: A warm start needs the last QP's scale within this factor of this one's (its multipliers and
+#: slacks are in the last QP's units): after a step at a wild reference or state (the sanitizer
+#: campaign's 1e300 entries, solved) the shifted solution took the whole iteration bound where
+#: the cold start needs 4 iterations. On the examples' closed loops the scale changes by at most
+#: 1.12x from one step to the next.
+WARM_SCALE = 10.0
 #: An equality row's Newton rows are regularized by ``delta = EQ_DELTA tol scale`` (see the
 #: module). After a full step the row misses by ``delta dy``, which moves the objective by
 #: about ``y delta dy``: delta must sit well below the stopping tolerance, but the weight
@@ -145,6 +165,7 @@ class IpmResult:
     iterations: int
     mu: float
     residual: float
+    scale: float = float("nan")  # the QP's (qp_scale): a warm start needs a similar one
 
 
 @dataclass(frozen=True)
@@ -407,16 +428,43 @@ class _Method:
                    _step_to_boundary(it.l_hi, step.l_hi, self.has_hi))
 
 
-def solve_stage_qp(qp: StageQP, settings: IpmSettings,
-                   trace: list[tuple[float, float, float, float]] | None = None) -> IpmResult:
-    """Solve ``qp`` by the predictor-corrector interior-point method (see the module);
-    ``trace`` receives ``(residual, mu, predictor step, step)`` of every iteration."""
-    method = _Method(qp, settings.tol)
+def warm_point(qp: StageQP, method: _Method, f0: Factor, last: IpmResult, t_start: float
+               ) -> _Point:
+    """The warm start from the last step's solution ``last``, as the C forms it: its stages
+    shifted by one stage (the last repeated), ``zs_i = last.z[i + 1]``, and its increments,
+    ``vs_i = last.v[i + 1]`` (the last stage's 0), rolled out from ``z_0`` through the start
+    factorization's gains, ``v_i = vs_i + K_i (z_i - zs_i)``: the dynamics hold, and on an
+    unstable plant the run stays near ``zs`` (an open-loop run of ``vs`` diverges). Costates
+    and multipliers shifted, the multipliers at least :data:`WARM_LAMBDA` ``scale``; slacks
+    ``max(slack, t_start)``; the equality rows' multipliers 0, as cold."""
+    n, nz, nv = qp.B.shape
+    vs = np.vstack([last.v[1:], np.zeros((1, nv))])
+    zs = np.vstack([last.z[1:], last.z[-1:]])
+    v = np.zeros((n, nv))
+    z = np.zeros((n + 1, nz))
+    z[0] = qp.z0
+    for i in range(n):
+        v[i] = vs[i] + f0.K[i] @ (z[i] - zs[i])
+        z[i + 1] = qp.A[i] @ z[i] + qp.B[i] @ v[i] + qp.b[i]
+    pi = np.vstack([last.pi[:1], last.pi[2:], last.pi[-1:]])
+    dz = method.values(z)
+    has_lo, has_hi = method.has_lo, method.has_hi
+    least = WARM_LAMBDA * method.scale
+    t_lo = np.where(has_lo, np.maximum(dz - method.lo, t_start), 1.0)
+    t_hi = np.where(has_hi, np.maximum(method.hi - dz, t_start), 1.0)
+    l_lo = np.where(has_lo, np.maximum(np.vstack([last.lam_lo[1:], last.lam_lo[-1:]]), least),
+                    0.0)
+    l_hi = np.where(has_hi, np.maximum(np.vstack([last.lam_hi[1:], last.lam_hi[-1:]]), least),
+                    0.0)
+    return _Point(v, z, pi, t_lo, t_hi, l_lo, l_hi, np.zeros_like(t_lo))
+
+
+def cold_point(qp: StageQP, method: _Method, f0: Factor, settings: IpmSettings) -> _Point:
+    """The cold start: the unconstrained minimizer (the LQ solution on ``f0``), slacks
+    ``max(slack, floor)``, ``floor = max(t_start, the largest row violation)``, multipliers
+    ``mu_start scale / t``."""
     n, _, nv = qp.B.shape
     has_lo, has_hi = method.has_lo, method.has_hi
-    f0 = factorize(replace(qp, R=start_weights(qp.R)), qp.Q)
-    if f0 is None:
-        return _failed(qp)
     v, z, pi = lq_solve(qp, f0, qp.q, np.zeros((n, nv)), qp.b, qp.z0)
     dz = method.values(z)
     violation = max(float(np.max(np.where(has_lo, method.lo - dz, 0.0), initial=0.0)),
@@ -425,13 +473,47 @@ def solve_stage_qp(qp: StageQP, settings: IpmSettings,
     t_lo = np.where(has_lo, np.maximum(dz - method.lo, floor), 1.0)
     t_hi = np.where(has_hi, np.maximum(method.hi - dz, floor), 1.0)
     mu0 = settings.mu_start * method.scale
-    it = _Point(v, z, pi, t_lo, t_hi, np.where(has_lo, mu0 / t_lo, 0.0),
-                np.where(has_hi, mu0 / t_hi, 0.0), np.zeros_like(t_lo))
+    return _Point(v, z, pi, t_lo, t_hi, np.where(has_lo, mu0 / t_lo, 0.0),
+                  np.where(has_hi, mu0 / t_hi, 0.0), np.zeros_like(t_lo))
+
+
+def solve_stage_qp(qp: StageQP, settings: IpmSettings,
+                   trace: list[tuple[float, float, float, float]] | None = None,
+                   warm_from: IpmResult | None = None) -> IpmResult:
+    """Solve ``qp`` by the predictor-corrector interior-point method (see the module);
+    ``trace`` receives ``(residual, mu, predictor step, step)`` of every iteration. ``warm_from``:
+    the previous step's result, the warm start (:func:`warm_point`) when its status is usable
+    (``None``, unusable, or of a scale more than :data:`WARM_SCALE` away: the cold start). A
+    warm start that ends unusable before the
+    iteration bound is followed by the cold one with the iterations left (the bound stays the
+    solve's)."""
+    method = _Method(qp, settings.tol)
+    f0 = factorize(replace(qp, R=start_weights(qp.R)), qp.Q)
+    if f0 is None:
+        return _failed(qp)
+    if warm_from is None or warm_from.status not in USABLE or not (
+            warm_from.scale <= WARM_SCALE * method.scale
+            and method.scale <= WARM_SCALE * warm_from.scale):
+        return _iterate(qp, method, settings, cold_point(qp, method, f0, settings),
+                        settings.max_iter, trace)
+    warm = _iterate(qp, method, settings, warm_point(qp, method, f0, warm_from, settings.t_start),
+                    settings.max_iter, trace)
+    if warm.status in USABLE or warm.iterations >= settings.max_iter:
+        return warm
+    cold = _iterate(qp, method, settings, cold_point(qp, method, f0, settings),
+                    settings.max_iter - warm.iterations, trace)
+    return replace(cold, iterations=warm.iterations + cold.iterations)
+
+
+def _iterate(qp: StageQP, method: _Method, settings: IpmSettings, it: _Point, budget: int,
+             trace: list[tuple[float, float, float, float]] | None) -> IpmResult:
+    """The iterations from the start ``it``, at most ``budget`` of them."""
+    has_lo, has_hi = method.has_lo, method.has_hi
     tol = settings.tol * method.scale
     iterations, res, norm = 0, method.residuals(it), float("nan")
     fast = True  # the adaptive fraction is allowed (until a back-off, see below)
     last: tuple[_Point, float, float] | None = None  # a fast step: (step, alpha, TAU's alpha)
-    for iterations in range(settings.max_iter + 1):
+    for iterations in range(budget + 1):
         previous = norm
         res = method.residuals(it)
         norm = res.norm()
@@ -447,8 +529,8 @@ def solve_stage_qp(qp: StageQP, settings: IpmSettings,
         last = None
         if norm <= tol and res.mu * method.rows <= tol:  # the duality gap rows * mu
             return IpmResult(it.v, it.z, it.pi, it.l_lo, it.l_hi, "solved", iterations, res.mu,
-                             norm)
-        if iterations == settings.max_iter or not np.isfinite(norm):
+                             norm, method.scale)
+        if iterations == budget or not np.isfinite(norm):
             break
         Qt = qp.Q.copy()
         sigma = (np.where(has_lo, it.l_lo / it.t_lo, 0.0)
@@ -460,7 +542,7 @@ def solve_stage_qp(qp: StageQP, settings: IpmSettings,
             loose = np.sqrt(settings.tol) * method.scale
             if norm <= loose and res.mu * method.rows <= loose:
                 return IpmResult(it.v, it.z, it.pi, it.l_lo, it.l_hi, "inaccurate", iterations,
-                                 res.mu, norm)
+                                 res.mu, norm, method.scale)
             return _failed(qp, iterations)
         # predictor (affine scaling): rc = -lam t
         aff = method.direction(it, res, f, -it.l_lo * it.t_lo, -it.l_hi * it.t_hi)
@@ -489,7 +571,8 @@ def solve_stage_qp(qp: StageQP, settings: IpmSettings,
     loose = np.sqrt(settings.tol) * method.scale  # the bound's iterate is used if it is near
     usable = bool(np.isfinite(norm) and norm <= loose and res.mu * method.rows <= loose)
     return IpmResult(it.v, it.z, it.pi, it.l_lo, it.l_hi,
-                     "inaccurate" if usable else "not_solved", iterations, res.mu, norm)
+                     "inaccurate" if usable else "not_solved", iterations, res.mu, norm,
+                     method.scale)
 
 
 def _failed(qp: StageQP, iterations: int = 0) -> IpmResult:

@@ -35,11 +35,13 @@ from slmpcgen.backends.ipm import (
     MU_START,
     T_START,
     TAU,
+    WARM_LAMBDA,
+    WARM_SCALE,
     IpmSettings,
     solve_stage_qp,
 )
 from slmpcgen.codegen.creal import Real, literal
-from slmpcgen.codegen.workspace import Member, reals
+from slmpcgen.codegen.workspace import Member, ints, reals
 from slmpcgen.formulations.layout import QpLayout
 from slmpcgen.formulations.stages import StageQP
 from slmpcgen.model.spec import ModelSpec
@@ -61,7 +63,8 @@ def ipm_settings(real: Real) -> IpmSettings:
 
 @dataclass(frozen=True)
 class StageTwin(NoCondensedSolver):
-    """The numpy twin as ``validate``'s reference solver (cold-started, as the C)."""
+    """The numpy twin as ``validate``'s reference solver (cold-started, as the C: validate
+    resets it before each point)."""
 
     settings: IpmSettings
 
@@ -116,7 +119,9 @@ class RiccatiIpmBackend(SolverBackend):
             ("ricc_k", n * nu, "ipm: feed-forward terms"),
             ("tmp_pb", nz * nu, "ipm: P Bz"),
             ("tmp_closed", nz * nz, "ipm: Az + Bz K"), ("tmp_t", nz * nz, "ipm: P (Az + Bz K)"),
-        ])
+            ("ipm_scale", 1, "ipm: the last QP's scale (a warm start needs a similar one)"),
+        ]) + ints([("ipm_warm", 1, "ipm: 1 when the next solve may start from the last one's "
+                    "solution (mode slmpc, after a usable solve)")])
 
     def context(self, build: BackendBuild) -> Mapping[str, object]:
         real = build.real
@@ -130,6 +135,9 @@ class RiccatiIpmBackend(SolverBackend):
                 "correct_high": literal(CORRECT_HIGH, real),
                 "correct_gain": literal(CORRECT_GAIN, real),
                 "eq_delta": literal(EQ_DELTA, real),
+                "warm_lambda": literal(WARM_LAMBDA, real),
+                "warm_scale": literal(WARM_SCALE, real),
+                "ipm_warm": build.spec.mpc.mode == "slmpc" and build.spec.solver.warm_start,
                 "ipm_v": "vs" if build.layout.n_soft else "du",
                 "ipm_equalities": build.layout.equalities}
 

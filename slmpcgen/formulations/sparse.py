@@ -46,7 +46,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from slmpcgen.arrays import Array
-from slmpcgen.backends.ipm import USABLE, IpmSettings, solve_stage_qp
+from slmpcgen.backends.ipm import USABLE, IpmResult, IpmSettings, solve_stage_qp
 from slmpcgen.codegen.workspace import Member, reals
 from slmpcgen.errors import SimulationError
 from slmpcgen.formulations.condensed import check_step_inputs, discretize, linearize, terminal_at
@@ -284,18 +284,24 @@ class SparseStepResult:
     solve_seconds: float = field(compare=False)
 
 
-@dataclass(frozen=True)
 class IpmStageSolver:
-    """The interior-point twin as the reference's solver (cold-started: it keeps nothing)."""
+    """The interior-point twin as the reference's solver: warm-started from the last usable
+    solution shifted by one stage, as the C of mode ``slmpc`` (``warm``; the along-plan modes
+    start cold, :class:`SparseAlongPlan`)."""
 
-    settings: IpmSettings
+    def __init__(self, settings: IpmSettings, warm: bool = True) -> None:
+        self.settings = settings
+        self.warm = warm
+        self._last: IpmResult | None = None
 
     def reset(self) -> None:
-        """Nothing to forget."""
+        """Forget the last solution (the next solve starts cold)."""
+        self._last = None
 
     def solve(self, qp: StageQP) -> StageSolution:
-        result = solve_stage_qp(qp, self.settings)
+        result = solve_stage_qp(qp, self.settings, warm_from=self._last)
         usable = result.status in USABLE and bool(np.all(np.isfinite(result.v)))
+        self._last = result if self.warm and usable else None
         return StageSolution(np.asarray(result.v), result.status, result.iterations, usable,
                              np.asarray(result.z))
 
@@ -326,7 +332,7 @@ class SparseReferenceController:
         if solver is None and settings is None:
             solver = backend_stage_solver(spec, self.layout)
         self.solver: StageSolver = solver if solver is not None \
-            else IpmStageSolver(self.settings)
+            else IpmStageSolver(self.settings, warm=spec.solver.warm_start)
         self.u_prev = np.zeros(spec.nu)
         self.u_lower = np.asarray(self.layout.u_lower)
         self.u_upper = np.asarray(self.layout.u_upper)
@@ -392,10 +398,10 @@ class SparseAlongPlan:
         if solver is None:
             solver = backend_stage_solver(spec, layout)
         self.solver: StageSolver = solver if solver is not None \
-            else IpmStageSolver(IpmSettings())
+            else IpmStageSolver(IpmSettings(), warm=False)
 
     def reset(self, u_prev: Array) -> None:
-        """Forget the solver's warm start (the interior-point method keeps none)."""
+        """Forget the solver's warm start (the interior-point method keeps none here)."""
         self.solver.reset()
 
     def _stages(self, x: Array, u_prev: Array, preview: Array, plan: Plan | None, shift: bool

@@ -101,7 +101,7 @@ TERMINAL_NAMES: dict[str, Terminal | None] = {"none": None, "lqr": "lqr_at_build
 ConstraintKind = Literal["state", "definition", "output"]
 #: The model file's ``codegen.precision`` (the C type of each: :data:`PRECISIONS`).
 Precision = Literal["double", "float32"]
-SOLVER_KEYS = ("backend", "max_iter", "eps_abs", "eps_rel")
+SOLVER_KEYS = ("backend", "max_iter", "eps_abs", "eps_rel", "warm_start")
 CODEGEN_KEYS = ("precision", "runtime")
 #: What ``codegen.runtime`` may make changeable after ``<name>_init`` (setters in the C).
 RUNTIME_DATA = ("weights", "bounds")
@@ -205,6 +205,9 @@ class SolverSettings:
     max_iter: int = 4000
     eps_abs: float = 1.0e-5
     eps_rel: float = 1.0e-5
+    #: Backend ipm in mode slmpc: each solve starts from the last one's solution shifted by one
+    #: stage (False: every solve starts cold, so the worst step is like the typical one).
+    warm_start: bool = True
 
 
 @dataclass(frozen=True)
@@ -973,12 +976,20 @@ class _Validator:
             fits = ", ".join(b for b in BACKENDS if formulation in kinds(b))
             raise self.fail("solver.backend", f"{backend} solves the {' and '.join(served)} "
                             f"QP, but mpc.formulation is {formulation} (its backends: {fits})")
+        warm_start = section.get("warm_start", defaults.warm_start)
+        if not isinstance(warm_start, bool):
+            raise self.fail("solver.warm_start", f"must be true or false, got {warm_start!r}")
+        if "warm_start" in section and backend != "ipm" and ("backend" in section or written):
+            # (with mpc.formulation auto and no backend written, auto may still choose ipm)
+            raise self.fail("solver.warm_start", f"applies to backend ipm only (this one is "
+                            f"{backend}: active_set hot-starts and osqp warm-starts always)")
         return SolverSettings(
             backend=backend,
             max_iter=self.integer(section.get("max_iter", defaults.max_iter),
                                   "solver.max_iter", 1, 1_000_000),
             eps_abs=self.positive(section.get("eps_abs", defaults.eps_abs), "solver.eps_abs"),
             eps_rel=self.positive(section.get("eps_rel", defaults.eps_rel), "solver.eps_rel"),
+            warm_start=warm_start,
         )
 
     def codegen(self, value: Any) -> CodegenSettings:
