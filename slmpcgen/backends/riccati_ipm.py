@@ -119,9 +119,11 @@ class RiccatiIpmBackend(SolverBackend):
             ("ricc_k", n * nu, "ipm: feed-forward terms"),
             ("tmp_pb", nz * nu, "ipm: P Bz"),
             ("tmp_closed", nz * nz, "ipm: Az + Bz K"), ("tmp_t", nz * nz, "ipm: P (Az + Bz K)"),
-            ("ipm_scale", 1, "ipm: the last QP's scale (a warm start needs a similar one)"),
+            ("ipm_scale", 1, "ipm: the last QP's scale (with the warm start: it needs a "
+             "similar one)"),
         ]) + ints([("ipm_warm", 1, "ipm: 1 when the next solve may start from the last one's "
-                    "solution (mode slmpc, after a usable solve)")])
+                    "solution (set only by a build with the warm start: mode slmpc, "
+                    "solver.warm_start)")])
 
     def context(self, build: BackendBuild) -> Mapping[str, object]:
         real = build.real
