@@ -18,6 +18,7 @@ from __future__ import annotations
 import functools
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -32,7 +33,12 @@ from slmpcgen.codegen.emit import generate
 from slmpcgen.errors import ModelFileError
 from slmpcgen.formulations.condensed import ReferenceController, steady_preview
 from slmpcgen.formulations.layout import QpLayout, make_layout
-from slmpcgen.formulations.sparse import SparseReferenceController, stage_objective, stage_qp
+from slmpcgen.formulations.sparse import (
+    IpmStageSolver,
+    SparseReferenceController,
+    stage_objective,
+    stage_qp,
+)
 from slmpcgen.formulations.stages import CondensedQP, StageQP
 from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.spec import ModelSpec, load_spec
@@ -234,6 +240,27 @@ def test_generated_c_follows_the_twin(name: str, tmp_path: Path,
     assert solved >= 3
 
 
+def _recorded_loop(spec: ModelSpec, model: NumericModel, controller: Any, run: Any
+                   ) -> tuple[Any, list[Any]]:
+    """The closed loop of ``controller`` (the C or a reference) along ``run`` from the spec's
+    initial conditions, with every step's output in order; no step may fail."""
+    outputs: list[Any] = []
+    step = controller.step
+
+    def recording(x, preview):  # type: ignore[no-untyped-def]
+        out = step(x, preview)
+        outputs.append(out)
+        return out
+
+    controller.step = recording
+    try:
+        result = simulate(spec, model, controller, run, *initial_conditions(spec))
+    finally:
+        del controller.step
+    assert result.metrics.failures == 0
+    return result, outputs
+
+
 @functools.cache
 def _closed_loop_qps(name: str, steps: int) -> tuple[StageQP, ...]:
     """The QPs the sparse reference controller (warm-started, mode slmpc) solves on the first
@@ -241,18 +268,8 @@ def _closed_loop_qps(name: str, steps: int) -> tuple[StageQP, ...]:
     spec, model = example(name)
     run = load_reference(EXAMPLES / f"{name}_reference.csv", spec,
                          (steps - 1) * spec.mpc.sample_time)
-    controller = SparseReferenceController(spec, model=model)
-    qps: list[StageQP] = []
-    solve = controller.solver.solve
-
-    def recording(qp: StageQP):  # type: ignore[no-untyped-def]
-        qps.append(qp)
-        return solve(qp)
-
-    controller.solver.solve = recording  # type: ignore[method-assign]
-    x0, u0 = initial_conditions(spec)
-    assert simulate(spec, model, controller, run, x0, u0).metrics.failures == 0
-    return tuple(qps)
+    _, outputs = _recorded_loop(spec, model, SparseReferenceController(spec, model=model), run)
+    return tuple(out.qp for out in outputs)
 
 
 @pytest.mark.parametrize("name", ["double_pendulum", "cartpole"])
@@ -307,24 +324,10 @@ def test_init_makes_the_next_c_step_cold(pendulum: GeneratedController) -> None:
     spec, model = example("double_pendulum")
     run = load_reference(EXAMPLES / "double_pendulum_reference.csv", spec,
                          9 * spec.mpc.sample_time)
-    x0, u0 = initial_conditions(spec)
-    counts: dict[str, list[int]] = {"c": [], "twin": []}
     twin = SparseReferenceController(spec, model=model)
-    for side, controller in (("c", pendulum), ("twin", twin)):
-        step = controller.step
-
-        def counting(x, preview, side=side, step=step):  # type: ignore[no-untyped-def]
-            out = step(x, preview)
-            counts[side].append(out.iterations)
-            return out
-
-        controller.step = counting  # type: ignore[method-assign]
-        try:
-            result = simulate(spec, model, controller, run, x0, u0)
-        finally:
-            del controller.step
-        assert result.metrics.failures == 0
-    assert counts["c"] == counts["twin"]
+    _, c_steps = _recorded_loop(spec, model, pendulum, run)
+    result, twin_steps = _recorded_loop(spec, model, twin, run)
+    assert [out.iterations for out in c_steps] == [out.iterations for out in twin_steps]
     x, u = result.x[-1], result.u[-2]
     preview = run.preview(len(result.t) - 1, spec.mpc.horizon)
     pendulum.reset(u)
@@ -561,26 +564,13 @@ def test_warm_start_false_starts_every_c_solve_cold(tmp_path: Path) -> None:
         numeric = NumericModel(build_symbolic(spec))
         run = load_reference(EXAMPLES / "cartpole_reference.csv", spec,
                              29 * spec.mpc.sample_time)
-        x0, u0 = initial_conditions(spec)
-        per_side = {}
-        for side, controller in (
-                ("c", GeneratedController(folder, tmp_path / f"warm_{warm}" / "build")),
-                ("twin", SparseReferenceController(spec, model=numeric))):
-            seen: list[int] = []
-            step = controller.step
-
-            def counting(x, preview, step=step, seen=seen):  # type: ignore[no-untyped-def]
-                out = step(x, preview)
-                seen.append(out.iterations)
-                return out
-
-            controller.step = counting  # type: ignore[method-assign]
-            assert simulate(spec, numeric, controller, run, x0, u0).metrics.failures == 0
-            per_side[side] = seen
-        assert per_side["c"] == per_side["twin"]
-        counts[warm] = per_side["c"]
-    cold_qps = _closed_loop_qps("cartpole", 30)  # the warm loop's QPs, each solved cold here
-    assert counts[False][:1] == [solve_stage_qp(cold_qps[0], IpmSettings()).iterations]
+        twin = SparseReferenceController(spec, model=numeric)
+        assert isinstance(twin.solver, IpmStageSolver) and twin.solver.warm is warm
+        c_steps = _recorded_loop(spec, numeric, GeneratedController(
+            folder, tmp_path / f"warm_{warm}" / "build"), run)[1]
+        twin_steps = _recorded_loop(spec, numeric, twin, run)[1]
+        counts[warm] = [out.iterations for out in c_steps]
+        assert counts[warm] == [out.iterations for out in twin_steps]
     assert sum(counts[True]) < sum(counts[False])
 
 
