@@ -3,13 +3,19 @@
 For the VSA example and the 21-state three-joint chain, horizons 10, 20, 40, 80 and 160, each
 formulation (condensed: the ``active_set`` backend; sparse: ``ipm``) is generated, compiled
 (the loader's flags, -O2) and run in a closed loop on the first ``--steps`` steps of the
-model's reference with the generated C as the controller; the step times are measured around
-``<name>_step`` through cffi (a few microseconds of call overhead included, the same on both
-sides), both formulations in the same run. Prints a Markdown table, the growth exponent of the
-median step time in N (least-squares slope of log time on log N) and the ratio of the two
-formulations at each N.
+model's reference (default: the whole reference) with the generated C as the controller; the
+step times are measured around ``<name>_step`` through cffi (a few microseconds of call overhead
+included, the same on both sides), both formulations in the same run. Prints a Markdown table,
+the growth exponent of the median step time in N (least-squares slope of log time on log N),
+each formulation's time at each N against its first N, and the ratio of the two formulations at
+each N (median, p99 and max).
 
-    python benchmarks/formulation_scaling.py [--steps 100] [--horizons 10,20,40,80,160]
+The window matters: a longer horizon sees the reference's steps earlier, so the first 100 steps
+of the VSA's reference hold more of the N = 80 controller's hard steps than of the N = 20 one's
+(measured 2026-12-18: sparse 5.5x faster than condensed at N = 80 in the first 100 steps, 2.0x
+over the whole reference). Compare horizons on the whole reference.
+
+    python benchmarks/formulation_scaling.py [--steps K] [--horizons 10,20,40,80,160]
 
 A condensed case whose dense QP would exceed ``--max-condensed`` variables is skipped (its
 Cholesky alone is (N nu)^3 / 3 flops per step: 1e8 at N nu = 960).
@@ -22,6 +28,7 @@ import os
 import tempfile
 from dataclasses import replace
 from pathlib import Path
+from typing import Literal
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy: small matrices, one thread
 
@@ -37,18 +44,21 @@ from slmpcgen.tools.simulate import load_reference, simulate
 ROOT = Path(__file__).resolve().parent.parent
 CASES = (("vsa_reaction_wheel", "vsa_reference_16s.csv"),
          ("vsa_chain3", "vsa_chain3_reference.csv"))
-FORMULATIONS = (("condensed", "active_set"), ("sparse", "ipm"))
+Formulation = Literal["condensed", "sparse"]
+FORMULATIONS: tuple[tuple[Formulation, str], ...] = (("condensed", "active_set"),
+                                                    ("sparse", "ipm"))
 
 
-def with_horizon(spec: ModelSpec, horizon: int, kind: str, backend: str) -> ModelSpec:
+def with_horizon(spec: ModelSpec, horizon: int, kind: Formulation, backend: str) -> ModelSpec:
     mpc = replace(spec.mpc, horizon=horizon, formulation=kind, auto_formulation=False)
     return replace(spec, mpc=mpc, solver=replace(spec.solver, backend=backend))
 
 
-def run(spec: ModelSpec, model: NumericModel, reference_csv: Path, steps: int
+def run(spec: ModelSpec, model: NumericModel, reference_csv: Path, steps: int | None
         ) -> tuple[np.ndarray, int, int]:
-    """Step times [s] of the C closed loop, the failed steps and the workspace bytes."""
-    duration = (steps - 1) * spec.mpc.sample_time
+    """Step times [s] of the C closed loop (the first ``steps`` steps, ``None``: the whole
+    reference), the failed steps and the workspace bytes."""
+    duration = None if steps is None else (steps - 1) * spec.mpc.sample_time
     reference = load_reference(reference_csv, spec, duration)
     x0, u0 = initial_conditions(spec)
     with tempfile.TemporaryDirectory() as tmp:
@@ -60,7 +70,8 @@ def run(spec: ModelSpec, model: NumericModel, reference_csv: Path, steps: int
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=100)
+    parser.add_argument("--steps", type=int, default=None,
+                        help="first steps of each reference (default: the whole reference)")
     parser.add_argument("--horizons", default="10,20,40,80,160")
     parser.add_argument("--max-condensed", type=int, default=500,
                         help="largest N * nu of a condensed case (default 500)")
@@ -68,7 +79,8 @@ def main() -> None:
     horizons = [int(h) for h in args.horizons.split(",")]
     rows = ["| model | N | formulation | step median [us] | p99 [us] | max [us] | failed | "
             "workspace [KiB] |", "|---|---|---|---|---|---|---|---|"]
-    medians: dict[tuple[str, str], list[tuple[int, float]]] = {}
+    stats: dict[tuple[str, str], dict[int, tuple[float, float, float]]] = {}
+    any_failed = False
     for name, reference in CASES:
         base = load_spec(ROOT / "examples" / f"{name}.yaml")
         model = NumericModel(build_symbolic(base))
@@ -83,29 +95,40 @@ def main() -> None:
                 seconds, failed, ws = run(spec, model, ROOT / "examples" / reference,
                                           args.steps)
                 us = seconds * 1e6
+                any_failed = any_failed or failed > 0
                 rows.append(f"| {name} | {horizon} | {kind} | {np.median(us):.1f} | "
                             f"{np.quantile(us, 0.99):.1f} | {us.max():.1f} | {failed} | "
                             f"{ws / 1024:.1f} |")
                 print(rows[-1], flush=True)
-                medians.setdefault((name, kind), []).append((horizon, float(np.median(us))))
+                stats.setdefault((name, kind), {})[horizon] = (
+                    float(np.median(us)), float(np.quantile(us, 0.99)), float(us.max()))
     print()
     print("\n".join(rows))
     print()
-    for (name, kind), points in medians.items():
-        if len(points) < 2:
+    for (name, formulation), by_n in stats.items():
+        if len(by_n) < 2:
             continue
-        n = np.log([p[0] for p in points])
-        t = np.log([p[1] for p in points])
+        n = np.log(list(by_n))
+        t = np.log([value[0] for value in by_n.values()])
         slope = float(np.polyfit(n, t, 1)[0])
-        print(f"{name}, {kind}: median step time grows like N^{slope:.2f} "
-              f"(N = {points[0][0]}..{points[-1][0]})")
+        print(f"{name}, {formulation}: median step time grows like N^{slope:.2f} "
+              f"(N = {min(by_n)}..{max(by_n)})")
+        quadruple = [f"N = {h} -> {4 * h}: {by_n[4 * h][0] / by_n[h][0]:.2f}x"
+                     for h in sorted(by_n) if 4 * h in by_n]
+        if quadruple:
+            print(f"{name}, {formulation}: median at 4N against N (linear growth: 4x): "
+                  f"{', '.join(quadruple)}")
     for name, _ in CASES:
-        dense = dict(medians.get((name, "condensed"), []))
-        sparse = dict(medians.get((name, "sparse"), []))
-        ratios = [f"N = {n}: {dense[n] / sparse[n]:.2f}" for n in sorted(dense) if n in sparse]
-        if ratios:
-            print(f"{name}: condensed / sparse median: {', '.join(ratios)}")
-
+        dense = stats.get((name, "condensed"), {})
+        sparse = stats.get((name, "sparse"), {})
+        for which, label in enumerate(("median", "p99", "max")):
+            ratios = [f"N = {h}: {dense[h][which] / sparse[h][which]:.2f}"
+                      for h in sorted(dense) if h in sparse]
+            if ratios:
+                print(f"{name}: condensed / sparse {label}: {', '.join(ratios)}")
+    if any_failed:
+        print("some closed loops had failed steps (the 'failed' column)")
+        raise SystemExit(1)
 
 if __name__ == "__main__":
     main()
