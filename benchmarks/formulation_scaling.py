@@ -12,8 +12,8 @@ each N (median, p99 and max).
 
 The window matters: a longer horizon sees the reference's steps earlier, so the first 100 steps
 of the VSA's reference hold more of the N = 80 controller's hard steps than of the N = 20 one's
-(measured 2026-12-18: sparse 5.5x faster than condensed at N = 80 in the first 100 steps, 2.0x
-over the whole reference). Compare horizons on the whole reference.
+(measured 2026-12-18: sparse 5.5x faster than condensed at N = 80 in the first 100 steps,
+1.8-2.0x over the whole reference in two runs). Compare horizons on the whole reference.
 
     python benchmarks/formulation_scaling.py [--steps K] [--horizons 10,20,40,80,160]
 

@@ -44,7 +44,13 @@ from slmpcgen.model.numeric import NumericModel
 from slmpcgen.model.spec import ModelSpec, load_spec
 from slmpcgen.model.symbolic import build_symbolic
 from slmpcgen.native.loader import GeneratedController
-from slmpcgen.tools.simulate import initial_conditions, load_reference, simulate
+from slmpcgen.tools.simulate import (
+    Reference,
+    SimulationResult,
+    initial_conditions,
+    load_reference,
+    simulate,
+)
 from slmpcgen.tools.validate import format_report, validate_model
 from tests.conftest import EXAMPLES, example
 
@@ -240,8 +246,8 @@ def test_generated_c_follows_the_twin(name: str, tmp_path: Path,
     assert solved >= 3
 
 
-def _recorded_loop(spec: ModelSpec, model: NumericModel, controller: Any, run: Any
-                   ) -> tuple[Any, list[Any]]:
+def _recorded_loop(spec: ModelSpec, model: NumericModel, controller: Any, run: Reference
+                   ) -> tuple[SimulationResult, list[Any]]:
     """The closed loop of ``controller`` (the C or a reference) along ``run`` from the spec's
     initial conditions, with every step's output in order; no step may fail."""
     outputs: list[Any] = []
