@@ -247,8 +247,8 @@ def test_validate_judges_the_float32_soft_sparse_build(tmp_path: Path) -> None:
 def test_impulse_rides_through_on_the_sparse_build(tmp_path: Path) -> None:
     """The impulse of test_soft_constraints.py (the link's rate jumps by 20 rad/s at t = 3 s,
     which makes the hard QP infeasible for good) with the sparse C: every step solved (the
-    steps after the impulse take up to 31 iterations warm-started, 44 cold, within the bound
-    of 50), the violation
+    steps after the impulse take up to 29 iterations warm-started, 45 cold, the twin on the
+    QPs of that loop, within the bound of 50), the violation
     bounded and reported by the slack, and the closed loop the condensed soft build's (both
     solve the same QP)."""
     from test_soft_constraints import IMPULSE_STEP, _impulse, _Recorder

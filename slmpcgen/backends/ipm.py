@@ -74,8 +74,14 @@ GAMMA = 1e-3
 #: a quarter of the impulse's), on every short step (below 1): 25.3 / 36 on the impulse, but
 #: 0.6-1.1 correctors per iteration on the closed loops (the double pendulum's C step 23%
 #: slower, for no fewer iterations); only on steps below 0.3: 35.2 / 57 (the correctors keep
-#: the iterates centred before a stall, not after); three below 0.9: 28.4 / 39.
-CORRECTORS = 2
+#: the iterates centred before a stall, not after); three below 0.9: 28.4 / 39. Four, not two,
+#: since the warm start (QPs of the whole closed loops, warm / cold, iterations mean / max):
+#: VSA (1601 steps) 7.41 / 31 -> 7.38 / 15 warm (its step 706, a weakly active bound's pair
+#: stopping every other predictor at 0.04 for 20 iterations), 9.95 / 17 -> 9.91 / 17 cold;
+#: VSA N = 80 (400 steps) 9.16 / 15 -> 9.12 / 15; the impulse's 40 steps 14.66 / 31 -> 14.39 /
+#: 29 warm, 27.37 / 46 -> 26.05 / 45 cold; cart-pole, SEA arm and double pendulum the same to
+#: 0.01 either way; at 0.03 (VSA), 0.08 (N = 80) and 0.31 (impulse) more solves an iteration.
+CORRECTORS = 4
 CORRECT_BELOW = 0.9
 CORRECT_BY = 0.1
 CORRECT_LOW = 0.1

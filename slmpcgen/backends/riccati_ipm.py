@@ -51,6 +51,12 @@ from slmpcgen.model.symbolic import SymbolicModel
 #: 1e-10 in double (6 digits above rounding at the data's scale); 1e-5 in float (about 80 times
 #: float's epsilon: below it the Newton steps are rounding).
 TOLERANCE: dict[Real, float] = {"double": 1.0e-10, "float": 1.0e-5}
+#: Gondzio's centrality correctors per iteration per precision: :data:`CORRECTORS` in double
+#: (see there); two in float, where four (more solves on one factorization, each step nearer
+#: the boundary) made the float32 cart-pole's C end one of validate's six box points (seed 0)
+#: in err_solver that two solve, and the QPs of the closed loops in double are what four were
+#: measured to help.
+CORRECTORS_OF: dict[Real, int] = {"double": CORRECTORS, "float": 2}
 #: The C status a twin's outcome implies.
 C_STATUS = {"solved": "solved", "inaccurate": "warn_not_solved", "not_solved": "err_solver",
             "failed": "err_solver"}
@@ -58,7 +64,7 @@ C_STATUS = {"solved": "solved", "inaccurate": "warn_not_solved", "not_solved": "
 
 def ipm_settings(real: Real) -> IpmSettings:
     """The twin's settings for a build in ``real``."""
-    return IpmSettings(max_iter=MAX_ITER, tol=TOLERANCE[real])
+    return IpmSettings(max_iter=MAX_ITER, tol=TOLERANCE[real], correctors=CORRECTORS_OF[real])
 
 
 @dataclass(frozen=True)
@@ -131,7 +137,7 @@ class RiccatiIpmBackend(SolverBackend):
                 "gamma": literal(GAMMA, real),
                 "tol": literal(TOLERANCE[real], real), "t_start": literal(T_START, real),
                 "mu_start": literal(MU_START, real), "ipm_max_iter": MAX_ITER,
-                "correctors": CORRECTORS, "correct_below": literal(CORRECT_BELOW, real),
+                "correctors": CORRECTORS_OF[real], "correct_below": literal(CORRECT_BELOW, real),
                 "correct_by": literal(CORRECT_BY, real),
                 "correct_low": literal(CORRECT_LOW, real),
                 "correct_high": literal(CORRECT_HIGH, real),
