@@ -7,8 +7,8 @@ model's reference (default: the whole reference) with the generated C as the con
 step times are measured around ``<name>_step`` through cffi (a few microseconds of call overhead
 included, the same on both sides), both formulations in the same run. Prints a Markdown table,
 the growth exponent of the median step time in N (least-squares slope of log time on log N),
-each formulation's time at each N against its first N, and the ratio of the two formulations at
-each N (median, p99 and max).
+each formulation's median at 4N against its median at N (4x is linear growth), and the ratio of
+the two formulations at each N (median, p99 and max).
 
 The window matters: a longer horizon sees the reference's steps earlier, so the first 100 steps
 of the VSA's reference hold more of the N = 80 controller's hard steps than of the N = 20 one's

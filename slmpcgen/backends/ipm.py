@@ -107,7 +107,9 @@ T_START = 1.0
 MU_START = 10.0
 #: The warm start's multipliers are at least ``WARM_LAMBDA scale`` (its slacks at least
 #: :data:`T_START`, the cold start's floor without the violation). Measured on the QPs of the
-#: reference closed loops, iterations mean / max, cold against warm: VSA (first 100 steps)
+#: reference closed loops with two correctors (with four, :data:`CORRECTORS`, the means over
+#: whole loops moved by at most 0.04 and the VSA loop's warm maximum 31 -> 15), mean / max,
+#: cold against warm: VSA (first 100 steps)
 #: N = 20 9.72 / 16 against 6.75 / 13, N = 80 14.93 / 20 against 10.84 / 14, cart-pole
 #: 6.71 / 13 against 3.58 / 7, SEA arm 8.45 / 10 against 5.46 / 8, double pendulum (N = 100)
 #: 5.15 / 6 against 3.01 / 5, every QP solved, the solutions the cold start's to its tolerance
