@@ -782,7 +782,12 @@ def check_float_stage_solver(subject: Subject, points: Sequence[Point], worst: _
     within its loose test) where the twin solves; its whole solution, the increments and the
     stages it keeps (``<name>_stage_solution``), is then judged as a solution of that QP in
     double by :func:`solution_measures`, each measure in units of the float method's stopping
-    bound ``TOLERANCE["float"] * scale`` (its residuals and gap stop there). The first inputs
+    bound ``TOLERANCE["float"] * scale`` (its residuals and gap stop there), the objective's
+    excess in ``TOLERANCE["float"] * max(scale, |optimum|)``: float's rounding of an objective
+    thousands of times the scale is above the first unit by itself (measured on the double
+    pendulum's far points: optima 1.7e3 to 8.7e4 at scale 5 to 13, the C's objective within
+    1.8e-6 of them, as often below as above: 2.5e3 of the scale's units, 0.15 of these). The
+    first inputs
     are not compared: where the QP is flat that bound leaves them free (measured: up to 0.03 of
     ``max(|u|, 1)`` on the VSA at an objective within 3e-6 of the scale)."""
     settings = ipm_settings("double")
@@ -803,9 +808,11 @@ def check_float_stage_solver(subject: Subject, points: Sequence[Point], worst: _
                                   "it)")
             continue
         v, z = subject.c.stage_solution()
-        unit = TOLERANCE["float"] * qp_scale(qp)
-        measures = solution_measures(qp, v, z, stage_objective(qp, found.v, found.z))
-        worst.entrywise(p.index, "solution", np.abs(measures) / unit, np.zeros(3), np.ones(3))
+        best = stage_objective(qp, found.v, found.z)
+        scale = qp_scale(qp)
+        units = TOLERANCE["float"] * np.array([max(scale, abs(best)), scale, scale])
+        measures = solution_measures(qp, v, z, best)
+        worst.entrywise(p.index, "solution", np.abs(measures) / units, np.zeros(3), np.ones(3))
     return draws.result(worst, wanted_count, FEASIBILITY_MARGIN[subject.real])
 
 
