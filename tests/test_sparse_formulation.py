@@ -616,25 +616,18 @@ def test_validate_judges_the_float32_sparse_solution(name: str) -> None:
     """The float32 sparse build's solver stage: where the double twin solves the C's float QP,
     the C must return a usable status, and its whole solution (increments and stages) must
     solve that QP in double to within 10 times the float method's stopping bound (objective
-    excess, dynamics residual, row violation; measured at most 3.9, cart-pole box). Every
-    other stage as in double. The pendulum's far (box) points are a known failure of the float
-    method (6 of 20 end in err_solver, docs/sparse.md): there only the near class must pass,
-    and the box class must say so."""
+    excess relative to max(scale, |optimum|), dynamics residual, row violation; measured at
+    most 3.9, cart-pole box). Every other stage as in double. The pendulum's far (box) points
+    are the hard case: their costates reach 1e3 times the QP's scale, and before the residuals'
+    rounding floor (ipm.COSTATE_ROUNDING) 4 of its 20 ended in err_solver (1 of the 6 here)."""
     report = validate_model(EXAMPLES / f"{name}.yaml", count=6, real="float",
                             formulation="sparse")
     by_stage = {(c.stage, c.point_class): c for c in report.checks}
     solver = [by_stage[("solver", k)] for k in ("near", "box")]
     assert all(not c.skipped and c.points >= 6 for c in solver), format_report(report)
-    assert all(0.0 <= c.max_rel <= c.tolerance for c in solver if not c.problems), \
-        format_report(report)
-    if name == "double_pendulum":
-        near, box = solver
-        assert near.passed and near.statuses.count("solved") == near.points, \
-            format_report(report)
-        assert all(c.passed for c in report.checks if c.stage != "solver")
-        assert all("err_solver" in problem for problem in box.problems), format_report(report)
-    else:
-        assert report.passed, format_report(report)
+    assert report.passed, format_report(report)
+    assert all(0.0 <= c.max_rel <= c.tolerance for c in solver), format_report(report)
+    assert all(c.statuses.count("solved") == c.points for c in solver), format_report(report)
 
 
 @pytest.mark.parametrize("real", ["double", "float"])

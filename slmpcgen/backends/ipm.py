@@ -95,6 +95,17 @@ CORRECT_GAIN = 0.1
 #: steps after it, against 28.1 cold). 50 bounds the worst case at 50 factorizations (an
 #: infeasible QP ends there).
 MAX_ITER = 50
+#: The stationarity residual sums the costates' terms (``-pi_i + A' pi_{i+1}``, ``B' pi_{i+1}``),
+#: so its rounding is about ``eps * max |pi|`` (``eps`` the precision's unit roundoff) whatever
+#: the QP's scale: the residuals stop at ``max(tol * scale, COSTATE_ROUNDING * eps * max |pi|)``.
+#: On the float32 double pendulum's far points (validate's box class) ``max |pi|`` is 50 to
+#: 1400 times the scale (the unstable plant's costates over 4 s), and the C's residuals stall
+#: at 1.2-4.7 ``eps max |pi|``, above ``1e-5 * scale``: the gap then went on down to 1e-18 and
+#: the Newton systems lost their accuracy (residual 1e-4 -> 10, ``err_solver`` at the bound on
+#: 4 of validate's 20 points and 30 of 200 over seeds 0-3). With 8, 1 of the 20 still failed
+#: so (its floor 4.7); with 64, 1 of the 200 (a breakdown at 19 iterations; the twin in double
+#: takes 22 there). In double the term binds only where ``max |pi|`` exceeds 7000 times the scale.
+COSTATE_ROUNDING = 64
 #: Slacks start at least this large, and at least as large as the unconstrained minimizer's
 #: largest row violation (a start far outside makes the first steps short: on the VSA's
 #: 35-degree steps, a floor of 1 took up to 29 iterations, the violation as floor 13).
@@ -142,13 +153,16 @@ class IpmSettings:
 
     The iteration ends when the stationarity and slack residuals (inf-norm) and the duality gap
     ``rows * mu`` are all below ``tol * scale``, ``scale = 1 +`` the largest gradient or finite
-    bound of the QP (relative: the data are in the model's physical units). 1e-10 in double
-    is six digits above rounding at that scale (1e-16 times it, and the Newton systems'
-    condition); the generated C uses the values of
-    :data:`slmpcgen.backends.riccati_ipm.TOLERANCE` (1e-5 in float)."""
+    bound of the QP (relative: the data are in the model's physical units), the residuals
+    below ``costate_tol * max |pi|`` instead where that is larger (their rounding floor,
+    :data:`COSTATE_ROUNDING`). 1e-10 in double is six digits above rounding at that scale
+    (1e-16 times it, and the Newton systems' condition); the generated C uses the values of
+    :data:`slmpcgen.backends.riccati_ipm.TOLERANCE` (1e-5 in float) and
+    :data:`~slmpcgen.backends.riccati_ipm.COSTATE_TOLERANCE`."""
 
     max_iter: int = MAX_ITER
     tol: float = 1.0e-10
+    costate_tol: float = COSTATE_ROUNDING * float(np.finfo(np.float64).eps)
     t_start: float = T_START
     mu_start: float = MU_START
     correctors: int = CORRECTORS
@@ -328,6 +342,7 @@ class _Residuals:
     r_hi: Array
     r_eq: Array  # d'z - lo on the equality rows (0 on the others)
     mu: float
+    costate: float  # max |pi| of stages 1..N: the stationarity's rounding scales with it
 
     def norm(self) -> float:
         return max(float(np.max(np.abs(self.grad_z))), float(np.max(np.abs(self.grad_v))),
@@ -369,7 +384,8 @@ class _Method:
         r_hi = np.where(self.has_hi, self.hi - dz - it.t_hi, 0.0)
         r_eq = np.where(self.eq, dz - self.lo, 0.0)
         mu = float((it.l_lo * it.t_lo).sum() + (it.l_hi * it.t_hi).sum()) / max(self.rows, 1)
-        return _Residuals(grad_z, grad_v, r_lo, r_hi, r_eq, mu)
+        return _Residuals(grad_z, grad_v, r_lo, r_hi, r_eq, mu,
+                          float(np.max(np.abs(it.pi[1:]), initial=0.0)))
 
     def direction(self, it: _Point, res: _Residuals, f: Factor, rc_lo: Array, rc_hi: Array
                   ) -> _Point:
@@ -525,7 +541,8 @@ def _iterate(qp: StageQP, method: _Method, settings: IpmSettings, it: _Point, bu
         previous = norm
         res = method.residuals(it)
         norm = res.norm()
-        if last is not None and norm > previous and norm > tol:
+        bound = max(tol, settings.costate_tol * res.costate)
+        if last is not None and norm > previous and norm > bound:
             # The residuals are linear in the step: (1 - alpha) times the last ones in exact
             # arithmetic. Grown, they are rounding of a step too near the boundary: take
             # TAU's step along the same direction instead, and TAU from here on.
@@ -533,9 +550,10 @@ def _iterate(qp: StageQP, method: _Method, settings: IpmSettings, it: _Point, bu
             it = it.moved(step, safe - taken)
             res = method.residuals(it)
             norm = res.norm()
+            bound = max(tol, settings.costate_tol * res.costate)
             fast = False
         last = None
-        if norm <= tol and res.mu * method.rows <= tol:  # the duality gap rows * mu
+        if norm <= bound and res.mu * method.rows <= tol:  # the duality gap rows * mu
             return IpmResult(it.v, it.z, it.pi, it.l_lo, it.l_hi, "solved", iterations, res.mu,
                              norm, method.scale)
         if iterations == budget or not np.isfinite(norm):
@@ -548,7 +566,7 @@ def _iterate(qp: StageQP, method: _Method, settings: IpmSettings, it: _Point, bu
         f = factorize(qp, Qt)
         if f is None:  # a breakdown near the solution: its iterate, on the bound's terms
             loose = np.sqrt(settings.tol) * method.scale
-            if norm <= loose and res.mu * method.rows <= loose:
+            if norm <= max(loose, bound) and res.mu * method.rows <= loose:
                 return IpmResult(it.v, it.z, it.pi, it.l_lo, it.l_hi, "inaccurate", iterations,
                                  res.mu, norm, method.scale)
             return _failed(qp, iterations)
@@ -577,7 +595,8 @@ def _iterate(qp: StageQP, method: _Method, settings: IpmSettings, it: _Point, bu
             last = (step, alpha, min(1.0, TAU * boundary))
         it = it.moved(step, alpha)
     loose = np.sqrt(settings.tol) * method.scale  # the bound's iterate is used if it is near
-    usable = bool(np.isfinite(norm) and norm <= loose and res.mu * method.rows <= loose)
+    usable = bool(np.isfinite(norm) and norm <= max(loose, settings.costate_tol * res.costate)
+                  and res.mu * method.rows <= loose)
     return IpmResult(it.v, it.z, it.pi, it.l_lo, it.l_hi,
                      "inaccurate" if usable else "not_solved", iterations, res.mu, norm,
                      method.scale)

@@ -28,6 +28,7 @@ from slmpcgen.backends.ipm import (
     CORRECT_HIGH,
     CORRECT_LOW,
     CORRECTORS,
+    COSTATE_ROUNDING,
     EQ_DELTA,
     FAST,
     GAMMA,
@@ -51,6 +52,11 @@ from slmpcgen.model.symbolic import SymbolicModel
 #: 1e-10 in double (6 digits above rounding at the data's scale); 1e-5 in float (about 80 times
 #: float's epsilon: below it the Newton steps are rounding).
 TOLERANCE: dict[Real, float] = {"double": 1.0e-10, "float": 1.0e-5}
+#: The residuals' rounding floor per unit of the largest costate, per precision
+#: (:data:`COSTATE_ROUNDING` times the unit roundoff).
+COSTATE_TOLERANCE: dict[Real, float] = {
+    "double": COSTATE_ROUNDING * float(np.finfo(np.float64).eps),
+    "float": COSTATE_ROUNDING * float(np.finfo(np.float32).eps)}
 #: Gondzio's centrality correctors per iteration per precision: :data:`CORRECTORS` in double
 #: (see there); two in float, where four (more solves on one factorization, each step nearer
 #: the boundary) made the float32 cart-pole's C end one of validate's six box points (seed 0)
@@ -64,7 +70,8 @@ C_STATUS = {"solved": "solved", "inaccurate": "warn_not_solved", "not_solved": "
 
 def ipm_settings(real: Real) -> IpmSettings:
     """The twin's settings for a build in ``real``."""
-    return IpmSettings(max_iter=MAX_ITER, tol=TOLERANCE[real], correctors=CORRECTORS_OF[real])
+    return IpmSettings(max_iter=MAX_ITER, tol=TOLERANCE[real],
+                       costate_tol=COSTATE_TOLERANCE[real], correctors=CORRECTORS_OF[real])
 
 
 @dataclass(frozen=True)
@@ -135,7 +142,9 @@ class RiccatiIpmBackend(SolverBackend):
         real = build.real
         return {"tau": literal(TAU, real), "fast": literal(FAST, real),
                 "gamma": literal(GAMMA, real),
-                "tol": literal(TOLERANCE[real], real), "t_start": literal(T_START, real),
+                "tol": literal(TOLERANCE[real], real),
+                "costate_tol": literal(COSTATE_TOLERANCE[real], real),
+                "t_start": literal(T_START, real),
                 "mu_start": literal(MU_START, real), "ipm_max_iter": MAX_ITER,
                 "correctors": CORRECTORS_OF[real], "correct_below": literal(CORRECT_BELOW, real),
                 "correct_by": literal(CORRECT_BY, real),
