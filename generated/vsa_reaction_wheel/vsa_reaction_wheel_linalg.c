@@ -315,6 +315,23 @@ int vsa_reaction_wheel_expm(int n, const double *a, double *e, double *work)
     return VSA_REACTION_WHEEL_LINALG_OK;
 }
 
+/* y[j] -= l x[j] for j < n, on rows of one array that do not overlap, four at a time: the
+ * same operations on each entry as the plain loop, in a body gcc -O2 vectorizes. */
+static void vsa_reaction_wheel_row_sub(int n, double l, const double *restrict x,
+                                double *restrict y)
+{
+    int j = 0;
+    for (; j + 3 < n; j += 4) {
+        y[j] -= l * x[j];
+        y[j + 1] -= l * x[j + 1];
+        y[j + 2] -= l * x[j + 2];
+        y[j + 3] -= l * x[j + 3];
+    }
+    for (; j < n; ++j) {
+        y[j] -= l * x[j];
+    }
+}
+
 int vsa_reaction_wheel_lu_factor(int n, double *a, int *piv)
 {
     if (n < 0) {
@@ -347,9 +364,7 @@ int vsa_reaction_wheel_lu_factor(int n, double *a, int *piv)
         for (int i = k + 1; i < n; ++i) {
             const double l = a[i * n + k] / a[k * n + k];
             a[i * n + k] = l;
-            for (int j = k + 1; j < n; ++j) {
-                a[i * n + j] -= l * a[k * n + j];
-            }
+            vsa_reaction_wheel_row_sub(n - k - 1, l, a + k * n + k + 1, a + i * n + k + 1);
         }
     }
     return VSA_REACTION_WHEEL_LINALG_OK;
@@ -371,18 +386,12 @@ void vsa_reaction_wheel_lu_solve(int n, const double *lu, const int *piv, double
     /* L y = P b (unit diagonal), then U x = y. */
     for (int i = 1; i < n; ++i) {
         for (int k = 0; k < i; ++k) {
-            const double l = lu[i * n + k];
-            for (int j = 0; j < nrhs; ++j) {
-                b[i * nrhs + j] -= l * b[k * nrhs + j];
-            }
+            vsa_reaction_wheel_row_sub(nrhs, lu[i * n + k], b + k * nrhs, b + i * nrhs);
         }
     }
     for (int i = n - 1; i >= 0; --i) {
         for (int k = i + 1; k < n; ++k) {
-            const double r = lu[i * n + k];
-            for (int j = 0; j < nrhs; ++j) {
-                b[i * nrhs + j] -= r * b[k * nrhs + j];
-            }
+            vsa_reaction_wheel_row_sub(nrhs, lu[i * n + k], b + k * nrhs, b + i * nrhs);
         }
         for (int j = 0; j < nrhs; ++j) {
             b[i * nrhs + j] /= lu[i * n + i];
