@@ -103,8 +103,9 @@ MAX_ITER = 50
 #: at 1.2-4.7 ``eps max |pi|``, above ``1e-5 * scale``: the gap then went on down to 1e-18 and
 #: the Newton systems lost their accuracy (residual 1e-4 -> 10, ``err_solver`` at the bound on
 #: 4 of validate's 20 points and 30 of 200 over seeds 0-3). With 8, 1 of the 20 still failed
-#: so (its floor 4.7); with 64, 1 of the 200 (a breakdown at 19 iterations; the twin in double
-#: takes 22 there). In double the term binds only where ``max |pi|`` exceeds 7000 times the scale.
+#: so (its residual passed 8 ``eps max |pi|`` as the gap came down); with 64, 1 of the 200 (a
+#: breakdown at 19 iterations; the twin in double takes 22 there). In double the term binds
+#: only where ``max |pi|`` exceeds 7000 times the scale.
 COSTATE_ROUNDING = 64
 #: Slacks start at least this large, and at least as large as the unconstrained minimizer's
 #: largest row violation (a start far outside makes the first steps short: on the VSA's

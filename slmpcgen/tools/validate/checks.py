@@ -787,9 +787,8 @@ def check_float_stage_solver(subject: Subject, points: Sequence[Point], worst: _
     thousands of times the scale is above the first unit by itself (measured on the double
     pendulum's far points: optima 1.7e3 to 8.7e4 at scale 5 to 13, the C's objective within
     1.8e-6 of them, as often below as above: 2.5e3 of the scale's units, 0.15 of these). The
-    first inputs
-    are not compared: where the QP is flat that bound leaves them free (measured: up to 0.03 of
-    ``max(|u|, 1)`` on the VSA at an objective within 3e-6 of the scale)."""
+    first inputs are not compared: where the QP is flat that bound leaves them free (measured:
+    up to 0.03 of ``max(|u|, 1)`` on the VSA at an objective within 3e-6 of the scale)."""
     settings = ipm_settings("double")
     wanted_count = len(points) if count is None else count
     draws = _Draws()
