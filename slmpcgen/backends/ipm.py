@@ -345,6 +345,11 @@ class _Residuals:
     mu: float
     costate: float  # max |pi| of stages 1..N: the stationarity's rounding scales with it
 
+    def bound(self, tol: float, costate_tol: float) -> float:
+        """The residuals' stopping bound: ``tol`` (already times the scale), or their rounding
+        floor ``costate_tol * max |pi|`` where that is larger (:data:`COSTATE_ROUNDING`)."""
+        return max(tol, costate_tol * self.costate)
+
     def norm(self) -> float:
         return max(float(np.max(np.abs(self.grad_z))), float(np.max(np.abs(self.grad_v))),
                    float(np.max(np.abs(self.r_lo), initial=0.0)),
@@ -536,13 +541,14 @@ def _iterate(qp: StageQP, method: _Method, settings: IpmSettings, it: _Point, bu
     has_lo, has_hi = method.has_lo, method.has_hi
     tol = settings.tol * method.scale
     iterations, res, norm = 0, method.residuals(it), float("nan")
+    bound = res.bound(tol, settings.costate_tol)
     fast = True  # the adaptive fraction is allowed (until a back-off, see below)
     last: tuple[_Point, float, float] | None = None  # a fast step: (step, alpha, TAU's alpha)
     for iterations in range(budget + 1):
         previous = norm
         res = method.residuals(it)
         norm = res.norm()
-        bound = max(tol, settings.costate_tol * res.costate)
+        bound = res.bound(tol, settings.costate_tol)
         if last is not None and norm > previous and norm > bound:
             # The residuals are linear in the step: (1 - alpha) times the last ones in exact
             # arithmetic. Grown, they are rounding of a step too near the boundary: take
@@ -551,7 +557,7 @@ def _iterate(qp: StageQP, method: _Method, settings: IpmSettings, it: _Point, bu
             it = it.moved(step, safe - taken)
             res = method.residuals(it)
             norm = res.norm()
-            bound = max(tol, settings.costate_tol * res.costate)
+            bound = res.bound(tol, settings.costate_tol)
             fast = False
         last = None
         if norm <= bound and res.mu * method.rows <= tol:  # the duality gap rows * mu
@@ -596,7 +602,7 @@ def _iterate(qp: StageQP, method: _Method, settings: IpmSettings, it: _Point, bu
             last = (step, alpha, min(1.0, TAU * boundary))
         it = it.moved(step, alpha)
     loose = np.sqrt(settings.tol) * method.scale  # the bound's iterate is used if it is near
-    usable = bool(np.isfinite(norm) and norm <= max(loose, settings.costate_tol * res.costate)
+    usable = bool(np.isfinite(norm) and norm <= max(loose, bound)
                   and res.mu * method.rows <= loose)
     return IpmResult(it.v, it.z, it.pi, it.l_lo, it.l_hi,
                      "inaccurate" if usable else "not_solved", iterations, res.mu, norm,
